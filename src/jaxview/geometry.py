@@ -1,0 +1,352 @@
+"""Pure geometric queries in JAX: shapes, support intervals and SAT distances.
+
+Every convex shape here is described by its *support interval* on an axis:
+the [lo, hi] range of its projection. The separating-axis theorem (SAT) then
+gives a signed separation for a pair of shapes and a candidate axis set:
+
+    sat(A, B) = max over axes a of  max(lo_B(a) - hi_A(a), lo_A(a) - hi_B(a))
+
+With a *complete* candidate set (face normals of both shapes and cross
+products of their edge directions, which is what each query below uses):
+
+* the sign is exact: sat > 0 iff the shapes are disjoint;
+* when they overlap, -sat is the exact penetration depth (minimum
+  translation distance), because every axis bounds it from above and the
+  optimal one is in the set;
+* when they are disjoint, sat is a lower bound on the Euclidean distance
+  (projections are 1-Lipschitz), equal to it when the closest features are
+  face-vertex, face-face or edge-edge, and at worst 1/sqrt(3) of it for
+  vertex-vertex closest features (tests bound this against scipy).
+
+The value is continuous and piecewise smooth in the shapes' poses (a max of
+smooth functions), so gradients exist almost everywhere and are finite
+everywhere; degenerate axes (zero cross products) are masked out.
+
+Shapes (world frame, metres):
+* drone collision cuboid: axis-aligned box, centre = drone position,
+  half-extents = drone half-size + Delta-p (yaw-invariant, as the reference);
+* viewing hull: convex hull of the axis-aligned Delta-p cuboid centred on the
+  camera and the end-effector point;
+* plane: rectangle thickened to a slab (oriented box);
+* arm: polyline segments; its radius (robot width) is subtracted by callers.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxview.scene import Planes
+
+TINY = 1e-20
+AXIS_EPS = 1e-9  # squared norm below which a candidate axis is degenerate
+NEG = -1e6  # separation given to a masked axis (never wins the max)
+
+_EYE = np.eye(3)
+_CORNER_SIGNS = np.array(list(itertools.product((-1.0, 1.0), repeat=3)))  # (8, 3)
+
+
+def _edge_table() -> tuple[np.ndarray, np.ndarray]:
+    """The 12 cuboid edges as (direction e_k, offset of the edge line from the centre in units of half)."""
+    dirs, offsets = [], []
+    for k in range(3):
+        others = [i for i in range(3) if i != k]
+        for s1, s2 in itertools.product((-1.0, 1.0), repeat=2):
+            o = np.zeros(3)
+            o[others[0]], o[others[1]] = s1, s2
+            dirs.append(_EYE[k])
+            offsets.append(o)
+    return np.array(dirs), np.array(offsets)
+
+
+_EDGE_DIRS, _EDGE_OFFSETS = _edge_table()
+
+
+# --------------------------------------------------------------------------- safe primitives
+def safe_norm(x: jax.Array, axis: int = -1, keepdims: bool = False) -> jax.Array:
+    """Euclidean norm with a zero (not NaN) gradient at the origin."""
+    sq = jnp.sum(x * x, axis=axis, keepdims=keepdims)
+    ok = sq > TINY
+    return jnp.where(ok, jnp.sqrt(jnp.where(ok, sq, 1.0)), 0.0)
+
+
+def safe_atan2(y: jax.Array, x: jax.Array) -> jax.Array:
+    """atan2 that returns 0 with finite gradients at (0, 0)."""
+    ok = (x * x + y * y) > TINY
+    return jnp.where(ok, jnp.arctan2(jnp.where(ok, y, 0.0), jnp.where(ok, x, 1.0)), 0.0)
+
+
+def angle_between(a: jax.Array, b: jax.Array) -> jax.Array:
+    """Unsigned angle (rad, in [0, pi]) between vectors; 0 if either is zero."""
+    return safe_atan2(safe_norm(cross3(a, b)), dot3(a, b))
+
+
+def dot3(a: jax.Array, b: jax.Array) -> jax.Array:
+    """Dot product over the last axis (size 3) as plain elementwise math, which
+    XLA fuses into one loop instead of many tiny matrix products."""
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
+
+
+def cross3(a: jax.Array, b: jax.Array) -> jax.Array:
+    """Cross product over the last axis, elementwise (broadcasting)."""
+    return jnp.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+                      a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+                      a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
+
+
+def normalize_axes(axes: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Unit axes (M, 3) and a validity mask (M,) that drops degenerate ones."""
+    sq = dot3(axes, axes)[..., None]
+    ok = sq > AXIS_EPS
+    unit = axes / jnp.sqrt(jnp.where(ok, sq, 1.0))
+    return jnp.where(ok, unit, 0.0), ok[:, 0]
+
+
+# --------------------------------------------------------------------------- shapes
+def camera_position(x: jax.Array, camera_offset: float) -> jax.Array:
+    """Camera centre (m): ``camera_offset`` ahead of the drone along its yawed body x axis."""
+    return x[:3] + camera_offset * jnp.stack([jnp.cos(x[3]), jnp.sin(x[3]), jnp.zeros_like(x[3])])
+
+
+def camera_direction(yaw: jax.Array) -> jax.Array:
+    """Unit optical axis of the level Tello camera for a yaw (rad)."""
+    return jnp.stack([jnp.cos(yaw), jnp.sin(yaw), jnp.zeros_like(yaw)])
+
+
+def cuboid_corners(center: jax.Array, half: jax.Array) -> jax.Array:
+    """(8, 3) corners of an axis-aligned cuboid."""
+    return center + jnp.asarray(_CORNER_SIGNS, center.dtype) * half
+
+
+# --------------------------------------------------------------------------- support intervals
+def aabb_interval(center: jax.Array, half: jax.Array, axes: jax.Array) -> tuple[jax.Array, jax.Array]:
+    c = dot3(axes, center)
+    r = dot3(jnp.abs(axes), half)
+    return c - r, c + r
+
+
+def slab_interval(center, u, v, n, half_size, half_thickness, axes):
+    """Projection of a plane slab (oriented box) on each axis."""
+    c = dot3(axes, center)
+    r = (jnp.abs(dot3(axes, u)) * half_size[0] + jnp.abs(dot3(axes, v)) * half_size[1]
+         + jnp.abs(dot3(axes, n)) * half_thickness)
+    return c - r, c + r
+
+
+def hull_interval(cam: jax.Array, half: jax.Array, apex: jax.Array, axes: jax.Array):
+    """Projection of conv(cuboid(cam, half) U {apex}) on each axis."""
+    lo, hi = aabb_interval(cam, half, axes)
+    e = dot3(axes, apex)
+    return jnp.minimum(lo, e), jnp.maximum(hi, e)
+
+
+def segment_interval(p: jax.Array, q: jax.Array, axes: jax.Array):
+    a, b = dot3(axes, p), dot3(axes, q)
+    return jnp.minimum(a, b), jnp.maximum(a, b)
+
+
+def sat_separation(interval_a, interval_b, valid: jax.Array) -> jax.Array:
+    """Signed separation (m) of two convex sets from their intervals on valid axes."""
+    lo_a, hi_a = interval_a
+    lo_b, hi_b = interval_b
+    gap = jnp.maximum(lo_b - hi_a, lo_a - hi_b)
+    return jnp.max(jnp.where(valid, gap, NEG))
+
+
+# --------------------------------------------------------------------------- axis sets
+def _crosses(a: jax.Array, b: jax.Array) -> jax.Array:
+    """All pairwise cross products a_i x b_j, flattened to (|a||b|, 3)."""
+    return cross3(a[:, None, :], b[None, :, :]).reshape(-1, 3)
+
+
+def hull_face_normals(cam: jax.Array, half: jax.Array, apex: jax.Array) -> jax.Array:
+    """Candidate face normals of the viewing hull: the cuboid's 3 and the 12
+    triangles spanned by each cuboid edge and the apex (unnormalised)."""
+    edge_points = cam + jnp.asarray(_EDGE_OFFSETS, cam.dtype) * half
+    return jnp.concatenate([jnp.asarray(_EYE, cam.dtype), cross3(jnp.asarray(_EDGE_DIRS, cam.dtype), edge_points - apex)])
+
+
+def hull_edge_directions(cam: jax.Array, half: jax.Array, apex: jax.Array) -> jax.Array:
+    """Edge directions of the viewing hull: the cuboid's 3 and the 8 corner-to-apex rays."""
+    return jnp.concatenate([jnp.asarray(_EYE, cam.dtype), cuboid_corners(cam, half) - apex])
+
+
+# --------------------------------------------------------------------------- distances
+def box_slab_separation(center, half, slab_center, u, v, n, half_size, half_thickness) -> jax.Array:
+    """SAT separation (m) between an axis-aligned box and a plane slab (15 axes)."""
+    eye = jnp.asarray(_EYE, center.dtype)
+    slab_axes = jnp.stack([u, v, n])
+    axes, ok = normalize_axes(jnp.concatenate([eye, slab_axes, _crosses(eye, slab_axes)]))
+    return sat_separation(aabb_interval(center, half, axes),
+                          slab_interval(slab_center, u, v, n, half_size, half_thickness, axes), ok)
+
+
+def segment_box_separation(p, q, center, half) -> jax.Array:
+    """SAT separation (m) between segment [p, q] and an axis-aligned box (6 axes)."""
+    eye = jnp.asarray(_EYE, center.dtype)
+    axes, ok = normalize_axes(jnp.concatenate([eye, cross3(q - p, eye)]))
+    return sat_separation(segment_interval(p, q, axes), aabb_interval(center, half, axes), ok)
+
+
+def hull_slab_separation(cam, half, apex, slab_center, u, v, n, half_size, half_thickness) -> jax.Array:
+    """SAT separation (m) between the viewing hull and a plane slab (51 axes)."""
+    slab_axes = jnp.stack([u, v, n])
+    raw = jnp.concatenate([hull_face_normals(cam, half, apex), slab_axes,
+                           _crosses(hull_edge_directions(cam, half, apex), slab_axes)])
+    axes, ok = normalize_axes(raw)
+    return sat_separation(hull_interval(cam, half, apex, axes),
+                          slab_interval(slab_center, u, v, n, half_size, half_thickness, axes), ok)
+
+
+# --------------------------------------------------------------------------- viewing rays (hot path)
+def viewing_ray_origins(cam: jax.Array, half: jax.Array) -> jax.Array:
+    """(9, 3) origins of the rays that span the viewing hull: the 8 corners of
+    the Delta-p cuboid and the camera centre; every ray ends at the apex (EE)."""
+    return jnp.concatenate([cuboid_corners(cam, half), cam[None, :]])
+
+
+def rays_planes_penetration(origins: jax.Array, apex: jax.Array, planes: Planes) -> jax.Array:
+    """(C,) how deep each plane cuts the viewing hull (m, >= 0), from its rays.
+
+    For each ray (origin -> apex) and plane rectangle (mid-surface) this is
+    the exact minimum translation that separates them: the ray stops touching
+    the rectangle when an end crosses the plane (distance |h| of the nearer
+    end) or when the pierce point leaves through an edge; moving the ray by w
+    moves the pierce point by w projected along the ray, so leaving through
+    the u-edges takes (a - |p_u|) |n.d| / sqrt((n.d)^2 + (u.d)^2), likewise v.
+    A plane's value is the largest over the rays.
+
+    Relation to the exact penetration depth of the hull into the slab: every
+    ray lies in the hull, the rectangle in the slab, and penetration depth is
+    monotone under inclusion, so this is a lower bound; it is zero only if
+    no ray pierces the rectangle, which for a hull cut by the plane misses
+    only a rectangle corner poking between the rays (tests measure how deep
+    such a miss can be). Continuous and piecewise smooth; elementwise math
+    over (rays x planes), the hot path of c6.
+    """
+    o = origins[:, None, :] - planes.center[None, :, :]  # (R, C, 3)
+    e = apex[None, :] - planes.center  # (C, 3)
+    n, u, v = planes.normal, planes.u, planes.v
+    h_o, u_o, v_o = dot3(o, n), dot3(o, u), dot3(o, v)  # (R, C)
+    h_e, u_e, v_e = dot3(e, n), dot3(e, u), dot3(e, v)  # (C,)
+    crosses = h_o * h_e < 0.0
+    nd, ud, vd = h_e - h_o, u_e - u_o, v_e - v_o  # ray direction in plane coordinates
+    t = h_o / jnp.where(crosses, -nd, 1.0)
+    in_u = planes.half_size[:, 0] - jnp.abs(u_o + t * ud)
+    in_v = planes.half_size[:, 1] - jnp.abs(v_o + t * vd)
+    exit_u = in_u * jnp.abs(nd) * jax.lax.rsqrt(jnp.maximum(nd * nd + ud * ud, TINY))
+    exit_v = in_v * jnp.abs(nd) * jax.lax.rsqrt(jnp.maximum(nd * nd + vd * vd, TINY))
+    clear = jnp.minimum(jnp.abs(h_o), jnp.abs(h_e))
+    pierced = crosses & (in_u > 0.0) & (in_v > 0.0)
+    depth = jnp.where(pierced, jnp.minimum(jnp.minimum(exit_u, exit_v), clear), 0.0)
+    return jnp.max(depth, axis=0)
+
+
+def _safe_div(num: jax.Array, den: jax.Array, small: float) -> jax.Array:
+    ok = den > small
+    return jnp.where(ok, num / jnp.where(ok, den, 1.0), 0.0)
+
+
+def segments_distance(p1, q1, p2, q2) -> jax.Array:
+    """Euclidean distance between segments [p1, q1] and [p2, q2] (broadcasting
+    over leading axes); exact, including parallel and zero-length segments
+    (closest-point clamping, Ericson 2005, sec. 5.1.9)."""
+    small = 1e-12
+    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
+    a, e, f = dot3(d1, d1), dot3(d2, d2), dot3(d2, r)
+    b, c = dot3(d1, d2), dot3(d1, r)
+    denom = a * e - b * b
+    s = jnp.clip(_safe_div(b * f - c * e, denom, 1e-9 * a * e + small), 0.0, 1.0)
+    t_free = _safe_div(b * s + f, e, small)
+    s = jnp.where(t_free < 0.0, jnp.clip(_safe_div(-c, a, small), 0.0, 1.0),
+                  jnp.where(t_free > 1.0, jnp.clip(_safe_div(b - c, a, small), 0.0, 1.0), s))
+    s = jnp.where(e > small, s, jnp.clip(_safe_div(-c, a, small), 0.0, 1.0))
+    t = jnp.clip(t_free, 0.0, 1.0)
+    diff = (p1 + s[..., None] * d1) - (p2 + t[..., None] * d2)
+    return safe_norm(diff)
+
+
+def rays_polyline_distance(origins: jax.Array, apex: jax.Array, points: jax.Array) -> jax.Array:
+    """Smallest distance (m) between the viewing rays and a polyline (K, 3).
+
+    An upper bound on the hull-to-polyline distance (the rays lie in the hull);
+    with the polyline's 0.1 m radius, a capsule that enters the hull between
+    the 9 rays without touching any of them is not possible for Delta-p
+    cuboids smaller than the radius."""
+    p1 = origins[:, None, :]
+    q1 = jnp.broadcast_to(apex, p1.shape)
+    return jnp.min(segments_distance(p1, q1, points[None, :-1, :], points[None, 1:, :]))
+
+
+def point_rectangle_closest(point, center, u, v, half_size) -> jax.Array:
+    """Closest point (m) of a plane rectangle (its mid-surface) to a point."""
+    rel = point - center
+    a = jnp.clip(rel @ u, -half_size[0], half_size[0])
+    b = jnp.clip(rel @ v, -half_size[1], half_size[1])
+    return center + a * u + b * v
+
+
+# --------------------------------------------------------------------------- against all planes / the arm
+def box_planes_separation(center: jax.Array, half: jax.Array, planes: Planes) -> jax.Array:
+    """(C,) SAT separation (m) of an axis-aligned box from every plane slab.
+
+    The same 15 axes as `box_slab_separation` (box normals e_k, slab axes
+    s in {u, v, n}, and e_k x s), written in closed form so that the work is
+    elementwise over planes (the hot path of c1)."""
+    delta = planes.center - center  # (C, 3)
+    u, v, n = planes.u, planes.v, planes.normal
+    a, b, t = planes.half_size[:, 0], planes.half_size[:, 1], planes.half_thickness
+    abs_u, abs_v, abs_n = jnp.abs(u), jnp.abs(v), jnp.abs(n)
+    # box normals e_k: slab radius |u_k| a + |v_k| b + |n_k| t
+    slab_r = abs_u * a[:, None] + abs_v * b[:, None] + abs_n * t[:, None]
+    gaps = [jnp.max(jnp.abs(delta) - half - slab_r, axis=-1)]
+    # slab axes
+    for s_axis, s_half in ((u, a), (v, b), (n, t)):
+        gaps.append(jnp.abs(dot3(delta, s_axis)) - dot3(jnp.abs(s_axis), half) - s_half)
+    # e_k x s: |w| = sqrt(1 - s_k^2); slab radius from (e_k x s).(u, v, n) = e_k.(s x (u, v, n))
+    s_cross_delta = {"u": cross3(u, delta), "v": cross3(v, delta), "n": cross3(n, delta)}
+    # radius of the slab on e_k x s, for s = u, v, n:  e_k x u -> |n_k| b + |v_k| t, etc.
+    slab_r_cross = {"u": abs_n * b[:, None] + abs_v * t[:, None],
+                    "v": abs_n * a[:, None] + abs_u * t[:, None],
+                    "n": abs_v * a[:, None] + abs_u * b[:, None]}
+    for key, s_axis in (("u", u), ("v", v), ("n", n)):
+        abs_s = jnp.abs(s_axis)
+        # box radius on e_k x s: sum over the other two components j, l of |s_l| h_j
+        box_r = jnp.stack([abs_s[:, 2] * half[1] + abs_s[:, 1] * half[2],
+                           abs_s[:, 2] * half[0] + abs_s[:, 0] * half[2],
+                           abs_s[:, 1] * half[0] + abs_s[:, 0] * half[1]], axis=-1)
+        w_sq = 1.0 - s_axis * s_axis
+        ok = w_sq > AXIS_EPS
+        w_norm = jnp.sqrt(jnp.where(ok, w_sq, 1.0))
+        gap = (jnp.abs(s_cross_delta[key]) - box_r - slab_r_cross[key]) / w_norm
+        gaps.append(jnp.max(jnp.where(ok, gap, NEG), axis=-1))
+    return jnp.max(jnp.stack(gaps), axis=0)
+
+
+def hull_planes_separation(cam, half, apex, planes: Planes) -> jax.Array:
+    """(C,) separation of the viewing hull from every plane slab."""
+    f = lambda c, u, v, n, hs, ht: hull_slab_separation(cam, half, apex, c, u, v, n, hs, ht)  # noqa: E731
+    return jax.vmap(f)(planes.center, planes.u, planes.v, planes.normal, planes.half_size, planes.half_thickness)
+
+
+def polyline_box_separation(points: jax.Array, center, half) -> jax.Array:
+    """Smallest SAT separation between the segments of a polyline (K, 3) and a box."""
+    return jnp.min(jax.vmap(lambda p, q: segment_box_separation(p, q, center, half))(points[:-1], points[1:]))
+
+
+def closest_plane_point(point: jax.Array, planes: Planes) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Closest point on the nearest valid plane: (point (3,), distance (m), any_valid).
+
+    The choice of plane is not differentiated (argmin); the point is, within it.
+    With no valid plane it returns the query point itself and distance 0.
+    """
+    cps = jax.vmap(lambda c, u, v, hs: point_rectangle_closest(point, c, u, v, hs))(
+        planes.center, planes.u, planes.v, planes.half_size)
+    dists = safe_norm(cps - point)
+    k = jnp.argmin(jnp.where(planes.mask, dists, jnp.inf))
+    any_valid = jnp.any(planes.mask)
+    cp = jnp.where(any_valid, cps[k], point)
+    return cp, jnp.where(any_valid, dists[k], 0.0), any_valid

@@ -1,0 +1,215 @@
+"""The paper's objectives c1..c9, one function per term, and their weighted sum.
+
+Every term takes ``(x, ctx, cfg)``: the drone state ``x = [x, y, z, yaw]``
+(m, rad), a `Context` (planes, arm keypoints, current pose) and a `Config`.
+All are pure, differentiable, jit- and vmap-able.
+
+Distances come from `jaxview.geometry` (SAT separations, exact sign, exact
+penetration depth when overlapping, lower bound on the gap when disjoint).
+Terms follow the paper's equations:
+
+    c1 = sum_k g(d_dr->pl_k)_+          c2 = g(d_dr->mc)_+
+    c3 = theta_alpha^2                  c4 = (d_dr->ee - f_fov d_ee->cp - d_min)^2
+    c5 = (theta_beta - theta_ref)^2     c6 = sum_k ((d_vh->pl_k)_-)^2
+    c7 = ((d_vh->mo)_-)^2               c8 = d_c->new^6
+    c9 = 1 / (eps + d_c->new)
+
+with g(x) = exp(-(x^2 / (2 sigma^2))^P) and (.)_+ read as "of the distance
+clamped at zero", so an intersecting hull costs g(0) = 1 per plane (the
+reference implementation's ncollide distance is zero when intersecting).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+from jaxview import geometry as geo
+from jaxview.config import Config
+from jaxview.scene import Planes
+
+TERMS = tuple(f"c{i}" for i in range(1, 10))
+LOCAL_TERMS = ("c1", "c2", "c3", "c4", "c5", "c6", "c7", "c8")
+GLOBAL_TERMS = ("c1", "c2", "c3", "c4", "c5", "c6", "c7", "c9")
+VIEW_COLLISION_TERMS = ("c1", "c2", "c3", "c4", "c5", "c6", "c7")
+
+
+@dataclasses.dataclass(frozen=True)
+class Context:
+    """What the objectives know of the world at one instant.
+
+    planes: `Planes` (padded); arm_points: (K, 3) polyline base..EE (m), the
+    last point is the end effector; current: (4,) the drone's current pose
+    (for c8 and c9).
+    """
+
+    planes: Planes
+    arm_points: jax.Array
+    current: jax.Array
+
+    @property
+    def ee(self) -> jax.Array:
+        return self.arm_points[-1]
+
+    @property
+    def collision_polyline(self) -> jax.Array:
+        return self.arm_points
+
+    @property
+    def occlusion_polyline(self) -> jax.Array:
+        """The collision polyline without its last segment (the EE must not occlude itself)."""
+        return self.arm_points[:-1]
+
+
+jax.tree_util.register_dataclass(Context, data_fields=["planes", "arm_points", "current"], meta_fields=[])
+
+
+def make_context(planes: Planes, arm_points, current) -> Context:
+    dtype = planes.center.dtype
+    return Context(planes, jnp.asarray(arm_points, dtype), jnp.asarray(current, dtype))
+
+
+# --------------------------------------------------------------------------- building blocks
+def higher_order_gaussian(x: jax.Array, sigma: float, P: int) -> jax.Array:
+    """g(x) = exp(-(x^2 / (2 sigma^2))^P)."""
+    return jnp.exp(-((x * x / (2.0 * sigma * sigma)) ** P))
+
+
+def collision_half_extents(cfg: Config, dtype=jnp.float32) -> jax.Array:
+    """Half-extents (m) of the drone collision cuboid inflated by Delta-p."""
+    return jnp.asarray(cfg.drone_half_size, dtype) + jnp.asarray(cfg.dp, dtype)
+
+
+def d_dr_pl(x, ctx: Context, cfg: Config) -> jax.Array:
+    """(C,) distance drone collision hull -> each plane (m, negative when intersecting)."""
+    return geo.box_planes_separation(x[:3], collision_half_extents(cfg, x.dtype), ctx.planes)
+
+
+def d_dr_mc(x, ctx: Context, cfg: Config) -> jax.Array:
+    """Distance drone collision hull -> manipulator collision hull (m)."""
+    return geo.polyline_box_separation(ctx.collision_polyline, x[:3], collision_half_extents(cfg, x.dtype)) \
+        - cfg.robot_width
+
+
+def d_dr_ee(x, ctx: Context, cfg: Config) -> jax.Array:
+    """Distance drone centre -> end effector (m)."""
+    return geo.safe_norm(ctx.ee - x[:3])
+
+
+def d_ee_cp(x, ctx: Context, cfg: Config) -> jax.Array:
+    """Distance end effector -> closest point on the nearest plane (m); 0 without planes."""
+    return geo.closest_plane_point(ctx.ee, ctx.planes)[1]
+
+
+def viewing_hull(x, ctx: Context, cfg: Config):
+    """(camera centre, half-extents Delta-p, apex = EE) of the viewing hull."""
+    return geo.camera_position(x, cfg.camera_offset), jnp.asarray(cfg.dp, x.dtype), ctx.ee
+
+
+def d_vh_pl(x, ctx: Context, cfg: Config) -> jax.Array:
+    """(C,) viewing hull -> each plane: minus the depth the plane cuts the hull (m, <= 0).
+
+    Only its negative part enters c6, so this is the penetration side of the
+    signed distance, from the hull's spanning rays (`geometry.rays_planes_penetration`)."""
+    cam, half, apex = viewing_hull(x, ctx, cfg)
+    return -geo.rays_planes_penetration(geo.viewing_ray_origins(cam, half), apex, ctx.planes)
+
+
+def d_vh_mo(x, ctx: Context, cfg: Config) -> jax.Array:
+    """Distance viewing hull -> manipulator occlusion hull (m): the rays' distance
+    to the occlusion polyline minus the robot width."""
+    cam, half, apex = viewing_hull(x, ctx, cfg)
+    return geo.rays_polyline_distance(geo.viewing_ray_origins(cam, half), apex, ctx.occlusion_polyline) \
+        - cfg.robot_width
+
+
+def d_c_new(x, ctx: Context, cfg: Config) -> jax.Array:
+    """Distance current drone position -> proposed position (m)."""
+    return geo.safe_norm(x[:3] - ctx.current[:3])
+
+
+def theta_alpha(x, ctx: Context, cfg: Config) -> jax.Array:
+    """Angle (rad) between the camera direction and the vector drone -> EE."""
+    return geo.angle_between(geo.camera_direction(x[3]), ctx.ee - x[:3])
+
+
+def theta_beta(x, ctx: Context, cfg: Config) -> jax.Array:
+    """Angle (rad) between EE -> closest plane point and EE -> drone projected to EE height."""
+    cp = geo.closest_plane_point(ctx.ee, ctx.planes)[0]
+    drone_at_ee_height = jnp.stack([x[0], x[1], ctx.ee[2]])
+    return geo.angle_between(cp - ctx.ee, drone_at_ee_height - ctx.ee)
+
+
+# --------------------------------------------------------------------------- the nine terms
+def c1_environment_collision(x, ctx: Context, cfg: Config) -> jax.Array:
+    g = higher_order_gaussian(jnp.maximum(d_dr_pl(x, ctx, cfg), 0.0), cfg.sigma, cfg.P)
+    return jnp.sum(jnp.where(ctx.planes.mask, g, 0.0))
+
+
+def c2_manipulator_collision(x, ctx: Context, cfg: Config) -> jax.Array:
+    return higher_order_gaussian(jnp.maximum(d_dr_mc(x, ctx, cfg), 0.0), cfg.sigma, cfg.P)
+
+
+def c3_visual_target(x, ctx: Context, cfg: Config) -> jax.Array:
+    return theta_alpha(x, ctx, cfg) ** 2
+
+
+def c4_distance(x, ctx: Context, cfg: Config) -> jax.Array:
+    return (d_dr_ee(x, ctx, cfg) - cfg.f_fov * d_ee_cp(x, ctx, cfg) - cfg.d_min) ** 2
+
+
+def c5_perspective(x, ctx: Context, cfg: Config) -> jax.Array:
+    """Zero without planes: there is no surface to give perspective on."""
+    has_planes = jnp.any(ctx.planes.mask)
+    return jnp.where(has_planes, (theta_beta(x, ctx, cfg) - cfg.theta_ref) ** 2, 0.0)
+
+
+def c6_environment_occlusion(x, ctx: Context, cfg: Config) -> jax.Array:
+    d = jnp.minimum(d_vh_pl(x, ctx, cfg), 0.0)
+    return jnp.sum(jnp.where(ctx.planes.mask, d * d, 0.0))
+
+
+def c7_manipulator_occlusion(x, ctx: Context, cfg: Config) -> jax.Array:
+    return jnp.minimum(d_vh_mo(x, ctx, cfg), 0.0) ** 2
+
+
+def c8_motion(x, ctx: Context, cfg: Config) -> jax.Array:
+    return d_c_new(x, ctx, cfg) ** 6
+
+
+def c9_alternate(x, ctx: Context, cfg: Config) -> jax.Array:
+    return 1.0 / (cfg.eps + d_c_new(x, ctx, cfg))
+
+
+TERM_FUNCTIONS = {
+    "c1": c1_environment_collision,
+    "c2": c2_manipulator_collision,
+    "c3": c3_visual_target,
+    "c4": c4_distance,
+    "c5": c5_perspective,
+    "c6": c6_environment_occlusion,
+    "c7": c7_manipulator_occlusion,
+    "c8": c8_motion,
+    "c9": c9_alternate,
+}
+
+
+def cost_terms(x, ctx: Context, cfg: Config, terms: tuple[str, ...] = TERMS) -> dict[str, jax.Array]:
+    """Unweighted values of the requested terms."""
+    return {name: TERM_FUNCTIONS[name](x, ctx, cfg) for name in terms}
+
+
+def weighted_cost(x, ctx: Context, cfg: Config, terms: tuple[str, ...] = LOCAL_TERMS):
+    """Total sum_i w_i c_i over ``terms`` and the per-term weighted breakdown."""
+    raw = cost_terms(x, ctx, cfg, terms)
+    weights = cfg.weights()
+    breakdown = {name: weights[name] * value for name, value in raw.items()}
+    total = sum(breakdown.values())
+    return total, breakdown
+
+
+def total_cost(x, ctx: Context, cfg: Config, terms: tuple[str, ...] = LOCAL_TERMS) -> jax.Array:
+    """The weighted sum alone (what the solvers minimise)."""
+    return weighted_cost(x, ctx, cfg, terms)[0]

@@ -1,0 +1,328 @@
+"""Scenes: planes, targets, workspace, arm and drone start; YAML load/save.
+
+A `Scene` is plain Python (what a person edits). `Planes` is its JAX form:
+fixed-capacity padded arrays plus a validity mask, so adding or removing
+planes at run time changes values, not shapes, and does not recompile.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import yaml
+
+DEFAULT_THICKNESS = 0.02
+DEFAULT_CAPACITY = 32
+_ORTHO_TOL = 1e-3
+_UNIT_TOL = 1e-3
+
+
+class SceneError(ValueError):
+    """A scene file or scene value is malformed; the message names file, item and field."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Plane:
+    """A rectangle: centre (m), unit normal towards free space, in-plane axis ``u``,
+    full ``size`` = [along u, along normal x u] (m), slab ``thickness`` (m)."""
+
+    name: str
+    center: tuple[float, float, float]
+    normal: tuple[float, float, float]
+    u: tuple[float, float, float]
+    size: tuple[float, float]
+    thickness: float = DEFAULT_THICKNESS
+
+    @property
+    def v(self) -> tuple[float, float, float]:
+        return tuple(float(c) for c in np.cross(self.normal, self.u))
+
+    @property
+    def area(self) -> float:
+        return float(self.size[0] * self.size[1])
+
+    def corners(self) -> np.ndarray:
+        """(4, 3) rectangle corners (m), counter-clockwise about the normal."""
+        c, u, v = np.array(self.center), np.array(self.u), np.array(self.v)
+        a, b = self.size[0] / 2, self.size[1] / 2
+        return np.array([c - a * u - b * v, c + a * u - b * v, c + a * u + b * v, c - a * u + b * v])
+
+
+@dataclasses.dataclass(frozen=True)
+class Target:
+    name: str
+    position: tuple[float, float, float]
+
+
+@dataclasses.dataclass(frozen=True)
+class Scene:
+    """Everything the planner needs to know about the room (world = arm base frame)."""
+
+    name: str
+    planes: tuple[Plane, ...]
+    targets: tuple[Target, ...] = ()
+    workspace_min: tuple[float, float, float] = (-2.0, -2.0, 0.2)
+    workspace_max: tuple[float, float, float] = (2.0, 2.0, 2.0)
+    arm_model: str = "panda"
+    q0: tuple[float, ...] = (0.0, -0.34, 0.0, -1.66, 0.0, 1.32, 0.8)
+    drone_start: tuple[float, float, float, float] = (1.0, 0.0, 0.5, math.pi)
+    source: str = "<memory>"
+
+    def target(self, name: str) -> Target:
+        for t in self.targets:
+            if t.name == name:
+                return t
+        raise SceneError(f"{self.source}: no target named {name!r} (have {[t.name for t in self.targets]})")
+
+    def plane(self, name: str) -> Plane:
+        for p in self.planes:
+            if p.name == name:
+                return p
+        raise SceneError(f"{self.source}: no plane named {name!r}")
+
+    def with_planes(self, planes: tuple[Plane, ...] | list[Plane]) -> "Scene":
+        return dataclasses.replace(self, planes=tuple(planes))
+
+    def to_planes(self, capacity: int | None = None, dtype: Any = None) -> "Planes":
+        return Planes.from_list(self.planes, capacity=capacity, dtype=dtype)
+
+    def to_dict(self) -> dict[str, Any]:
+        planes = []
+        for p in self.planes:
+            d = {"name": p.name, "center": list(p.center), "normal": list(p.normal), "u": list(p.u),
+                 "size": list(p.size)}
+            if p.thickness != DEFAULT_THICKNESS:
+                d["thickness"] = p.thickness
+            planes.append(d)
+        return {
+            "name": self.name,
+            "workspace": {"min": list(self.workspace_min), "max": list(self.workspace_max)},
+            "arm": {"model": self.arm_model, "q0": list(self.q0)},
+            "drone": {"start": list(self.drone_start)},
+            "planes": planes,
+            "targets": [{"name": t.name, "position": list(t.position)} for t in self.targets],
+        }
+
+    def save(self, path: str | Path) -> None:
+        Path(path).write_text(yaml.safe_dump(_flow_lists(self.to_dict()), sort_keys=False, width=120))
+
+
+# --------------------------------------------------------------------------- JAX form
+@dataclasses.dataclass(frozen=True)
+class Planes:
+    """Planes as padded arrays (capacity C). Padding rows are valid, far-away,
+    tiny rectangles with ``mask`` False, so every formula stays finite on them.
+
+    center, normal, u, v: (C, 3); half_size: (C, 2) m; half_thickness: (C,) m;
+    mask: (C,) bool.
+    """
+
+    center: jax.Array
+    normal: jax.Array
+    u: jax.Array
+    v: jax.Array
+    half_size: jax.Array
+    half_thickness: jax.Array
+    mask: jax.Array
+
+    @property
+    def capacity(self) -> int:
+        return int(self.mask.shape[0])
+
+    @property
+    def count(self) -> int:
+        return int(np.asarray(self.mask).sum())
+
+    @staticmethod
+    def from_list(planes: tuple[Plane, ...] | list[Plane], capacity: int | None = None,
+                  dtype: Any = None) -> "Planes":
+        n = len(planes)
+        cap = capacity if capacity is not None else max(DEFAULT_CAPACITY, _next_pow2(n))
+        if n > cap:
+            raise SceneError(f"{n} planes do not fit a capacity of {cap}")
+        dtype = dtype or jnp.float32
+        center = np.tile([0.0, 0.0, -100.0], (cap, 1))
+        normal = np.tile([0.0, 0.0, 1.0], (cap, 1))
+        u = np.tile([1.0, 0.0, 0.0], (cap, 1))
+        half = np.full((cap, 2), 1e-3)
+        half_t = np.full((cap,), 1e-3)
+        mask = np.zeros((cap,), bool)
+        for i, p in enumerate(planes):
+            center[i], normal[i], u[i] = p.center, p.normal, p.u
+            half[i] = np.asarray(p.size) / 2
+            half_t[i] = p.thickness / 2
+            mask[i] = True
+        v = np.cross(normal, u)
+        arr = lambda a: jnp.asarray(a, dtype=dtype)  # noqa: E731
+        return Planes(arr(center), arr(normal), arr(u), arr(v), arr(half), arr(half_t), jnp.asarray(mask))
+
+    @staticmethod
+    def empty(capacity: int = DEFAULT_CAPACITY, dtype: Any = None) -> "Planes":
+        return Planes.from_list([], capacity=capacity, dtype=dtype)
+
+
+jax.tree_util.register_dataclass(
+    Planes, data_fields=["center", "normal", "u", "v", "half_size", "half_thickness", "mask"], meta_fields=[]
+)
+
+
+def _next_pow2(n: int) -> int:
+    return 1 << max(0, (n - 1).bit_length())
+
+
+# --------------------------------------------------------------------------- YAML
+_TOP_KEYS = {"name", "workspace", "arm", "drone", "planes", "targets"}
+_PLANE_KEYS = {"name", "center", "normal", "u", "size", "thickness"}
+_TARGET_KEYS = {"name", "position"}
+
+
+def load_scene(path: str | Path) -> Scene:
+    """Read and validate a scene YAML file (format: DESIGN.md)."""
+    path = Path(path)
+    if not path.is_file():
+        raise SceneError(f"{path}: scene file not found")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise SceneError(f"{path}: not valid YAML: {exc}") from exc
+    scene = scene_from_dict(data, source=str(path))
+    if scene.arm_model != "panda" and not Path(scene.arm_model).is_absolute():
+        candidate = path.parent / scene.arm_model
+        if candidate.exists():
+            scene = dataclasses.replace(scene, arm_model=str(candidate))
+    return scene
+
+
+def scene_from_dict(data: Any, source: str = "<dict>") -> Scene:
+    """Validate a scene mapping; errors name the source, the item and the field."""
+    if not isinstance(data, dict):
+        raise SceneError(f"{source}: a scene must be a mapping, got {type(data).__name__}")
+    _no_unknown(data, _TOP_KEYS, source)
+    name = str(data.get("name", Path(source).stem))
+    ws = data.get("workspace", {}) or {}
+    _no_unknown(ws, {"min", "max"}, f"{source}: workspace")
+    ws_min = _vec(ws.get("min", [-2.0, -2.0, 0.2]), 3, f"{source}: workspace", "min")
+    ws_max = _vec(ws.get("max", [2.0, 2.0, 2.0]), 3, f"{source}: workspace", "max")
+    if any(a >= b for a, b in zip(ws_min, ws_max)):
+        raise SceneError(f"{source}: workspace: min {ws_min} must be below max {ws_max}")
+    arm = data.get("arm", {}) or {}
+    _no_unknown(arm, {"model", "q0"}, f"{source}: arm")
+    model = str(arm.get("model", "panda"))
+    q0 = _vec(arm.get("q0", Scene.q0), None, f"{source}: arm", "q0")
+    drone = data.get("drone", {}) or {}
+    _no_unknown(drone, {"start"}, f"{source}: drone")
+    start = _vec(drone.get("start", Scene.drone_start), 4, f"{source}: drone", "start")
+    raw_planes = data.get("planes", []) or []
+    if not isinstance(raw_planes, list):
+        raise SceneError(f"{source}: planes must be a list")
+    planes = tuple(_plane(p, i, source) for i, p in enumerate(raw_planes))
+    _unique([p.name for p in planes], f"{source}: planes")
+    raw_targets = data.get("targets", []) or []
+    if not isinstance(raw_targets, list):
+        raise SceneError(f"{source}: targets must be a list")
+    targets = []
+    for i, t in enumerate(raw_targets):
+        where = f"{source}: target #{i}"
+        if not isinstance(t, dict):
+            raise SceneError(f"{where}: must be a mapping")
+        _no_unknown(t, _TARGET_KEYS, where)
+        tname = _required(t, "name", where)
+        targets.append(Target(str(tname), _vec(_required(t, "position", where), 3, f"{source}: target {tname!r}",
+                                                 "position")))
+    _unique([t.name for t in targets], f"{source}: targets")
+    return Scene(name, planes, tuple(targets), ws_min, ws_max, model, q0, start, source)
+
+
+def validate_plane(plane: Plane, where: str = "plane") -> Plane:
+    """Check a `Plane` built in code the same way as one read from YAML."""
+    return _plane(dataclasses.asdict(plane), 0, where)
+
+
+def _plane(p: Any, index: int, source: str) -> Plane:
+    if not isinstance(p, dict):
+        raise SceneError(f"{source}: plane #{index}: must be a mapping")
+    pname = str(p.get("name", f"plane-{index}"))
+    where = f"{source}: plane {pname!r}"
+    _no_unknown(p, _PLANE_KEYS, where)
+    center = _vec(_required(p, "center", where), 3, where, "center")
+    normal = _vec(_required(p, "normal", where), 3, where, "normal")
+    u = _vec(_required(p, "u", where), 3, where, "u")
+    size = _vec(_required(p, "size", where), 2, where, "size")
+    thickness = _vec([p.get("thickness", DEFAULT_THICKNESS)], 1, where, "thickness")[0]
+    n_norm = math.sqrt(sum(c * c for c in normal))
+    if abs(n_norm - 1.0) > _UNIT_TOL:
+        raise SceneError(f"{where}: field 'normal' must be a unit vector (norm {n_norm:.4g})")
+    u_norm = math.sqrt(sum(c * c for c in u))
+    if abs(u_norm - 1.0) > _UNIT_TOL:
+        raise SceneError(f"{where}: field 'u' must be a unit vector (norm {u_norm:.4g})")
+    if abs(sum(a * b for a, b in zip(normal, u))) > _ORTHO_TOL:
+        raise SceneError(f"{where}: field 'u' must be orthogonal to 'normal'")
+    if any(s <= 0 for s in size):
+        raise SceneError(f"{where}: field 'size' must be positive, got {list(size)}")
+    if thickness <= 0:
+        raise SceneError(f"{where}: field 'thickness' must be positive, got {thickness}")
+    # Renormalise within tolerance so the JAX side sees exact unit vectors.
+    normal = tuple(c / n_norm for c in normal)
+    u = tuple(c / u_norm for c in u)
+    return Plane(pname, center, normal, u, (size[0], size[1]), thickness)
+
+
+def _vec(value: Any, n: int | None, where: str, field: str) -> tuple[float, ...]:
+    if not isinstance(value, (list, tuple)):
+        raise SceneError(f"{where}: field {field!r} must be a list of numbers, got {value!r}")
+    if n is not None and len(value) != n:
+        raise SceneError(f"{where}: field {field!r} must have {n} numbers, got {len(value)}")
+    out = []
+    for v in value:
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise SceneError(f"{where}: field {field!r} must hold numbers, got {v!r}")
+        if not math.isfinite(v):
+            raise SceneError(f"{where}: field {field!r} holds a non-finite value ({v})")
+        out.append(float(v))
+    return tuple(out)
+
+
+def _required(d: dict, key: str, where: str) -> Any:
+    if key not in d:
+        raise SceneError(f"{where}: missing field {key!r}")
+    return d[key]
+
+
+def _no_unknown(d: Any, allowed: set[str], where: str) -> None:
+    if not isinstance(d, dict):
+        raise SceneError(f"{where}: must be a mapping")
+    unknown = sorted(set(d) - allowed)
+    if unknown:
+        raise SceneError(f"{where}: unknown field(s) {unknown} (allowed: {sorted(allowed)})")
+
+
+def _unique(names: list[str], where: str) -> None:
+    seen = set()
+    for n in names:
+        if n in seen:
+            raise SceneError(f"{where}: duplicate name {n!r}")
+        seen.add(n)
+
+
+class _Flow(list):
+    pass
+
+
+yaml.SafeDumper.add_representer(_Flow, lambda d, v: d.represent_sequence("tag:yaml.org,2002:seq", v, flow_style=True))
+
+
+def _flow_lists(obj: Any) -> Any:
+    """Numeric lists in flow style, like the hand-written scene files."""
+    if isinstance(obj, dict):
+        return {k: _flow_lists(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        if all(isinstance(v, (int, float)) for v in obj):
+            return _Flow(obj)
+        return [_flow_lists(v) for v in obj]
+    return obj

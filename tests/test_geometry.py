@@ -1,0 +1,281 @@
+"""Geometry against independent references: analytic cases, scipy, brute force."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.optimize import linprog, minimize
+from scipy.spatial.transform import Rotation
+
+from conftest import random_plane
+import jaxview as jv
+from jaxview import geometry as geo
+from jaxview.scene import Planes
+
+F64 = jnp.float64
+
+
+def slab_of(plane: jv.Plane):
+    P = Planes.from_list([plane], capacity=1, dtype=F64)
+    return P, (P.center[0], P.u[0], P.v[0], P.normal[0], P.half_size[0], P.half_thickness[0])
+
+
+# --------------------------------------------------------------------------- references
+def ref_box_slab_distance(center, half, plane: jv.Plane) -> float:
+    """Exact distance between an axis-aligned box and a slab: a bound-constrained convex QP."""
+    c, u, v, n = (np.array(a) for a in (plane.center, plane.u, plane.v, plane.normal))
+    hs = np.array([plane.size[0] / 2, plane.size[1] / 2, plane.thickness / 2])
+    basis = np.stack([u, v, n], axis=1)
+
+    def f(z):
+        d = z[:3] - (c + basis @ z[3:])
+        return d @ d, np.concatenate([2 * d, -2 * basis.T @ d])
+
+    bounds = [(center[i] - half[i], center[i] + half[i]) for i in range(3)] + [(-h, h) for h in hs]
+    z0 = np.concatenate([center, np.zeros(3)])
+    res = minimize(f, z0, jac=True, method="L-BFGS-B", bounds=bounds, options={"ftol": 1e-15, "gtol": 1e-12})
+    return float(np.sqrt(max(res.fun, 0.0)))
+
+
+def ref_segments_distance(p1, q1, p2, q2) -> float:
+    def f(z):
+        d = (p1 + z[0] * (q1 - p1)) - (p2 + z[1] * (q2 - p2))
+        return d @ d, np.array([2 * d @ (q1 - p1), -2 * d @ (q2 - p2)])
+
+    best = np.inf
+    for z0 in ([0.5, 0.5], [0, 0], [1, 1], [0, 1], [1, 0]):
+        res = minimize(f, z0, jac=True, method="L-BFGS-B", bounds=[(0, 1), (0, 1)],
+                       options={"ftol": 1e-15, "gtol": 1e-12})
+        best = min(best, res.fun)
+    return float(np.sqrt(max(best, 0.0)))
+
+
+def vertices_of_box(center, half):
+    return np.asarray(center) + geo._CORNER_SIGNS * np.asarray(half)
+
+
+def vertices_of_slab(plane: jv.Plane):
+    c, u, v, n = (np.array(a) for a in (plane.center, plane.u, plane.v, plane.normal))
+    hs = np.array([plane.size[0] / 2, plane.size[1] / 2, plane.thickness / 2])
+    return c + (geo._CORNER_SIGNS * hs) @ np.stack([u, v, n])
+
+
+def ref_penetration_depth(va: np.ndarray, vb: np.ndarray) -> float:
+    """Minimum translation distance of two overlapping polytopes by brute force:
+    the smallest projection overlap over 20k directions, refined by Nelder-Mead."""
+    def overlap(d):
+        d = d / np.linalg.norm(d)
+        pa, pb = va @ d, vb @ d
+        return min(pa.max() - pb.min(), pb.max() - pa.min())
+
+    dirs = np.random.default_rng(0).normal(size=(20000, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    pa, pb = va @ dirs.T, vb @ dirs.T
+    ov = np.minimum(pa.max(0) - pb.min(0), pb.max(0) - pa.min(0))
+    best = dirs[np.argmin(ov)]
+    res = minimize(lambda d: overlap(d), best, method="Nelder-Mead", options={"xatol": 1e-10, "fatol": 1e-12})
+    return float(min(ov.min(), res.fun))
+
+
+def ref_hull_intersects_slab(cam, half, apex, plane: jv.Plane) -> bool:
+    """LP feasibility: is some convex combination of hull vertices inside the slab?"""
+    pts = np.vstack([vertices_of_box(cam, half), apex[None]])
+    c, u, v, n = (np.array(a) for a in (plane.center, plane.u, plane.v, plane.normal))
+    hs = np.array([plane.size[0] / 2, plane.size[1] / 2, plane.thickness / 2])
+    A = np.stack([u, v, n]) @ (pts - c).T  # local coordinates of each vertex (3, 9)
+    A_ub = np.vstack([A, -A])
+    b_ub = np.concatenate([hs, hs])
+    res = linprog(np.zeros(len(pts)), A_ub=A_ub, b_ub=b_ub, A_eq=np.ones((1, len(pts))), b_eq=[1.0],
+                  bounds=[(0, None)] * len(pts), method="highs")
+    return res.status == 0
+
+
+# --------------------------------------------------------------------------- analytic cases
+def test_drone_facing_a_wall_is_exact():
+    wall = jv.Plane("wall", (1.0, 0.0, 1.0), (-1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (2.0, 2.0), 0.02)
+    P, _ = slab_of(wall)
+    half = jnp.array([0.14, 0.14, 0.04])
+    for gap in (0.5, 0.1, 0.0, -0.05):
+        center = jnp.array([1.0 - 0.01 - 0.14 - gap, 0.2, 1.1])
+        np.testing.assert_allclose(geo.box_planes_separation(center, half, P)[0], gap, atol=1e-12)
+
+
+def test_hull_fully_behind_a_panel():
+    # EE 0.2 m in front of a large panel at x = 0.5 (normal -x), drone behind it looking back.
+    panel = jv.Plane("panel", (0.5, 0.0, 1.0), (-1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (2.0, 2.0))
+    P, slab = slab_of(panel)
+    ee = jnp.array([0.3, 0.0, 1.0])
+    cam = jnp.array([0.75, 0.0, 1.0])
+    half = jnp.array([0.05, 0.05, 0.02])
+    depth = geo.rays_planes_penetration(geo.viewing_ray_origins(cam, half), ee, P)[0]
+    # the nearer end of every ray is the EE, 0.2 m in front of the mid-surface
+    np.testing.assert_allclose(depth, 0.2, atol=1e-12)
+    exact = -geo.hull_slab_separation(cam, half, ee, *slab)
+    np.testing.assert_allclose(exact, 0.2 + 0.01, atol=1e-12)  # + half the slab thickness
+
+
+def test_segment_grazing_an_edge():
+    # a segment parallel to z passing 0.03 m beside the x-edge of a unit box
+    p, q = jnp.array([0.53, 0.2, -1.0]), jnp.array([0.53, 0.2, 1.0])
+    np.testing.assert_allclose(geo.segment_box_separation(p, q, jnp.zeros(3), jnp.full(3, 0.5)), 0.03, atol=1e-12)
+    # two skew segments grazing at a known distance
+    d = geo.segments_distance(jnp.array([-1.0, 0, 0]), jnp.array([1.0, 0, 0]),
+                              jnp.array([0.0, -1, 0.07]), jnp.array([0.0, 1, 0.07]))
+    np.testing.assert_allclose(d, 0.07, atol=1e-12)
+
+
+# --------------------------------------------------------------------------- random references
+def test_box_slab_against_scipy_on_1000_cases(rng):
+    half = np.array([0.14, 0.14, 0.04])
+    errs, ratios, n_sep = [], [], 0
+    f = jax.jit(lambda c, P: geo.box_planes_separation(c, jnp.asarray(half), P)[0])
+    for _ in range(1000):
+        plane = random_plane(rng)
+        P, _ = slab_of(plane)
+        center = rng.uniform(-0.8, 0.8, 3)
+        sat = float(f(jnp.asarray(center), P))
+        exact = ref_box_slab_distance(center, half, plane)
+        if exact > 1e-6:
+            n_sep += 1
+            assert sat > 0, (sat, exact)  # the sign is exact
+            assert sat <= exact + 1e-7  # a lower bound when disjoint
+            ratios.append(sat / exact)
+        else:
+            assert sat <= 1e-7
+        errs.append(abs(max(sat, 0) - exact))
+    assert n_sep > 300
+    # worst case is vertex-vertex closest features: 1/sqrt(3)
+    assert min(ratios) >= 1 / np.sqrt(3) - 1e-6
+    print(f"box-slab: {n_sep} disjoint cases, sat/exact min {min(ratios):.3f} median {np.median(ratios):.3f}")
+
+
+def test_box_slab_penetration_is_exact(rng):
+    half = np.array([0.14, 0.14, 0.04])
+    worst, checked = 0.0, 0
+    while checked < 60:
+        plane = random_plane(rng, spread=0.1)
+        center = rng.uniform(-0.15, 0.15, 3)
+        P, _ = slab_of(plane)
+        sat = float(geo.box_planes_separation(jnp.asarray(center), jnp.asarray(half), P)[0])
+        if sat >= -1e-4:
+            continue
+        ref = ref_penetration_depth(vertices_of_box(center, half), vertices_of_slab(plane))
+        assert -sat <= ref + 1e-9  # every SAT axis bounds the MTV from above; ref is a minimum
+        worst = max(worst, ref - (-sat))
+        checked += 1
+    assert worst < 2e-3, worst
+
+
+def test_segments_distance_against_scipy_on_1000_cases(rng):
+    f = jax.jit(geo.segments_distance)
+    errs = []
+    for i in range(1000):
+        p1, q1, p2, q2 = (rng.uniform(-1, 1, 3) for _ in range(4))
+        if i % 10 == 0:
+            q2 = p2 + 0.7 * (q1 - p1)  # parallel
+        if i % 10 == 1:
+            q1 = p1.copy()  # zero length
+        if i % 10 == 2:
+            q1, q2 = p1.copy(), p2.copy()  # both points
+        d = float(f(*(jnp.asarray(a) for a in (p1, q1, p2, q2))))
+        errs.append(abs(d - ref_segments_distance(p1, q1, p2, q2)))
+    assert max(errs) < 1e-6, max(errs)
+    print(f"segment-segment: max abs error {max(errs):.2e} m over 1000 cases")
+
+
+def test_hull_slab_sign_against_lp_and_rays_bound_exact(rng):
+    half = np.array([0.05, 0.05, 0.02])
+    missed_depths, agree = [], 0
+    for _ in range(1000):
+        plane = random_plane(rng)
+        P, slab = slab_of(plane)
+        cam, apex = rng.uniform(-1, 1, 3), rng.uniform(-0.6, 0.6, 3)
+        exact = float(geo.hull_slab_separation(jnp.asarray(cam), jnp.asarray(half), jnp.asarray(apex), *slab))
+        rays = float(geo.rays_planes_penetration(geo.viewing_ray_origins(jnp.asarray(cam), jnp.asarray(half)),
+                                                 jnp.asarray(apex), P)[0])
+        lp = ref_hull_intersects_slab(cam, half, apex, plane)
+        if abs(exact) > 1e-7:
+            assert (exact < 0) == lp
+            agree += 1
+        assert rays <= max(-exact, 0.0) + 1e-9  # lower bound of the exact penetration depth
+        if rays == 0.0 and exact < 0:
+            missed_depths.append(-exact)
+    assert agree > 950
+    # misses are corner pokes between rays: shallow compared with the panels
+    assert not missed_depths or max(missed_depths) < 0.1
+
+
+def test_segment_box_sign_and_bound(rng):
+    half = np.array([0.14, 0.14, 0.04])
+    for _ in range(300):
+        p, q, c = rng.uniform(-0.6, 0.6, 3), rng.uniform(-0.6, 0.6, 3), rng.uniform(-0.3, 0.3, 3)
+
+        def f(z):
+            d = (p + z[0] * (q - p)) - z[1:]
+            return d @ d
+
+        bounds = [(0, 1)] + [(c[i] - half[i], c[i] + half[i]) for i in range(3)]
+        exact = np.sqrt(max(minimize(f, np.r_[0.5, c], method="L-BFGS-B", bounds=bounds,
+                                     options={"ftol": 1e-15, "gtol": 1e-12}).fun, 0))
+        sat = float(geo.segment_box_separation(jnp.asarray(p), jnp.asarray(q), jnp.asarray(c), jnp.asarray(half)))
+        if exact > 1e-5:
+            assert 0 < sat <= exact + 1e-7
+        else:
+            assert sat <= 1e-6
+
+
+# --------------------------------------------------------------------------- properties
+vec = st.lists(st.floats(-1, 1, allow_nan=False), min_size=3, max_size=3).map(np.array)
+
+
+@settings(max_examples=150, deadline=None)
+@given(vec, vec, vec, vec, st.floats(-np.pi, np.pi), vec)
+def test_segments_distance_properties(p1, q1, p2, q2, angle, shift):
+    d = float(geo.segments_distance(*(jnp.asarray(a) for a in (p1, q1, p2, q2))))
+    assert d >= 0
+    assert abs(d - float(geo.segments_distance(*(jnp.asarray(a) for a in (p2, q2, p1, q1))))) < 1e-9
+    R = Rotation.from_rotvec(angle * np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])).as_matrix()
+    moved = [jnp.asarray(R @ a + shift) for a in (p1, q1, p2, q2)]
+    assert abs(d - float(geo.segments_distance(*moved))) < 1e-9
+
+
+@settings(max_examples=100, deadline=None)
+@given(vec, vec)
+def test_box_slab_translation_invariant_and_disjoint_positive(center, shift):
+    plane = jv.Plane("w", (0.2, -0.1, 0.3), (0.0, 0.6, 0.8), (1.0, 0.0, 0.0), (0.6, 0.4))
+    moved = jv.Plane("w", tuple(np.array(plane.center) + shift), plane.normal, plane.u, plane.size)
+    half = jnp.array([0.14, 0.14, 0.04])
+    a = geo.box_planes_separation(jnp.asarray(center), half, slab_of(plane)[0])[0]
+    b = geo.box_planes_separation(jnp.asarray(center + shift), half, slab_of(moved)[0])[0]
+    assert abs(float(a) - float(b)) < 1e-9
+    if ref_box_slab_distance(center, np.asarray(half), plane) > 1e-6:
+        assert float(a) > 0
+
+
+def test_degenerate_inputs_have_finite_gradients():
+    z = jnp.zeros(3)
+    fns = [
+        lambda p: geo.segments_distance(p, p, z, z),  # two coincident points
+        lambda p: geo.segment_box_separation(p, p, z, jnp.full(3, 0.1)),
+        lambda p: geo.angle_between(p, z),
+        lambda p: geo.safe_norm(p),
+        lambda p: geo.rays_planes_penetration(geo.viewing_ray_origins(p, jnp.zeros(3)), p,
+                                              Planes.empty(4, F64)).sum(),
+    ]
+    for f in fns:
+        g = jax.grad(f)(z)
+        assert bool(jnp.all(jnp.isfinite(g))), f
+
+
+@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
+def test_closest_plane_point(dtype, panel_scene):
+    P = panel_scene.to_planes(dtype=dtype)
+    ee = jnp.asarray([0.74, 0.2, 0.6], dtype)
+    cp, dist, any_valid = geo.closest_plane_point(ee, P)
+    np.testing.assert_allclose(cp, [0.8, 0.2, 0.6], atol=1e-6)
+    np.testing.assert_allclose(dist, 0.06, atol=1e-6)
+    assert bool(any_valid)
+    cp, dist, any_valid = geo.closest_plane_point(ee, Planes.empty(8, dtype))
+    assert not bool(any_valid) and float(dist) == 0.0

@@ -1,0 +1,138 @@
+"""Objectives c1..c9: gradients vs finite differences, degenerate states,
+jit vs eager, vmap vs loop, float32 vs float64, and the paper's intent."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from conftest import ARM_POINTS
+import jaxview as jv
+from jaxview import objectives as ob
+from jaxview.scene import Planes
+
+CFG = jv.Config()
+
+
+def context(scene, dtype=jnp.float64, arm=ARM_POINTS, current=(0.2, -0.6, 0.8, 0.5)):
+    return ob.make_context(scene.to_planes(dtype=dtype), arm, current)
+
+
+def random_states(rng, n):
+    return rng.uniform([-1.5, -1.5, 0.2, -np.pi], [1.5, 1.5, 1.8, np.pi], (n, 4))
+
+
+@pytest.mark.parametrize("term", ob.TERMS)
+def test_gradient_matches_central_differences(term, panel_scene, rng):
+    ctx = context(panel_scene)
+    f = jax.jit(lambda x: ob.TERM_FUNCTIONS[term](x, ctx, CFG))
+    g = jax.jit(jax.grad(lambda x: ob.TERM_FUNCTIONS[term](x, ctx, CFG)))
+    h = 1e-6
+    checked = 0
+    for x in random_states(rng, 40):
+        x = jnp.asarray(x)
+        fd = np.array([(f(x + h * e) - f(x - h * e)) / (2 * h) for e in jnp.eye(4)])
+        ad = np.asarray(g(x))
+        # skip the rare state within h of a kink (max/min switch): there the one-sided slopes differ
+        fwd = np.array([(f(x + h * e) - f(x)) / h for e in jnp.eye(4)])
+        bwd = np.array([(f(x) - f(x - h * e)) / h for e in jnp.eye(4)])
+        if np.max(np.abs(fwd - bwd)) > 1e-3 * (1 + np.max(np.abs(fd))):
+            continue
+        np.testing.assert_allclose(ad, fd, rtol=1e-4, atol=1e-6 * (1 + np.max(np.abs(fd))))
+        checked += 1
+    assert checked >= 30
+
+
+def degenerate_contexts(scene):
+    ee = ARM_POINTS[-1]
+    arm_zero_seg = ARM_POINTS.copy()
+    arm_zero_seg[2] = arm_zero_seg[1]  # joint 1 == joint 3 (zero-length segment)
+    on_plane_arm = ARM_POINTS.copy()
+    on_plane_arm[-1] = [0.8, 0.0, 0.55]  # EE exactly on the front panel's centre
+    return {
+        "drone at EE": (jnp.asarray([*ee, 0.0]), context(scene)),
+        "zero-length arm segment": (jnp.asarray([0.3, -0.5, 0.7, 1.0]), context(scene, arm=arm_zero_seg)),
+        "no valid planes": (jnp.asarray([0.3, -0.5, 0.7, 1.0]),
+                            ob.make_context(Planes.empty(16, jnp.float64), ARM_POINTS, [0, 0, 1, 0])),
+        "EE on a plane": (jnp.asarray([0.3, -0.5, 0.7, 1.0]), context(scene, arm=on_plane_arm)),
+        "drone at current": (jnp.asarray([0.2, -0.6, 0.8, 0.5]), context(scene)),
+    }
+
+
+def test_no_nan_at_degenerate_states(panel_scene):
+    for name, (x, ctx) in degenerate_contexts(panel_scene).items():
+        for cfg in (CFG, CFG.replace(dp=(0.0, 0.0, 0.0))):
+            for term in ob.TERMS:
+                fn = lambda x: ob.TERM_FUNCTIONS[term](x, ctx, cfg)  # noqa: E731
+                v, g = jax.value_and_grad(fn)(x)
+                assert bool(jnp.isfinite(v)) and bool(jnp.all(jnp.isfinite(g))), (name, term, v, g)
+
+
+def test_jit_equals_eager_and_vmap_equals_loop(panel_scene, rng):
+    ctx = context(panel_scene)
+    X = jnp.asarray(random_states(rng, 16))
+    eager = [ob.weighted_cost(x, ctx, CFG, ob.TERMS)[0] for x in X]
+    jitted = jax.jit(lambda x: ob.total_cost(x, ctx, CFG, ob.TERMS))
+    batched = jax.jit(jax.vmap(lambda x: ob.total_cost(x, ctx, CFG, ob.TERMS)))(X)
+    for i, x in enumerate(X):
+        np.testing.assert_allclose(jitted(x), eager[i], rtol=1e-12)
+    np.testing.assert_allclose(batched, np.array(eager), rtol=1e-12)
+
+
+def test_float32_agrees_with_float64(panel_scene, rng):
+    X = random_states(rng, 200)
+    f64 = jax.vmap(lambda x: ob.total_cost(x, context(panel_scene), CFG, ob.TERMS))(jnp.asarray(X))
+    ctx32 = context(panel_scene, dtype=jnp.float32)
+    f32 = jax.vmap(lambda x: ob.total_cost(x, ctx32, CFG, ob.TERMS))(jnp.asarray(X, jnp.float32))
+    assert f32.dtype == jnp.float32
+    np.testing.assert_allclose(np.asarray(f32, np.float64), np.asarray(f64), rtol=2e-3, atol=2e-3)
+
+
+def test_breakdown_sums_to_total_and_uses_weights(panel_scene):
+    ctx = context(panel_scene)
+    x = jnp.asarray([0.2, -0.6, 0.8, 0.9])
+    total, br = ob.weighted_cost(x, ctx, CFG, ob.TERMS)
+    np.testing.assert_allclose(total, sum(br.values()), rtol=1e-12)
+    raw = ob.cost_terms(x, ctx, CFG)
+    for k in ob.TERMS:
+        np.testing.assert_allclose(br[k], CFG.weights()[k] * raw[k], rtol=1e-12)
+
+
+def test_panel_scene_front_beats_behind_beats_inside():
+    """EE in front of a panel: in front and looking at the EE is cheapest; behind
+    the panel c6 is large; inside the panel c1 is large (the paper's intent)."""
+    panel = jv.Plane("panel", (1.0, 0.0, 1.0), (-1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (1.5, 1.5))
+    scene = jv.Scene("one-panel", (panel,))
+    arm = np.array([[0, 0, 0.0], [0, 0, 0.333], [0, 0, 0.333], [0.1, 0, 0.7], [0.5, 0, 0.95], [0.6, 0, 1.0],
+                    [0.8, 0, 1.0]])
+    ctx = ob.make_context(scene.to_planes(dtype=jnp.float64), arm, [0.5, 0.5, 1.0, 0.0])
+    ee = arm[-1]
+
+    def look_at(p):
+        return jnp.asarray([*p, np.arctan2(ee[1] - p[1], ee[0] - p[0])])
+
+    front = look_at([0.6, 0.45, 1.0])  # ~0.5 m from the EE, at an angle to the panel
+    behind = look_at([1.4, 0.3, 1.0])
+    inside = look_at([1.0, 0.3, 1.0])
+    c = {k: ob.weighted_cost(x, ctx, CFG, ob.VIEW_COLLISION_TERMS) for k, x in
+         (("front", front), ("behind", behind), ("inside", inside))}
+    assert c["front"][0] < c["behind"][0] and c["front"][0] < c["inside"][0]
+    assert float(c["behind"][1]["c6"]) > 10 * max(float(c["front"][1]["c6"]), 1e-6)
+    assert float(c["inside"][1]["c1"]) >= CFG.w1 * 0.99  # g(0) = 1 when intersecting
+    assert float(c["front"][1]["c1"]) < 1.0
+
+
+def test_analytic_values_of_simple_terms():
+    ctx = ob.make_context(Planes.empty(4, jnp.float64), ARM_POINTS, [0.0, 0.0, 1.0, 0.0])
+    ee = ARM_POINTS[-1]
+    x = jnp.asarray([ee[0] - 0.5, ee[1], ee[2], 0.0])  # 0.5 m behind the EE, looking straight at it
+    assert float(ob.c3_visual_target(x, ctx, CFG)) == pytest.approx(0.0, abs=1e-12)
+    assert float(ob.c4_distance(x, ctx, CFG)) == pytest.approx((0.5 - 0.3) ** 2)
+    assert float(ob.c5_perspective(x, ctx, CFG)) == 0.0  # no planes
+    x90 = x.at[3].set(np.pi / 2)
+    assert float(ob.c3_visual_target(x90, ctx, CFG)) == pytest.approx((np.pi / 2) ** 2)
+    d = np.linalg.norm(np.array(x[:3]) - [0, 0, 1])
+    assert float(ob.c8_motion(x, ctx, CFG)) == pytest.approx(d ** 6)
+    assert float(ob.c9_alternate(x, ctx, CFG)) == pytest.approx(1 / (0.1 + d))
+    assert float(ob.higher_order_gaussian(jnp.asarray(0.0), 0.1, 3)) == 1.0
+    assert float(ob.higher_order_gaussian(jnp.asarray(0.1), 0.1, 3)) == pytest.approx(np.exp(-(0.5 ** 3)))
