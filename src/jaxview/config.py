@@ -101,7 +101,7 @@ class Config:
     # solver budgets
     local_iters: int = 20
     global_restarts: int = 1024
-    global_iters: int = 60
+    global_iters: int = 30
 
     def weights(self) -> dict[str, float]:
         """The weights keyed by term name ``c1``..``c9``."""

@@ -1,0 +1,147 @@
+"""The alternate-viewpoint bank and the transition to a selected alternate.
+
+`AlternateBank` is the small stateful shell around the global search's
+results (paper, "Alternate Viewpoint Generation and Selection"): merge
+candidates within ``merge_radius`` (keep the cheaper, refresh its time stamp),
+keep the ``alternates_keep`` best, expire entries older than
+``alternates_expire_s``, re-score against the current arm state, toggle
+through them, select one. Selecting yields a `Transition`: climb to the
+workspace's maximum height, fly above the chosen viewpoint, descend (the arm
+is frozen meanwhile). The clock is injected so tests run on a fake clock.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Callable
+
+import numpy as np
+
+from jaxview.config import Config
+
+
+@dataclasses.dataclass
+class Entry:
+    pose: np.ndarray  # (4,) x, y, z (m), yaw (rad)
+    cost: float  # view + collision cost
+    stamp: float  # s, clock time of the last refresh
+
+
+@dataclasses.dataclass
+class Transition:
+    """Waypoints (M, 4) from the current pose to the selected alternate."""
+
+    waypoints: np.ndarray
+    index: int = 0
+    tolerance: float = 0.05  # m
+
+    @property
+    def target(self) -> np.ndarray:
+        return self.waypoints[self.index]
+
+    @property
+    def done(self) -> bool:
+        return self.index >= len(self.waypoints) - 1 and self._reached_last
+
+    _reached_last: bool = False
+
+    def advance(self, drone: np.ndarray) -> np.ndarray:
+        """Given the drone's pose, the waypoint to command now."""
+        while np.linalg.norm(np.asarray(drone)[:3] - self.waypoints[self.index, :3]) < self.tolerance:
+            if self.index == len(self.waypoints) - 1:
+                self._reached_last = True
+                break
+            self.index += 1
+        return self.waypoints[self.index]
+
+
+def transition_path(start: np.ndarray, goal: np.ndarray, ceiling: float) -> np.ndarray:
+    """The paper's path: ascend to ``ceiling`` (m), move above the goal, descend.
+    Yaw turns to the goal's yaw during the high traverse."""
+    start, goal = np.asarray(start, float), np.asarray(goal, float)
+    up = np.array([start[0], start[1], ceiling, start[3]])
+    over = np.array([goal[0], goal[1], ceiling, goal[3]])
+    return np.stack([up, over, goal])
+
+
+class AlternateBank:
+    """Stored alternate viewpoints, best first."""
+
+    def __init__(self, config: Config | None = None, clock: Callable[[], float] = time.monotonic):
+        self.config = config or Config()
+        self.clock = clock
+        self.entries: list[Entry] = []
+        self.cursor = 0
+
+    def __len__(self) -> int:
+        return len(self.entries)
+
+    @property
+    def poses(self) -> np.ndarray:
+        return np.array([e.pose for e in self.entries]).reshape(-1, 4)
+
+    @property
+    def costs(self) -> np.ndarray:
+        return np.array([e.cost for e in self.entries])
+
+    def update(self, poses, costs) -> None:
+        """Merge new candidates (poses (K, 4), costs (K,)); non-finite ones are ignored."""
+        now = self.clock()
+        for pose, cost in zip(np.asarray(poses, float), np.asarray(costs, float)):
+            if not (np.all(np.isfinite(pose)) and np.isfinite(cost)):
+                continue
+            self._merge(Entry(pose.copy(), float(cost), now))
+        self._expire_and_rank(now)
+
+    def _merge(self, new: Entry) -> None:
+        for e in self.entries:
+            if np.linalg.norm(e.pose[:3] - new.pose[:3]) < self.config.merge_radius:
+                if new.cost < e.cost:
+                    e.pose, e.cost = new.pose, new.cost
+                e.stamp = new.stamp
+                return
+        self.entries.append(new)
+
+    def _expire_and_rank(self, now: float) -> None:
+        highlighted = self.highlighted
+        self.entries = [e for e in self.entries if now - e.stamp <= self.config.alternates_expire_s]
+        self.entries.sort(key=lambda e: e.cost)
+        del self.entries[self.config.alternates_keep:]
+        self.cursor = self._index_of(highlighted)
+
+    def _index_of(self, entry: Entry | None) -> int:
+        for i, e in enumerate(self.entries):
+            if e is entry:
+                return i
+        return 0
+
+    def expire(self) -> None:
+        self._expire_and_rank(self.clock())
+
+    def rescore(self, cost_fn: Callable[[np.ndarray], float]) -> None:
+        """Recompute every stored cost (e.g. against the arm's new state) and re-rank."""
+        for e in self.entries:
+            e.cost = float(cost_fn(e.pose))
+        self._expire_and_rank(self.clock())
+
+    @property
+    def highlighted(self) -> Entry | None:
+        return self.entries[self.cursor] if self.entries else None
+
+    def toggle(self, step: int = 1) -> Entry | None:
+        """Move the highlight to the next (step=+1) or previous (-1) alternate."""
+        if not self.entries:
+            return None
+        self.cursor = (self.cursor + step) % len(self.entries)
+        return self.highlighted
+
+    def select(self, drone) -> Transition | None:
+        """Choose the highlighted alternate: remove it from the bank and return the
+        transition from ``drone`` to it (None if the bank is empty)."""
+        entry = self.highlighted
+        if entry is None:
+            return None
+        self.entries.remove(entry)
+        self.cursor = 0
+        return Transition(transition_path(drone, entry.pose, self.config.workspace_max[2]))

@@ -1,0 +1,77 @@
+"""Franka Panda forward kinematics from Franka's published modified-DH table.
+
+Gives the arm polyline the objectives need (base, joint 1, joint 3, joint 4,
+joint 6, joint 7, end effector) and the end-effector pose, as pure JAX, so the
+planner's kernels take joint angles directly. Parameters: Franka Control
+Interface documentation, "Robot and interface specifications" (Craig's
+convention); the end effector is the Franka Hand's TCP, 0.1034 m beyond the
+flange, rotated -pi/4 about the flange z axis.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+# (a, d, alpha) per joint 1..7, then the flange; metres and radians.
+PANDA_DH = np.array([
+    [0.0, 0.333, 0.0],
+    [0.0, 0.0, -math.pi / 2],
+    [0.0, 0.316, math.pi / 2],
+    [0.0825, 0.0, math.pi / 2],
+    [-0.0825, 0.384, -math.pi / 2],
+    [0.0, 0.0, math.pi / 2],
+    [0.088, 0.0, math.pi / 2],
+    [0.0, 0.107, 0.0],
+])
+PANDA_TCP_OFFSET = 0.1034
+PANDA_Q_MIN = np.array([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])
+PANDA_Q_MAX = np.array([2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973])
+PANDA_Q_READY = np.array([0.0, -math.pi / 4, 0.0, -3 * math.pi / 4, 0.0, math.pi / 2, math.pi / 4])
+# frames whose origins form the polyline: base(0), joint1(1), joint3(3), joint4(4), joint6(6), joint7(7), EE
+KEYPOINT_FRAMES = (1, 3, 4, 6, 7)
+
+
+def _dh(a: float, d: float, alpha: float, theta: jax.Array) -> jax.Array:
+    """Craig's modified DH transform RotX(alpha) TransX(a) RotZ(theta) TransZ(d)."""
+    ca, sa = math.cos(alpha), math.sin(alpha)
+    ct, st = jnp.cos(theta), jnp.sin(theta)
+    zero, one = jnp.zeros_like(theta), jnp.ones_like(theta)
+    return jnp.stack([
+        jnp.stack([ct, -st, zero, a * one]),
+        jnp.stack([st * ca, ct * ca, -sa * one, -d * sa * one]),
+        jnp.stack([st * sa, ct * sa, ca * one, d * ca * one]),
+        jnp.stack([zero, zero, zero, one]),
+    ])
+
+
+def panda_frames(q: jax.Array) -> jax.Array:
+    """(9, 4, 4) world transforms of frames 1..7, the flange and the TCP."""
+    q = jnp.asarray(q)
+    T = jnp.eye(4, dtype=q.dtype)
+    frames = []
+    for i in range(8):
+        a, d, alpha = PANDA_DH[i]
+        theta = q[i] if i < 7 else jnp.zeros((), q.dtype)
+        T = T @ _dh(float(a), float(d), float(alpha), theta)
+        frames.append(T)
+    tcp = T @ _dh(0.0, PANDA_TCP_OFFSET, 0.0, jnp.asarray(-math.pi / 4, q.dtype))
+    frames.append(tcp)
+    return jnp.stack(frames)
+
+
+def panda_keypoints(q: jax.Array) -> jax.Array:
+    """(7, 3) polyline: base, joint 1, joint 3, joint 4, joint 6, joint 7, EE (m)."""
+    frames = panda_frames(q)
+    origins = frames[:, :3, 3]
+    pts = [jnp.zeros(3, origins.dtype)] + [origins[i - 1] for i in KEYPOINT_FRAMES] + [origins[-1]]
+    return jnp.stack(pts)
+
+
+def panda_ee_pose(q: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """End-effector (TCP) position (3,) in m and rotation matrix (3, 3)."""
+    tcp = panda_frames(q)[-1]
+    return tcp[:3, 3], tcp[:3, :3]

@@ -1,0 +1,68 @@
+"""Fixed-budget box-constrained minimisation for the viewpoint kernels.
+
+Projected Barzilai-Borwein gradient descent with step rejection: every
+iteration costs one value-and-gradient, a step is accepted only if it lowers
+the cost (so the result never costs more than the start), a rejected step
+quarters the step length, and the BB1 step s.s / s.y adapts it otherwise.
+The budget is fixed, so a vmapped batch of problems runs in lock step without
+a data-dependent `while_loop` (which runs until the slowest member ends).
+Variables are scaled to the box (the caller maps x = centre + scale * z), so
+one step length suits metres and radians alike.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+
+
+@dataclasses.dataclass(frozen=True)
+class SolveInfo:
+    """Diagnostics of one solve: final cost, cost at the start, norm of the
+    projected gradient at the solution (scaled units), accepted iterations."""
+
+    cost: jax.Array
+    start_cost: jax.Array
+    projected_gradient: jax.Array
+    accepted: jax.Array
+
+
+jax.tree_util.register_dataclass(
+    SolveInfo, data_fields=["cost", "start_cost", "projected_gradient", "accepted"], meta_fields=[])
+
+
+def projected_gradient_norm(z: jax.Array, g: jax.Array, lo: jax.Array, hi: jax.Array) -> jax.Array:
+    """|z - P(z - g)|: zero exactly at a first-order stationary point of the box problem."""
+    return jnp.linalg.norm(z - jnp.clip(z - g, lo, hi))
+
+
+def minimize_box(fun: Callable[[jax.Array], jax.Array], z0: jax.Array, lo: jax.Array, hi: jax.Array,
+                 iters: int, first_step: float = 0.5) -> tuple[jax.Array, SolveInfo]:
+    """Minimise ``fun`` over the box [lo, hi] from ``z0`` with ``iters`` evaluations.
+
+    ``first_step`` is the largest coordinate change of the first trial step
+    (box units). Returns the best point found and a `SolveInfo`.
+    """
+    value_and_grad = jax.value_and_grad(fun)
+    z0 = jnp.clip(z0, lo, hi)
+    v0, g0 = value_and_grad(z0)
+    alpha0 = first_step / jnp.maximum(jnp.max(jnp.abs(g0)), 1e-12)
+    tiny, huge = 1e-10, 1e10
+
+    def body(_, state):
+        z, v, g, alpha, accepted = state
+        z_try = jnp.clip(z - alpha * g, lo, hi)
+        v_try, g_try = value_and_grad(z_try)
+        better = jnp.isfinite(v_try) & (v_try < v)
+        s, y = z_try - z, g_try - g
+        sy, ss = jnp.dot(s, y), jnp.dot(s, s)
+        bb = jnp.where(sy > tiny * ss, ss / jnp.where(sy > tiny * ss, sy, 1.0), 2.0 * alpha)
+        alpha_next = jnp.clip(jnp.where(better, bb, 0.25 * alpha), tiny, huge)
+        pick = lambda new, old: jnp.where(better, new, old)  # noqa: E731
+        return pick(z_try, z), pick(v_try, v), pick(g_try, g), alpha_next, accepted + better.astype(jnp.int32)
+
+    z, v, g, _, accepted = jax.lax.fori_loop(0, iters, body, (z0, v0, g0, alpha0, jnp.zeros((), jnp.int32)))
+    return z, SolveInfo(v, v0, projected_gradient_norm(z, g, lo, hi), accepted)

@@ -1,0 +1,134 @@
+"""Local step, global search and cost map of `ViewpointPlanner`."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxview as jv
+from jaxview import objectives as ob
+from jaxview.planner import ViewpointPlanner, distinct_best, wrap_angle
+from jaxview.solvers import minimize_box
+
+
+@pytest.fixture(scope="module")
+def planner(panel_scene):
+    return ViewpointPlanner(panel_scene, jv.Config(global_restarts=256))
+
+
+def test_local_step_stays_in_box_and_never_increases_cost(planner, panel_scene, rng):
+    q = np.asarray(panel_scene.q0)
+    cfg = planner.config
+    for _ in range(25):
+        last = rng.uniform([-1.5, -1.5, 0.2, -np.pi], [1.5, 1.5, 2.0, np.pi])
+        last[2] = rng.choice([0.2, 2.0, rng.uniform(0.2, 2.0)])  # sometimes on the workspace boundary
+        drone = last + rng.normal(0, 0.02, 4)
+        cmd = planner.step(drone, last, q)
+        dyaw = float(wrap_angle(jnp.asarray(cmd[3] - last[3])))
+        assert np.all(np.abs(cmd[:3] - last[:3]) <= cfg.local_box_xyz + 1e-6)
+        assert abs(dyaw) <= cfg.local_box_yaw + 1e-5
+        assert cfg.workspace_min[2] - 1e-6 <= cmd[2] <= cfg.workspace_max[2] + 1e-6
+        assert -np.pi - 1e-6 <= cmd[3] < np.pi + 1e-6
+        before = planner.cost(last, q, current=drone)
+        after = planner.cost(cmd, q, current=drone)
+        local = lambda br: sum(v for k, v in br.items() if k != "c9")  # noqa: E731
+        assert local(after[1]) <= local(before[1]) * (1 + 1e-5) + 1e-6
+        assert planner.last_info.accepted >= 0
+
+
+def test_yaw_wraps_across_pi(planner, panel_scene):
+    q = np.asarray(panel_scene.q0)
+    last = np.array([1.3, 0.0, 0.7, np.pi - 0.02])  # EE at -x: the best yaw is near +-pi
+    cmd = planner.step(last, last, q)
+    assert -np.pi <= cmd[3] < np.pi
+    dyaw = float(wrap_angle(jnp.asarray(cmd[3] - last[3])))
+    assert abs(dyaw) <= 0.1 + 1e-6
+
+
+def test_converges_to_analytic_viewpoint_in_the_open():
+    """No planes and an arm far away: c3 = 0 facing the EE and c4 = 0 at d_min."""
+    scene = jv.Scene("open", ())
+    arm = np.array([[0, 0, 0], [0, 0, 0.01], [0, 0, 0.02], [0, 0, 0.03], [0, 0, 0.04], [0, 0, 0.05],
+                    [0, 0, 1.0]])  # a stub arm at the origin, EE 1 m up
+    cfg = jv.Config(w2=0.0, w7=0.0, w8=0.0)  # only the view terms remain
+    planner = ViewpointPlanner(scene, cfg)
+    cmd = np.array([0.9, 0.3, 1.0, 2.0])
+    for _ in range(400):
+        cmd = planner.step(cmd, cmd, arm)
+    d = np.linalg.norm(cmd[:3] - arm[-1])
+    yaw_to_ee = np.arctan2(-cmd[1], -cmd[0])
+    assert d == pytest.approx(cfg.d_min, abs=2e-3)
+    assert float(wrap_angle(jnp.asarray(cmd[3] - yaw_to_ee))) == pytest.approx(0.0, abs=1e-2)
+
+
+def test_global_search_finds_both_sides_of_a_panel():
+    """The paper's Figure 1: EE at the end of a free-standing panel seen from either side."""
+    panel = jv.Plane("divider", (0.6, 0.0, 0.9), (0.0, 1.0, 0.0), (1.0, 0.0, 0.0), (0.8, 1.4))
+    scene = jv.Scene("divider", (panel,))
+    arm = np.array([[0, 0, 0], [0, 0, 0.333], [0, 0, 0.333], [0.1, 0, 0.7], [0.5, 0, 0.95], [0.75, 0, 1.0],
+                    [1.05, 0.0, 0.9]])  # the EE just past the panel's free edge
+    planner = ViewpointPlanner(scene, jv.Config(global_restarts=512))
+    alts = planner.search(jax.random.PRNGKey(0), [1.6, 0.6, 0.9, -2.0], arm)
+    good = np.asarray(alts.poses)[np.asarray(alts.costs) < 2.0]
+    assert (good[:, 1] > 0.1).any() and (good[:, 1] < -0.1).any(), np.asarray(alts.poses)
+
+
+def test_search_candidates_match_their_costs(planner, panel_scene):
+    q = np.asarray(panel_scene.q0)
+    poses, costs = planner.search_candidates(jax.random.PRNGKey(3), panel_scene.drone_start, q, n=32)
+    assert poses.shape == (32, 4) and costs.shape == (32,)
+    for i in range(0, 32, 8):
+        np.testing.assert_allclose(planner.cost(poses[i], q)[0], costs[i], rtol=1e-4, atol=1e-5)
+    assert np.all(np.asarray(poses[:, 2]) >= planner.config.workspace_min[2] - 1e-6)
+
+
+def test_distinct_best_keeps_cheapest_and_spreads():
+    poses = jnp.asarray([[0, 0, 1, 0], [0.05, 0, 1, 0], [1, 0, 1, 0], [1, 1, 1, 0.0]])
+    costs = jnp.asarray([1.0, 0.5, 2.0, jnp.nan])
+    alts = distinct_best(poses, costs, 3, 0.2)
+    np.testing.assert_allclose(alts.costs[:2], [0.5, 2.0])
+    np.testing.assert_allclose(alts.poses[0], poses[1])
+    assert not np.isfinite(float(alts.costs[2]))
+
+
+def test_non_finite_inputs_hold_the_last_command(planner, panel_scene):
+    q = np.asarray(panel_scene.q0)
+    last = np.array([0.0, -1.0, 0.8, 1.2])
+    for drone, qq in (([np.nan, 0, 0, 0], q), (last, np.full(7, np.nan))):
+        cmd = planner.step(drone, last, qq)
+        np.testing.assert_array_equal(cmd, last)
+        assert planner.last_status.startswith("held")
+    with pytest.raises(ValueError, match="last_command"):
+        planner.step(last, [np.nan, 0, 0, 0], q)
+    with pytest.raises(ValueError, match="finite"):
+        planner.search(jax.random.PRNGKey(0), [np.nan, 0, 1, 0], q)
+
+
+def test_minimize_box_on_a_quadratic_with_active_bounds():
+    target = jnp.asarray([0.3, -2.0, 0.5, 5.0])
+    z, info = minimize_box(lambda z: jnp.sum((z - target) ** 2), jnp.zeros(4), -jnp.ones(4), jnp.ones(4), 40)
+    np.testing.assert_allclose(z, [0.3, -1.0, 0.5, 1.0], atol=1e-4)
+    assert float(info.projected_gradient) < 1e-3 and float(info.cost) <= float(info.start_cost)
+
+
+def test_cost_map_matches_pointwise_cost(planner, panel_scene):
+    q = np.asarray(panel_scene.q0)
+    grid = planner.cost_map(q, resolution=21)
+    assert grid.shape == (21, 21) and np.all(np.isfinite(grid))
+    ee = planner.keypoints(q)[-1]
+    xs = np.linspace(-2, 2, 21)
+    for (iy, ix) in ((3, 5), (10, 17), (20, 0)):
+        x, y = xs[ix], xs[iy]
+        pose = [x, y, ee[2], np.arctan2(ee[1] - y, ee[0] - x)]
+        np.testing.assert_allclose(grid[iy, ix], planner.cost(pose, q)[0], rtol=1e-4, atol=1e-4)
+
+
+def test_set_planes_does_not_recompile(planner, panel_scene):
+    q = np.asarray(panel_scene.q0)
+    x = np.array([0.0, -1.0, 0.8, 1.2])
+    planner.step(x, x, q)
+    n_before = planner._step._cache_size()
+    planner.set_planes(panel_scene.with_planes(panel_scene.planes[:4]))
+    planner.step(x, x, q)
+    assert planner._step._cache_size() == n_before
+    planner.set_planes(panel_scene)
