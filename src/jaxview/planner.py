@@ -147,6 +147,7 @@ class ViewpointPlanner:
         self._distinct = jax.jit(distinct_best, static_argnames=("k",))
         self._cost = jax.jit(partial(self._cost_kernel, arm=self.arm), static_argnames=("terms",))
         self._grid = jax.jit(partial(view_cost_grid, arm=self.arm))
+        self._keypoints = jax.jit(partial(arm_points, self.arm))
 
     # ------------------------------------------------------------ planes at run time
     def set_planes(self, planes: Planes | Scene) -> None:
@@ -233,7 +234,8 @@ class ViewpointPlanner:
         return np.asarray(self._grid(self._arm_input(q), self.planes, self.config, xs, ys, zz))
 
     def keypoints(self, q) -> np.ndarray:
-        return np.asarray(arm_points(self.arm, self._arm_input(q)))
+        """(K, 3) arm polyline for joint angles (or the keypoints themselves)."""
+        return np.asarray(self._keypoints(self._arm_input(q)))
 
 
 def yaw_towards(p, target) -> float:
