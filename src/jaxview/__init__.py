@@ -4,11 +4,14 @@ Implements Senft, Hagenow et al., "A Method For Automated Drone Viewpoints to
 Support Remote Robot Manipulation" (METHOD and IMPLEMENTATION sections).
 """
 
+from jaxview.alternates import AlternateBank, Transition
 from jaxview.config import Config
+from jaxview.planner import Alternates, ViewpointPlanner
 from jaxview.objectives import Context, cost_terms, make_context, total_cost, weighted_cost
 from jaxview.scene import Plane, Planes, Scene, SceneError, Target, load_scene, scene_from_dict
 
 __all__ = [
+    "AlternateBank", "Alternates", "Transition", "ViewpointPlanner",
     "Config", "Context", "Plane", "Planes", "Scene", "SceneError", "Target",
     "cost_terms", "load_scene", "make_context", "scene_from_dict", "total_cost", "weighted_cost",
 ]
