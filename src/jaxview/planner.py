@@ -108,18 +108,16 @@ def distinct_best(poses, costs, k: int, radius: float) -> Alternates:
     return Alternates(best_poses, best_costs)
 
 
-def view_cost_grid(q, planes: Planes, cfg: Config, xs, ys, z=None, *, arm: ArmFn):
-    """View + collision cost (c1..c7) on the grid xs x ys (m) at height z
-    (default: EE height), yaw facing the EE. Returns (len(ys), len(xs))."""
+def view_cost_points(q, planes: Planes, cfg: Config, positions, *, arm: ArmFn):
+    """View + collision cost (c1..c7) at positions (..., 3) (m), yaw facing the EE."""
     pts = arm_points(arm, q)
-    ctx = ob.Context(planes, pts, jnp.zeros(4, xs.dtype))
+    ctx = ob.Context(planes, pts, jnp.zeros(4, positions.dtype))
     ee = pts[-1]
-    height = ee[2] if z is None else z
-    X, Y = jnp.meshgrid(xs, ys)
-    yaw = jnp.arctan2(ee[1] - Y, ee[0] - X)
-    states = jnp.stack([X, Y, jnp.full_like(X, height), yaw], axis=-1).reshape(-1, 4)
+    flat = positions.reshape(-1, 3)
+    yaw = jnp.arctan2(ee[1] - flat[:, 1], ee[0] - flat[:, 0])
+    states = jnp.concatenate([flat, yaw[:, None]], axis=1)
     cost = jax.lax.map(lambda x: ob.total_cost(x, ctx, cfg, ob.VIEW_COLLISION_TERMS), states, batch_size=4096)
-    return cost.reshape(X.shape)
+    return cost.reshape(positions.shape[:-1])
 
 
 # --------------------------------------------------------------------------- the shell
@@ -146,7 +144,7 @@ class ViewpointPlanner:
         self._search = jax.jit(partial(global_candidates, arm=self.arm), static_argnames=("n",))
         self._distinct = jax.jit(distinct_best, static_argnames=("k",))
         self._cost = jax.jit(partial(self._cost_kernel, arm=self.arm), static_argnames=("terms",))
-        self._grid = jax.jit(partial(view_cost_grid, arm=self.arm))
+        self._points_cost = jax.jit(partial(view_cost_points, arm=self.arm))
         self._keypoints = jax.jit(partial(arm_points, self.arm))
 
     # ------------------------------------------------------------ planes at run time
@@ -224,14 +222,34 @@ class ViewpointPlanner:
                                terms=terms)
         return float(total), {k: float(v) for k, v in br.items()}
 
+    def _axis(self, i: int, res: int) -> np.ndarray:
+        return np.linspace(self.config.workspace_min[i], self.config.workspace_max[i], res)
+
+    def cost_at(self, q, positions) -> np.ndarray:
+        """View + collision cost at positions (..., 3), yaw facing the EE."""
+        return np.asarray(self._points_cost(self._arm_input(q), self.planes, self.config,
+                                            jnp.asarray(positions, self.dtype)))
+
     def cost_map(self, q, resolution: int | None = None, z: float | None = None) -> np.ndarray:
         """(res, res) view + collision cost over the workspace's x, y range at EE
         height (or ``z``), yaw facing the EE; rows are y, columns x."""
         res = resolution or self.config.cost_map_resolution
-        xs = jnp.linspace(self.config.workspace_min[0], self.config.workspace_max[0], res, dtype=self.dtype)
-        ys = jnp.linspace(self.config.workspace_min[1], self.config.workspace_max[1], res, dtype=self.dtype)
-        zz = None if z is None else jnp.asarray(z, self.dtype)
-        return np.asarray(self._grid(self._arm_input(q), self.planes, self.config, xs, ys, zz))
+        height = self.keypoints(q)[-1, 2] if z is None else z
+        X, Y = np.meshgrid(self._axis(0, res), self._axis(1, res))
+        return self.cost_at(q, np.stack([X, Y, np.full_like(X, height)], axis=-1))
+
+    def cost_slice(self, q, resolution: int | None = None, y: float | None = None) -> np.ndarray:
+        """(res_z, res_x) vertical slice through the EE (or at ``y``): rows z, columns x."""
+        res = resolution or self.config.cost_map_resolution
+        at = self.keypoints(q)[-1, 1] if y is None else y
+        X, Z = np.meshgrid(self._axis(0, res), self._axis(2, res))
+        return self.cost_at(q, np.stack([X, np.full_like(X, at), Z], axis=-1))
+
+    def cost_volume(self, q, resolution: int = 64) -> np.ndarray:
+        """(res_x, res_y, res_z) view + collision cost over the whole workspace."""
+        X, Y, Z = np.meshgrid(self._axis(0, resolution), self._axis(1, resolution), self._axis(2, resolution),
+                              indexing="ij")
+        return self.cost_at(q, np.stack([X, Y, Z], axis=-1))
 
     def keypoints(self, q) -> np.ndarray:
         """(K, 3) arm polyline for joint angles (or the keypoints themselves)."""
