@@ -6,14 +6,14 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "osmesa")
 
-import jax  # noqa: E402
+import jax
 
 jax.config.update("jax_enable_x64", True)
 
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
+import numpy as np
+import pytest
 
-import jaxview as jv  # noqa: E402
+import jaxview as jv
 
 ROOT = Path(__file__).resolve().parents[1]
 PANEL_SCENE = ROOT / "examples" / "scenes" / "panel_workspace.yaml"

@@ -4,12 +4,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import random_plane
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.optimize import linprog, minimize
 from scipy.spatial.transform import Rotation
 
-from conftest import random_plane
 import jaxview as jv
 from jaxview import geometry as geo
 from jaxview.scene import Planes

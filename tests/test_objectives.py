@@ -5,8 +5,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
 from conftest import ARM_POINTS
+
 import jaxview as jv
 from jaxview import objectives as ob
 from jaxview.scene import Planes
@@ -63,7 +63,7 @@ def test_no_nan_at_degenerate_states(panel_scene):
     for name, (x, ctx) in degenerate_contexts(panel_scene).items():
         for cfg in (CFG, CFG.replace(dp=(0.0, 0.0, 0.0))):
             for term in ob.TERMS:
-                fn = lambda x: ob.TERM_FUNCTIONS[term](x, ctx, cfg)  # noqa: E731
+                fn = lambda x: ob.TERM_FUNCTIONS[term](x, ctx, cfg)
                 v, g = jax.value_and_grad(fn)(x)
                 assert bool(jnp.isfinite(v)) and bool(jnp.all(jnp.isfinite(g))), (name, term, v, g)
 

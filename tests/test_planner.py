@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 import jaxview as jv
-from jaxview import objectives as ob
 from jaxview.planner import ViewpointPlanner, distinct_best, wrap_angle
 from jaxview.solvers import minimize_box
 
@@ -31,7 +30,7 @@ def test_local_step_stays_in_box_and_never_increases_cost(planner, panel_scene, 
         assert -np.pi - 1e-6 <= cmd[3] < np.pi + 1e-6
         before = planner.cost(last, q, current=drone)
         after = planner.cost(cmd, q, current=drone)
-        local = lambda br: sum(v for k, v in br.items() if k != "c9")  # noqa: E731
+        local = lambda br: sum(v for k, v in br.items() if k != "c9")
         assert local(after[1]) <= local(before[1]) * (1 + 1e-5) + 1e-6
         assert planner.last_info.accepted >= 0
 

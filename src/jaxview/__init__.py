@@ -6,13 +6,27 @@ Support Remote Robot Manipulation" (METHOD and IMPLEMENTATION sections).
 
 from jaxview.alternates import AlternateBank, Transition
 from jaxview.config import Config
-from jaxview.planner import Alternates, ViewpointPlanner
 from jaxview.objectives import Context, cost_terms, make_context, total_cost, weighted_cost
+from jaxview.planner import Alternates, ViewpointPlanner
 from jaxview.scene import Plane, Planes, Scene, SceneError, Target, load_scene, scene_from_dict
 
 __all__ = [
-    "AlternateBank", "Alternates", "Transition", "ViewpointPlanner",
-    "Config", "Context", "Plane", "Planes", "Scene", "SceneError", "Target",
-    "cost_terms", "load_scene", "make_context", "scene_from_dict", "total_cost", "weighted_cost",
+    "AlternateBank",
+    "Alternates",
+    "Config",
+    "Context",
+    "Plane",
+    "Planes",
+    "Scene",
+    "SceneError",
+    "Target",
+    "Transition",
+    "ViewpointPlanner",
+    "cost_terms",
+    "load_scene",
+    "make_context",
+    "scene_from_dict",
+    "total_cost",
+    "weighted_cost",
 ]
 __version__ = "0.1.0"

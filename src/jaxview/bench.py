@@ -97,7 +97,7 @@ def run_bench(scene: Scene, quick: bool = False) -> dict:
         compile_s = time.perf_counter() - t
         reps = 3 if n >= 4096 else 5
         times = _timed(lambda: planner.search_candidates(jax.random.PRNGKey(7), drone, q, n=n)[1], reps)
-        poses, costs = planner.search_candidates(jax.random.PRNGKey(7), drone, q, n=n)
+        _, costs = planner.search_candidates(jax.random.PRNGKey(7), drone, q, n=n)
         results["global_search"][str(n)] = {**_pcts(times), "compile_s": compile_s,
                                             "restarts_per_s": n / float(np.median(times)),
                                             "best_cost": float(np.nanmin(np.asarray(costs)))}

@@ -107,7 +107,7 @@ class Config:
         """The weights keyed by term name ``c1``..``c9``."""
         return {f"c{i}": getattr(self, f"w{i}") for i in range(1, 10)}
 
-    def replace(self, **changes: Any) -> "Config":
+    def replace(self, **changes: Any) -> Config:
         """A copy with some fields changed (validated)."""
         return dataclasses.replace(self, **changes)
 
@@ -122,7 +122,7 @@ class Config:
         Path(path).write_text(yaml.safe_dump(self.to_dict(), sort_keys=False))
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any], source: str = "<dict>") -> "Config":
+    def from_dict(cls, data: dict[str, Any], source: str = "<dict>") -> Config:
         names = {f.name: f for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - set(names))
         if unknown:
@@ -141,15 +141,11 @@ class Config:
         return cls(**kwargs)
 
     @classmethod
-    def load_yaml(cls, path: str | Path) -> "Config":
+    def load_yaml(cls, path: str | Path) -> Config:
         data = yaml.safe_load(Path(path).read_text()) or {}
         if not isinstance(data, dict):
             raise ValueError(f"{path}: a config file must be a mapping")
         return cls.from_dict(data, source=str(path))
-
-    @property
-    def seconds_per_local_step(self) -> float:
-        return 1.0 / self.local_rate_hz
 
 
 # Integer fields set shapes and loop lengths: static metadata, not leaves.

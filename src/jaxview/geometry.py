@@ -326,12 +326,6 @@ def box_planes_separation(center: jax.Array, half: jax.Array, planes: Planes) ->
     return jnp.max(jnp.stack(gaps), axis=0)
 
 
-def hull_planes_separation(cam, half, apex, planes: Planes) -> jax.Array:
-    """(C,) separation of the viewing hull from every plane slab."""
-    f = lambda c, u, v, n, hs, ht: hull_slab_separation(cam, half, apex, c, u, v, n, hs, ht)  # noqa: E731
-    return jax.vmap(f)(planes.center, planes.u, planes.v, planes.normal, planes.half_size, planes.half_thickness)
-
-
 def polyline_box_separation(points: jax.Array, center, half) -> jax.Array:
     """Smallest SAT separation between the segments of a polyline (K, 3) and a box."""
     return jnp.min(jax.vmap(lambda p, q: segment_box_separation(p, q, center, half))(points[:-1], points[1:]))

@@ -10,9 +10,8 @@ polyline by forward kinematics inside the kernel, or precomputed keypoints
 from __future__ import annotations
 
 import dataclasses
-import math
+from collections.abc import Callable
 from functools import partial
-from typing import Callable
 
 import jax
 import jax.numpy as jnp
@@ -66,7 +65,7 @@ def local_step(drone, last_command, q, planes: Planes, cfg: Config, arm: ArmFn):
     center = jnp.clip(last_command, ws_lo, ws_hi)
     lo = jnp.maximum(-1.0, (ws_lo - center) / scale)
     hi = jnp.minimum(1.0, (ws_hi - center) / scale)
-    fun = lambda z: ob.total_cost(center + scale * z, ctx, cfg, ob.LOCAL_TERMS)  # noqa: E731
+    fun = lambda z: ob.total_cost(center + scale * z, ctx, cfg, ob.LOCAL_TERMS)
     z, info = minimize_box(fun, jnp.zeros(4, drone.dtype), lo, hi, cfg.local_iters)
     x = center + scale * z
     return x.at[3].set(wrap_angle(x[3])), info
@@ -84,7 +83,7 @@ def global_candidates(key, drone, q, planes: Planes, cfg: Config, arm: ArmFn, n:
     lo = jnp.asarray([-1.0, -1.0, -1.0, -jnp.inf], drone.dtype)
     hi = -lo
     z0 = jax.random.uniform(key, (n, 4), drone.dtype, -1.0, 1.0)
-    fun = lambda z: ob.total_cost(center + scale * z, ctx, cfg, ob.GLOBAL_TERMS)  # noqa: E731
+    fun = lambda z: ob.total_cost(center + scale * z, ctx, cfg, ob.GLOBAL_TERMS)
     z, _ = jax.vmap(lambda z: minimize_box(fun, z, lo, hi, cfg.global_iters, first_step=0.05))(z0)
     x = center + scale * z
     x = x.at[:, 3].set(wrap_angle(x[:, 3]))
@@ -255,7 +254,3 @@ class ViewpointPlanner:
         """(K, 3) arm polyline for joint angles (or the keypoints themselves)."""
         return np.asarray(self._keypoints(self._arm_input(q)))
 
-
-def yaw_towards(p, target) -> float:
-    """Yaw (rad) that points the camera from p to target."""
-    return math.atan2(target[1] - p[1], target[0] - p[0])

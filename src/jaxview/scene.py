@@ -86,10 +86,10 @@ class Scene:
                 return p
         raise SceneError(f"{self.source}: no plane named {name!r}")
 
-    def with_planes(self, planes: tuple[Plane, ...] | list[Plane]) -> "Scene":
+    def with_planes(self, planes: tuple[Plane, ...] | list[Plane]) -> Scene:
         return dataclasses.replace(self, planes=tuple(planes))
 
-    def to_planes(self, capacity: int | None = None, dtype: Any = None) -> "Planes":
+    def to_planes(self, capacity: int | None = None, dtype: Any = None) -> Planes:
         return Planes.from_list(self.planes, capacity=capacity, dtype=dtype)
 
     def to_dict(self) -> dict[str, Any]:
@@ -141,7 +141,7 @@ class Planes:
 
     @staticmethod
     def from_list(planes: tuple[Plane, ...] | list[Plane], capacity: int | None = None,
-                  dtype: Any = None) -> "Planes":
+                  dtype: Any = None) -> Planes:
         n = len(planes)
         cap = capacity if capacity is not None else max(DEFAULT_CAPACITY, _next_pow2(n))
         if n > cap:
@@ -159,11 +159,11 @@ class Planes:
             half_t[i] = p.thickness / 2
             mask[i] = True
         v = np.cross(normal, u)
-        arr = lambda a: jnp.asarray(a, dtype=dtype)  # noqa: E731
+        arr = lambda a: jnp.asarray(a, dtype=dtype)
         return Planes(arr(center), arr(normal), arr(u), arr(v), arr(half), arr(half_t), jnp.asarray(mask))
 
     @staticmethod
-    def empty(capacity: int = DEFAULT_CAPACITY, dtype: Any = None) -> "Planes":
+    def empty(capacity: int = DEFAULT_CAPACITY, dtype: Any = None) -> Planes:
         return Planes.from_list([], capacity=capacity, dtype=dtype)
 
 
@@ -237,11 +237,6 @@ def scene_from_dict(data: Any, source: str = "<dict>") -> Scene:
                                                  "position")))
     _unique([t.name for t in targets], f"{source}: targets")
     return Scene(name, planes, tuple(targets), ws_min, ws_max, model, q0, start, source)
-
-
-def validate_plane(plane: Plane, where: str = "plane") -> Plane:
-    """Check a `Plane` built in code the same way as one read from YAML."""
-    return _plane(dataclasses.asdict(plane), 0, where)
 
 
 def _plane(p: Any, index: int, source: str) -> Plane:

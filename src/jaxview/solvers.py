@@ -13,7 +13,7 @@ one step length suits metres and radians alike.
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -61,7 +61,7 @@ def minimize_box(fun: Callable[[jax.Array], jax.Array], z0: jax.Array, lo: jax.A
         sy, ss = jnp.dot(s, y), jnp.dot(s, s)
         bb = jnp.where(sy > tiny * ss, ss / jnp.where(sy > tiny * ss, sy, 1.0), 2.0 * alpha)
         alpha_next = jnp.clip(jnp.where(better, bb, 0.25 * alpha), tiny, huge)
-        pick = lambda new, old: jnp.where(better, new, old)  # noqa: E731
+        pick = lambda new, old: jnp.where(better, new, old)
         return pick(z_try, z), pick(v_try, v), pick(g_try, g), alpha_next, accepted + better.astype(jnp.int32)
 
     z, v, g, _, accepted = jax.lax.fori_loop(0, iters, body, (z0, v0, g0, alpha0, jnp.zeros((), jnp.int32)))
