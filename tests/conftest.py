@@ -6,6 +6,10 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "osmesa")
 
+from jaxview import xla_flags  # before JAX starts: fast MJX kinematics on the CPU
+
+xla_flags.configure()
+
 import jax
 
 jax.config.update("jax_enable_x64", True)

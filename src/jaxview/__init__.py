@@ -5,7 +5,9 @@ Support Remote Robot Manipulation" (METHOD and IMPLEMENTATION sections).
 """
 
 from jaxview.alternates import AlternateBank, Transition
+from jaxview.arm import Arm
 from jaxview.config import Config
+from jaxview.ik import IK
 from jaxview.objectives import Context, cost_terms, make_context, total_cost, weighted_cost
 from jaxview.planner import Alternates, ViewpointPlanner
 from jaxview.scene import Plane, Planes, Scene, SceneError, Target, load_scene, scene_from_dict
@@ -13,7 +15,9 @@ from jaxview.scene import Plane, Planes, Scene, SceneError, Target, load_scene, 
 __all__ = [
     "AlternateBank",
     "Alternates",
+    "Arm",
     "Config",
+    "IK",
     "Context",
     "Plane",
     "Planes",

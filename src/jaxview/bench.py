@@ -102,6 +102,28 @@ def run_bench(scene: Scene, quick: bool = False) -> dict:
                                             "restarts_per_s": n / float(np.median(times)),
                                             "best_cost": float(np.nanmin(np.asarray(costs)))}
 
+    # arm: forward kinematics (both backends) and the IK step
+    from jaxview.arm import Arm
+    from jaxview.ik import IK
+
+    results["fk"] = {}
+    for backend in ("analytic", "mjx"):
+        fk = jax.jit(Arm(backend=backend).keypoints)
+        qq = jnp.asarray(q, jnp.float32)
+        fk(qq).block_until_ready()
+        results["fk"][backend] = _pcts(_timed(lambda: fk(qq), 200 if not quick else 50))
+    ik = IK()
+    p0, R0 = (np.asarray(a, np.float64) for a in ik.arm.ee_pose(jnp.asarray(q, jnp.float32)))
+    qi = q.copy()
+    ik.solve(qi, p0, R0)
+    samples = []
+    for i in range(100 if quick else 1000):
+        goal = p0 + np.array([0.0, 0.1 * np.sin(i / 100), 0.0])
+        t = time.perf_counter()
+        qi = ik.solve(qi, goal, R0)
+        samples.append(time.perf_counter() - t)
+    results["ik_step"] = _pcts(samples)
+
     # cost map
     planner.cost_map(q, resolution=500)
     results["cost_map_500"] = _pcts(_timed(lambda: planner.cost_map(q, resolution=500), 3))

@@ -127,6 +127,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quick", action="store_true")
     p.set_defaults(fn=cmd_bench)
     args = parser.parse_args(argv)
+    from jaxview import xla_flags
+
+    xla_flags.configure()
     _enable_cache()
     try:
         return args.fn(args)

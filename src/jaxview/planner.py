@@ -19,7 +19,7 @@ import numpy as np
 
 from jaxview import objectives as ob
 from jaxview.config import Config
-from jaxview.kinematics import panda_keypoints
+from jaxview.arm import Arm
 from jaxview.scene import Planes, Scene
 from jaxview.solvers import SolveInfo, minimize_box
 
@@ -134,7 +134,7 @@ class ViewpointPlanner:
                  capacity: int | None = None, dtype=jnp.float32):
         self.scene = scene
         self.config = config or Config(workspace_min=scene.workspace_min, workspace_max=scene.workspace_max)
-        self.arm = arm or panda_keypoints
+        self.arm = arm if arm is not None else Arm(scene.arm_model)
         self.dtype = dtype
         self.planes = scene.to_planes(capacity=capacity, dtype=dtype)
         self.last_info: SolveInfo | None = None

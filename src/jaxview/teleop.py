@@ -1,0 +1,73 @@
+"""Teleoperation frames: a 6-D twist from the operator becomes an EE goal update.
+
+As in the paper's interface, the operator's gamepad twist [vx, vy, vz, wx,
+wy, wz] (m/s, rad/s) is expressed in one of four frames: the drone camera
+(yaw only: the Tello camera is level), the end effector, the manipulator
+base, or a viewer camera (any rotation). Also the gripper's open/close state.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+FRAMES = ("drone", "ee", "base", "viewer")
+
+
+def rot_z(yaw: float) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def exp_so3(w: np.ndarray) -> np.ndarray:
+    """Rotation matrix of the rotation vector w (rad), Rodrigues' formula."""
+    theta = float(np.linalg.norm(w))
+    K = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
+    if theta < 1e-9:
+        return np.eye(3) + K
+    return np.eye(3) + np.sin(theta) / theta * K + (1 - np.cos(theta)) / theta**2 * K @ K
+
+
+def frame_rotation(frame: str, drone_yaw: float | None = None, ee_rotation: np.ndarray | None = None,
+                   viewer_rotation: np.ndarray | None = None) -> np.ndarray:
+    """World-from-frame rotation for a teleoperation frame."""
+    if frame == "base":
+        return np.eye(3)
+    if frame == "drone":
+        if drone_yaw is None:
+            raise ValueError("the drone frame needs drone_yaw")
+        # camera axes: x forward (optical axis), y left, z up; level, rotated by yaw
+        return rot_z(drone_yaw)
+    if frame == "ee":
+        if ee_rotation is None:
+            raise ValueError("the ee frame needs ee_rotation")
+        return np.asarray(ee_rotation, float)
+    if frame == "viewer":
+        if viewer_rotation is None:
+            raise ValueError("the viewer frame needs viewer_rotation")
+        return np.asarray(viewer_rotation, float)
+    raise ValueError(f"unknown frame {frame!r}; one of {FRAMES}")
+
+
+@dataclasses.dataclass
+class TeleopState:
+    """The EE goal the IK tracks (m, rotation matrix) and the gripper state."""
+
+    position: np.ndarray
+    rotation: np.ndarray
+    gripper_open: bool = True
+
+    def apply_twist(self, twist, dt: float, frame: str = "base", **frame_args) -> "TeleopState":
+        """Integrate a twist (m/s, rad/s) given in ``frame`` over dt (s), in place."""
+        twist = np.asarray(twist, float)
+        if twist.shape != (6,) or not np.all(np.isfinite(twist)):
+            raise ValueError(f"a twist is 6 finite numbers, got {twist!r}")
+        R = frame_rotation(frame, **frame_args)
+        self.position = self.position + R @ twist[:3] * dt
+        self.rotation = exp_so3(R @ twist[3:] * dt) @ self.rotation
+        return self
+
+    def toggle_gripper(self) -> bool:
+        self.gripper_open = not self.gripper_open
+        return self.gripper_open
