@@ -1,4 +1,4 @@
-"""End to end: the demo main job writes a readable recording and consistent outputs."""
+"""End to end: `jaxview sim` writes consistent outputs and a readable recording."""
 
 import json
 import os
@@ -10,36 +10,49 @@ import pytest
 from jaxview.cli import main
 
 
-def test_demo_writes_consistent_outputs(tmp_path):
-    out = tmp_path / "demo"
-    assert main(["demo", "--seconds", "1.0", "--out", str(out), "--restarts", "64", "--quiet"]) == 0
-    metrics = json.loads((out / "metrics.json").read_text())
-    traj = np.load(out / "trajectory.npz")
-    n = len(traj["t"])
-    assert n == 100
-    assert traj["drone"].shape == (n, 4) and traj["command"].shape == (n, 4) and traj["q"].shape == (n, 7)
-    assert traj["arm_points"].shape == (n, 7, 3)
-    np.testing.assert_allclose(traj["ee"], traj["arm_points"][:, -1])
-    assert metrics["model_occluded_s"] == pytest.approx(traj["occluded"].sum() * 0.01)
-    assert metrics["min_model_clearance_m"] == pytest.approx(traj["clearance"].min(), rel=1e-6)
-    assert np.all(np.isfinite(traj["command"]))
-    # commands move at most one local box per tick
-    steps = np.abs(np.diff(traj["command"][:, :3], axis=0))
-    assert steps.max() <= 0.01 + 1e-6
-    rrd = out / "run.rrd"
-    assert rrd.stat().st_size > 1000
-    # read the recording back with rerun's own tool
+@pytest.fixture(scope="module")
+def sim_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sim")
+    assert main(["sim", "--max-seconds", "3", "--out", str(out), "--restarts", "32", "--quiet"]) == 0
+    return out
+
+
+def test_sim_outputs_exist_parse_and_agree(sim_run):
+    metrics = json.loads((sim_run / "metrics.json").read_text())
+    a = np.load(sim_run / "trajectory.npz")
+    n = len(a["t"])
+    assert n == 300
+    for key, shape in (("drone", (n, 4)), ("command", (n, 4)), ("q", (n, 7)), ("ee", (n, 3)),
+                       ("arm_points", (n, 7, 3)), ("visible", (n,)), ("collision", (n,)), ("mode", (n,))):
+        assert a[key].shape == shape, key
+    assert a["visible"].dtype == bool and a["collision"].dtype == bool
+    tracking = a["mode"] == 0
+    assert metrics["occluded_s"] == pytest.approx(np.sum(~a["visible"] & tracking) * 0.01)
+    assert metrics["collisions"] == 0 and not a["collision"].any()  # the drone never collided
+    assert metrics["min_clearance_m"] == pytest.approx(a["clearance"].min()) and metrics["min_clearance_m"] > 0
+    assert metrics["duration_s"] == pytest.approx(3.0)
+    for key in ("occlusion_events", "mean_view_cost", "local_step_ms", "global_search_hz", "realtime_factor",
+                "alternates_selected"):
+        assert key in metrics
+    np.testing.assert_allclose(a["ee"], a["arm_points"][:, -1], atol=1e-5)  # MuJoCo EE == planner FK
+    assert np.all(np.isfinite(a["command"]))
+
+
+def test_recording_reads_back_with_rerun(sim_run):
+    rrd = sim_run / "run.rrd"
     printed = subprocess.run(["rerun", "rrd", "print", str(rrd)], capture_output=True, text=True, timeout=120,
-                             env={**os.environ, "RERUN_ANALYTICS": "false"})
+                             env={**os.environ, "RERUN_ANALYTICS": "false"}, check=False)
     assert printed.returncode == 0, printed.stderr
-    for entity in ("/world/planes", "/world/arm", "/world/drone", "/world/alternates", "/cost/c6"):
+    for entity in ("/world/planes", "/world/arm", "/world/drone", "/world/alternates", "/metrics/visible"):
         assert entity in printed.stdout
 
 
-def test_cost_command_and_bad_scene(tmp_path, capsys):
+def test_cost_command_and_bad_inputs(tmp_path, capsys):
     assert main(["cost"]) == 0
     assert "c6" in capsys.readouterr().out
     bad = tmp_path / "bad.yaml"
     bad.write_text("planes: [{name: w, center: [0, 0, 0], normal: [0, 0, 2], u: [1, 0, 0], size: [1, 1]}]\n")
     assert main(["cost", "--scene", str(bad)]) == 2
     assert "normal" in capsys.readouterr().err
+    assert main(["sim", "--task", str(tmp_path / "missing.yaml"), "--quiet"]) == 2
+    assert "not found" in capsys.readouterr().err

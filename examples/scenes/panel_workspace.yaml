@@ -29,6 +29,6 @@ targets:
   - {name: light-switch-1, position: [0.42, 0.49, 0.45]}
   - {name: light-switch-2, position: [0.52, 0.49, 0.45]}
   - {name: light-switch-3, position: [0.62, 0.49, 0.45]}
-  - {name: quiet-switch, position: [0.4, 0.49, 0.85]}
+  - {name: quiet-switch, position: [0.33, 0.49, 0.78]}
   - {name: pressure-valve, position: [0.55, -0.49, 0.6]}
   - {name: toggle-switch, position: [0.45, -0.49, 0.42]}

@@ -1,4 +1,4 @@
-"""Command line: `jaxview demo | cost | costmap | bench`."""
+"""Command line: `jaxview sim | evaluate | characterize | cost | costmap | bench`."""
 
 from __future__ import annotations
 
@@ -7,7 +7,9 @@ import os
 import sys
 from pathlib import Path
 
-BUNDLED_SCENE = Path(__file__).resolve().parents[2] / "examples" / "scenes" / "panel_workspace.yaml"
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
+BUNDLED_SCENE = EXAMPLES / "scenes" / "panel_workspace.yaml"
+BUNDLED_TASKS = EXAMPLES / "tasks"
 
 
 def _enable_cache() -> None:
@@ -25,20 +27,53 @@ def _scene(path: str | None):
     return jv.load_scene(path or BUNDLED_SCENE)
 
 
-def cmd_demo(args) -> int:
-    from rich.console import Console
+def _metrics_table(title: str, metrics: dict):
     from rich.table import Table
 
-    from jaxview.demo import run_demo
-
-    metrics = run_demo(_scene(args.scene), Path(args.out), seconds=args.seconds, seed=args.seed,
-                       restarts=args.restarts, progress=not args.quiet)
-    table = Table(title=f"jaxview demo -> {args.out} (run.rrd, trajectory.npz, metrics.json)")
+    table = Table(title=title)
     table.add_column("metric")
     table.add_column("value")
     for k, v in metrics.items():
+        if isinstance(v, dict):
+            v = ", ".join(f"{kk} {vv:.3g}" for kk, vv in v.items())
         table.add_row(k, f"{v:.4g}" if isinstance(v, float) else str(v))
-    Console().print(table)
+    return table
+
+
+def cmd_sim(args) -> int:
+    from rich.console import Console
+
+    from jaxview.sim.loop import run_sim
+    from jaxview.sim.tasks import load_task
+
+    scene = _scene(args.scene) if args.scene else None
+    task = load_task(args.task or BUNDLED_TASKS / "task1.yaml", scene=scene)
+    metrics = run_sim(task, Path(args.out), seed=args.seed, uncertainty=not args.no_uncertainty,
+                      restarts=args.restarts, progress=not args.quiet, max_seconds=args.max_seconds)
+    Console().print(_metrics_table(f"jaxview sim {task.name} -> {args.out} (run.rrd, trajectory.npz, metrics.json)",
+                                   metrics))
+    return 0
+
+
+def cmd_characterize(args) -> int:
+    from jaxview.sim.characterize import characterize_log
+
+    dev = characterize_log(args.log, args.out, settle_s=args.settle)
+    print("max deviation per axis: " + ", ".join(f"{k} {v:.4f}" for k, v in dev.items()))
+    if args.out:
+        print(f"wrote Delta-p = ({dev['x']:.4f}, {dev['y']:.4f}, {dev['z']:.4f}) m into {args.out}")
+    return 0
+
+
+def cmd_evaluate(args) -> int:
+    from rich.console import Console
+
+    from jaxview.sim.evaluate import evaluate, markdown_table
+
+    summary = evaluate(Path(args.tasks or BUNDLED_TASKS), Path(args.out), seeds=args.seeds,
+                       restarts=args.restarts, progress=not args.quiet)
+    Console().print(markdown_table(summary))
+    print(f"wrote {args.out}/results.md, results.json, results.png")
     return 0
 
 
@@ -104,14 +139,28 @@ def cmd_bench(args) -> int:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="jaxview", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
-    p = sub.add_parser("demo", help="planner tracking a moving arm (kinematic drone); writes run.rrd + metrics")
+    p = sub.add_parser("sim", help="simulate a task (default: Task 1); writes run.rrd, trajectory.npz, metrics.json")
     p.add_argument("--scene")
-    p.add_argument("--seconds", type=float, default=20.0)
+    p.add_argument("--task")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--restarts", type=int, default=256)
-    p.add_argument("--out", default="out/demo")
+    p.add_argument("--out", default="out/sim")
+    p.add_argument("--no-uncertainty", action="store_true", help="Delta-p = 0 in the optimizer (not the drone)")
+    p.add_argument("--restarts", type=int, default=128, help="global-search restarts per 5 Hz call")
+    p.add_argument("--max-seconds", type=float, help="stop after this much simulated time")
     p.add_argument("--quiet", action="store_true")
-    p.set_defaults(fn=cmd_demo)
+    p.set_defaults(fn=cmd_sim)
+    p = sub.add_parser("characterize", help="Delta-p from a log of commanded vs actual poses")
+    p.add_argument("log", help="npz with t, command, drone (e.g. a sim trajectory.npz)")
+    p.add_argument("-o", "--out", help="config YAML to write with the measured dp")
+    p.add_argument("--settle", type=float, default=2.0, help="seconds to skip at the start")
+    p.set_defaults(fn=cmd_characterize)
+    p = sub.add_parser("evaluate", help="three tasks x seeds, with and without uncertainty")
+    p.add_argument("--tasks")
+    p.add_argument("--seeds", type=int, default=10)
+    p.add_argument("--restarts", type=int, default=128)
+    p.add_argument("--out", default="out/evaluate")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(fn=cmd_evaluate)
     p = sub.add_parser("cost", help="cost breakdown of a drone pose")
     p.add_argument("--scene")
     p.add_argument("--drone", type=float, nargs=4)
@@ -133,7 +182,7 @@ def main(argv: list[str] | None = None) -> int:
     _enable_cache()
     try:
         return args.fn(args)
-    except (ValueError, FileNotFoundError) as exc:
+    except (ValueError, OSError) as exc:
         print(f"jaxview: error: {exc}", file=sys.stderr)
         return 2
 

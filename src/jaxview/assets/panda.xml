@@ -2,8 +2,8 @@
   <!-- Franka Emika Panda from Franka's published modified-DH parameters and joint limits
        (FCI docs, "Robot and interface specifications"). Body i carries joint i; its frame is
        parent * RotX(alpha_i) * Trans(a_i, 0, 0) * Trans(0, 0, d_i), so pos = (a, -d sin alpha,
-       d cos alpha), quat = RotX(alpha). Collision geoms are primitives (no meshes). Sites
-       kp_* are the polyline keypoints the planner uses; ee is the Franka Hand TCP. -->
+       d cos alpha), quat = RotX(alpha). Collision geoms are primitives (no meshes). Hand and finger geoms are in
+       group 2 (the simulator's view rays ignore them). Sites kp_* are the polyline keypoints the planner uses; ee is the Franka Hand TCP. -->
   <compiler angle="radian" autolimits="true"/>
   <option timestep="0.002" gravity="0 0 0"/>
   <default>
@@ -42,15 +42,15 @@
                     <geom name="link7_geom" fromto="0 0 0 0 0 0.107" size="0.045"/>
                     <site name="kp_joint7" pos="0 0 0"/>
                     <body name="hand" pos="0 0 0.107" quat="0.92388 0 0 -0.382683">
-                      <geom name="hand_geom" type="box" size="0.03 0.1 0.03" pos="0 0 0.04"/>
+                      <geom name="hand_geom" group="2" type="box" size="0.03 0.1 0.03" pos="0 0 0.04"/>
                       <site name="ee" pos="0 0 0.1034"/>
                       <body name="left_finger" pos="0 0 0.0584">
                         <joint name="finger_joint1" type="slide" axis="0 1 0" range="0 0.04"/>
-                        <geom name="left_finger_geom" type="box" size="0.01 0.01 0.025" pos="0 0.01 0.025"/>
+                        <geom name="left_finger_geom" group="2" type="box" size="0.01 0.01 0.025" pos="0 0.01 0.025"/>
                       </body>
                       <body name="right_finger" pos="0 0 0.0584">
                         <joint name="finger_joint2" type="slide" axis="0 -1 0" range="0 0.04"/>
-                        <geom name="right_finger_geom" type="box" size="0.01 0.01 0.025" pos="0 -0.01 0.025"/>
+                        <geom name="right_finger_geom" group="2" type="box" size="0.01 0.01 0.025" pos="0 -0.01 0.025"/>
                       </body>
                     </body>
                   </body>

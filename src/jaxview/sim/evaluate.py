@@ -1,0 +1,95 @@
+"""`jaxview evaluate`: the three tasks x seeds, with and without uncertainty.
+
+Writes results.json, results.md (a table) and plots: trajectories seen from
+above and the view cost over time, like the paper's results figure.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from jaxview.sim.loop import run_sim
+from jaxview.sim.tasks import load_task
+
+TASKS = ("task1", "task2", "task3")
+
+
+def evaluate(task_dir: Path, out: Path, seeds: int = 10, restarts: int = 128, progress: bool = True) -> dict:
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for name in TASKS:
+        task = load_task(task_dir / f"{name}.yaml")
+        for uncertainty in (True, False):
+            for seed in range(seeds):
+                run_dir = out / f"{name}-{'dp' if uncertainty else 'nodp'}-{seed}"
+                m = run_sim(task, run_dir, seed=seed, uncertainty=uncertainty, restarts=restarts,
+                            progress=progress, record=(seed == 0))
+                rows.append(m)
+    summary = summarise_rows(rows)
+    (out / "results.json").write_text(json.dumps({"runs": rows, "summary": summary}, indent=2))
+    (out / "results.md").write_text(markdown_table(summary))
+    plot(out, seeds)
+    return summary
+
+
+def summarise_rows(rows: list[dict]) -> list[dict]:
+    out = []
+    for name in TASKS:
+        for unc in (True, False):
+            sel = [r for r in rows if r["task"] == name and r["uncertainty"] == unc]
+            if not sel:
+                continue
+            out.append({
+                "task": name, "uncertainty": unc, "runs": len(sel),
+                "duration_s": float(np.mean([r["duration_s"] for r in sel])),
+                "occluded_pct": float(100 * np.mean([r["occluded_s"] / r["duration_s"] for r in sel])),
+                "occlusion_events": float(np.mean([r["occlusion_events"] for r in sel])),
+                "collisions": int(np.sum([r["collisions"] for r in sel])),
+                "runs_with_collision": int(np.sum([r["collisions"] > 0 for r in sel])),
+                "min_clearance_m": float(np.min([r["min_clearance_m"] for r in sel])),
+                "mean_view_cost": float(np.mean([r["mean_view_cost"] for r in sel])),
+                "alternates_selected": float(np.mean([r["alternates_selected"] for r in sel])),
+                "realtime_factor": float(np.mean([r["realtime_factor"] for r in sel])),
+            })
+    return out
+
+
+def markdown_table(summary: list[dict]) -> str:
+    cols = ["task", "uncertainty", "runs", "duration_s", "occluded_pct", "occlusion_events", "collisions",
+            "runs_with_collision", "min_clearance_m", "mean_view_cost", "alternates_selected", "realtime_factor"]
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for r in summary:
+        lines.append("| " + " | ".join(f"{r[c]:.3g}" if isinstance(r[c], float) else str(r[c]) for c in cols) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def plot(out: Path, seeds: int) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, len(TASKS), figsize=(5 * len(TASKS), 8))
+    for j, name in enumerate(TASKS):
+        path = out / f"{name}-dp-0" / "trajectory.npz"
+        if not path.exists():
+            continue
+        a = np.load(path)
+        ax = axes[0, j]
+        moving = a["mode"] == 1
+        ax.plot(a["drone"][~moving, 0], a["drone"][~moving, 1], ".", ms=1, label="tracking")
+        ax.plot(a["drone"][moving, 0], a["drone"][moving, 1], ".", ms=1, color="0.6", label="to alternate")
+        ax.plot(a["ee"][:, 0], a["ee"][:, 1], "g-", lw=1, label="end effector")
+        ax.set(title=f"{name} (seed 0) from above", xlabel="x (m)", ylabel="y (m)", aspect="equal")
+        ax.legend(loc="best", fontsize=7)
+        ax = axes[1, j]
+        ax.semilogy(a["t"], np.maximum(a["view_cost"], 1e-4))
+        occl = ~a["visible"] & (a["mode"] == 0)
+        ax.fill_between(a["t"], 1e-4, 1e4, where=occl, color="r", alpha=0.2, label="occluded")
+        ax.set(xlabel="t (s)", ylabel="view + collision cost", ylim=(1e-3, 1e4))
+        ax.legend(loc="best", fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "results.png", dpi=110)

@@ -1,0 +1,204 @@
+"""The simulation loop: the paper's system with a scripted operator.
+
+Per 10 ms tick (100 Hz): the operator's EE goal goes through the IK, the
+planner's local step makes the drone command (or the transition path does,
+while moving to an alternate with the arm frozen), the simulated Tello runs
+its 120 Hz controller, and MuJoCo judges visibility and collision. Every
+200 ms (5 Hz) the global search refreshes the alternate bank. The scripted
+operator does what the paper's operator did: when the EE has been occluded,
+or the view cost has stayed high, for a while, it selects the best
+alternate. Simulated time; seeded and reproducible.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from jaxview import viz
+from jaxview.alternates import AlternateBank, Transition
+from jaxview.arm import Arm
+from jaxview.config import Config
+from jaxview.ik import IK
+from jaxview.planner import ViewpointPlanner
+from jaxview.sim.drone import SimulatedTello, TelloParams
+from jaxview.sim.tasks import Task, TaskError, plan_goals
+from jaxview.sim.world import GroundTruthWorld
+
+
+@dataclasses.dataclass(frozen=True)
+class OperatorPolicy:
+    """When the scripted operator switches to an alternate."""
+
+    occluded_s: float = 0.5  # EE occluded this long -> switch
+    high_cost: float = 50.0  # or view cost above this ...
+    high_cost_s: float = 2.0  # ... for this long
+    cooldown_s: float = 5.0  # no new switch this soon after a transition
+    improvement: float = 0.5  # the alternate must cost less than this fraction of the current view
+
+
+def check_reachable(task: Task, ik: IK, q0: np.ndarray) -> None:
+    """Solve every step's goal offline; an unreachable one is a TaskError naming it."""
+    fast = IK(ik.arm, rate_hz=5.0, iters=30)
+    q = np.asarray(q0, float)
+    for k, step in enumerate(task.steps):
+        for _ in range(150):
+            q = fast.solve(q, step.position, step.rotation)
+        pos_err, rot_err = fast.errors(q, step.position, step.rotation)
+        if pos_err > 0.01 or rot_err > np.radians(5):
+            raise TaskError(f"{task.source}: step #{k + 1} ({step.name}) is not reachable: closest EE pose is "
+                            f"{pos_err * 100:.1f} cm and {np.degrees(rot_err):.1f} deg away")
+
+
+def run_sim(task: Task, out: Path | None, seed: int = 0, uncertainty: bool = True, restarts: int = 128,
+            progress: bool = True, config: Config | None = None, policy: OperatorPolicy | None = None,
+            record: bool = True, max_seconds: float | None = None) -> dict:
+    """Run a task; writes trajectory.npz, metrics.json and run.rrd to ``out``. Returns the metrics."""
+    scene = task.scene
+    base = config or Config(workspace_min=scene.workspace_min, workspace_max=scene.workspace_max)
+    cfg = base.replace(global_restarts=restarts)
+    planner_cfg = cfg if uncertainty else cfg.replace(dp=(0.0, 0.0, 0.0))
+    policy = policy or OperatorPolicy()
+    arm = Arm(scene.arm_model)
+    ik = IK(arm, rate_hz=cfg.local_rate_hz)
+    q = np.asarray(scene.q0, float)
+    check_reachable(task, ik, q)
+    planner = ViewpointPlanner(scene, planner_cfg, arm=arm)
+    world = GroundTruthWorld(scene, arm, cfg)
+    drone = SimulatedTello(scene.drone_start, TelloParams.from_config(cfg), seed=seed)
+    sim_t = 0.0
+    bank = AlternateBank(cfg, clock=lambda: sim_t)
+    key = jax.random.PRNGKey(seed)
+
+    p0, R0 = (np.asarray(a, float) for a in arm.ee_pose(np.asarray(q, np.float32)))
+    goals_p, goals_R, _ = plan_goals(task, p0, R0, cfg.local_rate_hz)
+    dt = 1.0 / cfg.local_rate_hz
+    search_every = int(round(cfg.local_rate_hz / cfg.global_rate_hz))
+    ctrl_per_tick = cfg.control_rate_hz / cfg.local_rate_hz
+
+    t0 = time.perf_counter()
+    measured = drone.pose
+    planner.step(measured, measured, q)
+    planner.search(key, measured, q)
+    planner.cost(measured, q)
+    compile_s = time.perf_counter() - t0
+
+    rec = None
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        if record:
+            rec = viz.recording(out / "run.rrd")
+            viz.log_scene(rec, scene)
+
+    fields = ("t", "drone", "command", "q", "ee", "arm_points", "visible", "collision", "mode", "view_cost",
+              "clearance")
+    log = {k: [] for k in fields}
+    step_ms, search_s = [], []
+    command = measured.copy()
+    transition: Transition | None = None
+    goal_i = 0
+    occluded_for = high_for = 0.0
+    last_switch = -np.inf
+    selected = 0
+    n_ticks = len(goals_p) if max_seconds is None else min(len(goals_p), int(max_seconds * cfg.local_rate_hz))
+    ticks = range(n_ticks)
+    if progress:
+        from rich.progress import track
+        ticks = track(ticks, description=f"{task.name} seed {seed}", total=n_ticks)
+    wall0 = time.perf_counter()
+    ctrl_done = 0
+    for i in ticks:
+        sim_t = i * dt
+        measured = drone.pose  # motion capture
+        moving = transition is not None
+        if not moving:
+            q = ik.solve(q, goals_p[goal_i], goals_R[goal_i])
+            goal_i = min(goal_i + 1, len(goals_p) - 1)
+            s0 = time.perf_counter()
+            command = planner.step(measured, command, q)
+            step_ms.append((time.perf_counter() - s0) * 1e3)
+        else:
+            command = transition.advance(measured)
+            if transition.done:
+                transition = None
+                last_switch = sim_t
+        if i % search_every == 0:
+            key, sub = jax.random.split(key)
+            s0 = time.perf_counter()
+            alts = planner.search(sub, measured, q)
+            bank.update(np.asarray(alts.poses), np.asarray(alts.costs))
+            bank.rescore(lambda pose: planner.cost(pose, q)[0])
+            search_s.append(time.perf_counter() - s0)
+        n_ctrl = int((i + 1) * ctrl_per_tick) - ctrl_done
+        for _ in range(n_ctrl):
+            drone.tick(command)
+        ctrl_done += n_ctrl
+        true_pose = drone.pose
+        world.set_state(q, true_pose)
+        visible = world.visible(true_pose)
+        collision = world.in_collision()
+        view_cost = planner.cost(measured, q)[0]
+
+        # the scripted operator
+        occluded_for = 0.0 if visible else occluded_for + dt
+        high_for = high_for + dt if view_cost > policy.high_cost else 0.0
+        if transition is None and sim_t - last_switch > policy.cooldown_s and len(bank) and \
+                (occluded_for >= policy.occluded_s or high_for >= policy.high_cost_s) and \
+                bank.entries[0].cost < policy.improvement * view_cost:
+            bank.cursor = 0
+            transition = bank.select(measured)
+            selected += 1
+            occluded_for = high_for = 0.0
+
+        pts = planner.keypoints(q)
+        for k, v in (("t", sim_t), ("drone", true_pose), ("command", command.copy()), ("q", q.copy()),
+                     ("ee", world.ee), ("arm_points", pts), ("visible", visible), ("collision", collision),
+                     ("mode", 1 if moving else 0), ("view_cost", view_cost), ("clearance", world.clearance())):
+            log[k].append(v)
+        if rec is not None and i % 5 == 0:
+            viz.log_tick(rec, sim_t, true_pose, command, pts, cfg.drone_half_size, None, bank.poses,
+                         bank.cursor if len(bank) else None)
+            rec.log("metrics/view_cost", viz.rr.Scalars(float(view_cost)))
+            rec.log("metrics/visible", viz.rr.Scalars(float(visible)))
+    wall = time.perf_counter() - wall0
+
+    arrays = {k: np.asarray(v) for k, v in log.items()}
+    arrays["visible"] = arrays["visible"].astype(bool)
+    arrays["collision"] = arrays["collision"].astype(bool)
+    arrays["mode"] = arrays["mode"].astype(np.int8)
+    metrics = summarise(arrays, dt, step_ms, search_s, wall, selected)
+    metrics.update({"task": task.name, "seed": seed, "uncertainty": uncertainty, "global_restarts": restarts,
+                    "compile_s": compile_s})
+    if out is not None:
+        np.savez_compressed(out / "trajectory.npz", **arrays)
+        (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    return metrics
+
+
+def rising_edges(flags: np.ndarray) -> int:
+    f = np.asarray(flags, bool)
+    return int(f[0]) + int(np.sum(f[1:] & ~f[:-1])) if len(f) else 0
+
+
+def summarise(a: dict, dt: float, step_ms, search_s, wall: float, selected: int) -> dict:
+    """The metrics of DESIGN.md from a trajectory."""
+    tracking = a["mode"] == 0
+    occluded = ~a["visible"] & tracking
+    duration = len(a["t"]) * dt
+    return {
+        "duration_s": duration,
+        "occluded_s": float(occluded.sum() * dt),
+        "occlusion_events": rising_edges(occluded),
+        "collisions": rising_edges(a["collision"]),
+        "min_clearance_m": float(a["clearance"].min()),
+        "mean_view_cost": float(a["view_cost"][tracking].mean()) if tracking.any() else float("nan"),
+        "local_step_ms": {"p50": float(np.percentile(step_ms, 50)), "p99": float(np.percentile(step_ms, 99))},
+        "global_search_hz": float(1.0 / np.median(search_s)),
+        "realtime_factor": duration / wall,
+        "alternates_selected": selected,
+    }

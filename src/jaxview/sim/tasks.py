@@ -1,0 +1,176 @@
+"""Task files: a scene and a list of EE steps (format: DESIGN.md).
+
+Each step has ``target`` (a scene target name) or ``position`` [x, y, z],
+optional ``rpy`` (rad, EE orientation), ``duration`` (s to get there) and
+``dwell`` (s to stay). Without ``rpy`` the gripper points into the nearest
+plane. `plan_goals` turns a task into EE goals at the control rate (minimum
+jerk between steps).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from jaxview.scene import Scene, SceneError, load_scene
+from jaxview.teleop import exp_so3
+
+_STEP_KEYS = {"target", "position", "rpy", "duration", "dwell", "name"}
+
+
+class TaskError(ValueError):
+    """A task file is malformed or cannot be executed; the message names the step."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Step:
+    name: str
+    position: np.ndarray  # (3,) m
+    rotation: np.ndarray  # (3, 3)
+    duration: float  # s
+    dwell: float  # s
+
+
+@dataclasses.dataclass(frozen=True)
+class Task:
+    name: str
+    scene: Scene
+    steps: tuple[Step, ...]
+    source: str
+
+    @property
+    def duration(self) -> float:
+        return float(sum(s.duration + s.dwell for s in self.steps))
+
+
+def rpy_matrix(rpy) -> np.ndarray:
+    r, p, y = rpy
+    Rx = exp_so3(np.array([r, 0, 0]))
+    Ry = exp_so3(np.array([0, p, 0]))
+    Rz = exp_so3(np.array([0, 0, y]))
+    return Rz @ Ry @ Rx
+
+
+def pointing_into(normal: np.ndarray) -> np.ndarray:
+    """EE rotation whose z axis (the gripper's approach) points along -normal,
+    with its x axis as close to world -z... or world x for horizontal planes."""
+    z = -np.asarray(normal, float)
+    ref = np.array([0.0, 0.0, -1.0]) if abs(z[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    x = ref - z * (ref @ z)
+    x /= np.linalg.norm(x)
+    return np.stack([x, np.cross(z, x), z], axis=1)
+
+
+def nearest_plane_normal(scene: Scene, point: np.ndarray) -> np.ndarray:
+    best, normal = math.inf, np.array([0.0, 0.0, 1.0])
+    for p in scene.planes:
+        rel = point - np.asarray(p.center)
+        a = np.clip(rel @ np.asarray(p.u), -p.size[0] / 2, p.size[0] / 2)
+        b = np.clip(rel @ np.asarray(p.v), -p.size[1] / 2, p.size[1] / 2)
+        d = np.linalg.norm(rel - a * np.asarray(p.u) - b * np.asarray(p.v))
+        if d < best:
+            best, normal = d, np.asarray(p.normal)
+    return normal
+
+
+def load_task(path: str | Path, scene: Scene | None = None) -> Task:
+    """Read and validate a task file; the scene path is relative to the task file."""
+    path = Path(path)
+    if not path.is_file():
+        raise TaskError(f"{path}: task file not found")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise TaskError(f"{path}: not valid YAML: {exc}") from exc
+    if not isinstance(data, dict):
+        raise TaskError(f"{path}: a task must be a mapping")
+    unknown = sorted(set(data) - {"name", "scene", "steps"})
+    if unknown:
+        raise TaskError(f"{path}: unknown field(s) {unknown}")
+    if scene is None:
+        if "scene" not in data:
+            raise TaskError(f"{path}: missing field 'scene'")
+        try:
+            scene = load_scene(path.parent / str(data["scene"]))
+        except SceneError as exc:
+            raise TaskError(f"{path}: {exc}") from exc
+    steps_raw = data.get("steps")
+    if not isinstance(steps_raw, list) or not steps_raw:
+        raise TaskError(f"{path}: 'steps' must be a non-empty list")
+    steps = []
+    for i, s in enumerate(steps_raw):
+        where = f"{path}: step #{i + 1}"
+        if not isinstance(s, dict):
+            raise TaskError(f"{where}: must be a mapping")
+        bad = sorted(set(s) - _STEP_KEYS)
+        if bad:
+            raise TaskError(f"{where}: unknown field(s) {bad}")
+        if ("target" in s) == ("position" in s):
+            raise TaskError(f"{where}: give exactly one of 'target' or 'position'")
+        if "target" in s:
+            try:
+                pos = np.asarray(scene.target(str(s["target"])).position, float)
+            except SceneError as exc:
+                raise TaskError(f"{where}: {exc}") from exc
+            name = str(s.get("name", s["target"]))
+        else:
+            pos = _numbers(s["position"], 3, where, "position")
+            name = str(s.get("name", f"step-{i + 1}"))
+        rot = rpy_matrix(_numbers(s["rpy"], 3, where, "rpy")) if "rpy" in s else \
+            pointing_into(nearest_plane_normal(scene, pos))
+        duration = _numbers([s.get("duration", 5.0)], 1, where, "duration")[0]
+        dwell = _numbers([s.get("dwell", 2.0)], 1, where, "dwell")[0]
+        if duration <= 0 or dwell < 0:
+            raise TaskError(f"{where}: duration must be > 0 and dwell >= 0")
+        steps.append(Step(name, pos, rot, float(duration), float(dwell)))
+    return Task(str(data.get("name", path.stem)), scene, tuple(steps), str(path))
+
+
+def _numbers(v, n, where, field) -> np.ndarray:
+    if not isinstance(v, (list, tuple)) or len(v) != n or not all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v):
+        raise TaskError(f"{where}: field {field!r} must be {n} finite numbers, got {v!r}")
+    return np.asarray(v, float)
+
+
+def minimum_jerk(s: np.ndarray) -> np.ndarray:
+    return 10 * s**3 - 15 * s**4 + 6 * s**5
+
+
+def slerp_matrix(R0: np.ndarray, R1: np.ndarray, s: float) -> np.ndarray:
+    """Rotation s of the way from R0 to R1 (geodesic)."""
+    Rrel = R0.T @ R1
+    cos = np.clip((np.trace(Rrel) - 1) / 2, -1, 1)
+    theta = math.acos(cos)
+    if theta < 1e-9:
+        return R0.copy()
+    w = np.array([Rrel[2, 1] - Rrel[1, 2], Rrel[0, 2] - Rrel[2, 0], Rrel[1, 0] - Rrel[0, 1]])
+    if np.linalg.norm(w) < 1e-9:  # theta ~ pi: any perpendicular axis of the symmetric part
+        vals, vecs = np.linalg.eigh((Rrel + Rrel.T) / 2)
+        axis = vecs[:, np.argmax(vals)]
+    else:
+        axis = w / np.linalg.norm(w)
+    return R0 @ exp_so3(axis * theta * s)
+
+
+def plan_goals(task: Task, p_start: np.ndarray, R_start: np.ndarray, rate_hz: float):
+    """EE goals per tick: positions (N, 3), rotations (N, 3, 3), step index (N,)."""
+    pos, rot, idx = [], [], []
+    p_prev, R_prev = np.asarray(p_start, float), np.asarray(R_start, float)
+    for k, step in enumerate(task.steps):
+        n_move = max(1, int(round(step.duration * rate_hz)))
+        for j in range(1, n_move + 1):
+            s = float(minimum_jerk(np.asarray(j / n_move)))
+            pos.append(p_prev + s * (step.position - p_prev))
+            rot.append(slerp_matrix(R_prev, step.rotation, s))
+            idx.append(k)
+        for _ in range(int(round(step.dwell * rate_hz))):
+            pos.append(step.position.copy())
+            rot.append(step.rotation.copy())
+            idx.append(k)
+        p_prev, R_prev = step.position, step.rotation
+    return np.asarray(pos), np.asarray(rot), np.asarray(idx)

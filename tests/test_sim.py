@@ -1,0 +1,152 @@
+"""The simulator's parts: MuJoCo ground truth on hand-built cases, the simulated
+Tello, task files and their errors, drone characterisation."""
+
+import numpy as np
+import pytest
+import yaml
+
+import jaxview as jv
+from jaxview.ik import IK
+from jaxview.sim.characterize import characterize_log, deviations, hover_log
+from jaxview.sim.drone import SimulatedTello, TelloParams, quantise_rc
+from jaxview.sim.loop import check_reachable, rising_edges
+from jaxview.sim.tasks import TaskError, load_task, plan_goals, pointing_into
+from jaxview.sim.world import GroundTruthWorld
+
+Q_READY = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])  # EE at (0.307, 0, 0.487)
+
+
+@pytest.fixture(scope="module")
+def wall_world():
+    wall = jv.Plane("wall", (0.7, 0.0, 0.5), (-1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (1.0, 1.0))
+    return GroundTruthWorld(jv.Scene("wall", (wall,)))
+
+
+def look(world, pose):
+    pose = np.asarray(pose, float)
+    world.set_state(Q_READY, pose)
+    return world.visible(pose), world.in_collision(), world.clearance()
+
+
+def test_ground_truth_visible_in_the_open(wall_world):
+    ee = np.array([0.307, 0.0, 0.487])
+    pose = [ee[0] - 0.6, 0.3, ee[2], np.arctan2(-0.3, 0.6)]
+    visible, collision, clearance = look(wall_world, pose)
+    assert visible and not collision and clearance > 0.1
+
+
+def test_ground_truth_behind_a_panel_is_not_visible(wall_world):
+    visible, collision, _ = look(wall_world, [1.1, 0.0, 0.49, np.pi])
+    assert not visible and not collision
+
+
+def test_ground_truth_outside_the_field_of_view(wall_world):
+    visible, _, _ = look(wall_world, [-0.3, 0.0, 0.49, np.pi])  # looking away
+    assert not visible
+    # 40 deg to the side: outside the 32.6 deg half field of view
+    visible, _, _ = look(wall_world, [-0.3, 0.0, 0.49, np.radians(40)])
+    assert not visible
+
+
+def test_ground_truth_collision_and_clearance(wall_world):
+    _, collision, clearance = look(wall_world, [0.7, 0.0, 0.5, 0.0])  # drone box inside the wall
+    assert collision and clearance < 0
+    _, collision, clearance = look(wall_world, [0.7 - 0.01 - 0.09 - 0.2, 0.4, 0.9, 0.0])
+    assert not collision
+    assert clearance == pytest.approx(0.2, abs=1e-6)  # 0.2 m to the wall (true box, not inflated)
+
+
+def test_ground_truth_ignores_hand_but_not_links(wall_world):
+    # Looking straight down at the EE from above: the ray passes the hand and fingers only
+    visible, _, _ = look(wall_world, [0.307 - 0.3, 0.0, 0.487, 0.0])
+    assert visible
+    # from behind the arm at shoulder height: the upper arm hides the EE
+    wall_world.set_state(np.zeros(7), np.array([-0.5, 0.0, 0.7, 0.0]))
+    ee = wall_world.ee
+    pose = np.array([-0.6, 0.0, 0.8, 0.0])
+    pose[3] = np.arctan2(ee[1] - pose[1], ee[0] - pose[0])
+    wall_world.set_state(np.zeros(7), pose)
+    assert wall_world.in_fov(pose) and not wall_world.ray_clear(pose)
+
+
+def test_tello_hover_error_is_bounded_by_the_disturbance():
+    p = TelloParams()
+    drone = SimulatedTello([0.0, 0.0, 1.0, 0.0], p, seed=3)
+    errs = np.array([drone.tick(np.array([0.0, 0.0, 1.0, 0.0]))[:3] - [0, 0, 1] for _ in range(120 * 30)])
+    worst = np.abs(errs[240:]).max(axis=0)
+    assert np.all(worst <= np.asarray(p.disturbance) * 1.3 + 0.005)
+    assert np.all(worst >= np.asarray(p.disturbance) * 0.4)  # the bound is actually reached
+    again = SimulatedTello([0.0, 0.0, 1.0, 0.0], p, seed=3)
+    np.testing.assert_array_equal(again.tick(np.array([0.0, 0, 1, 0])), SimulatedTello(
+        [0.0, 0.0, 1.0, 0.0], p, seed=3).tick(np.array([0.0, 0, 1, 0])))
+
+
+def test_tello_reaches_a_goal_within_speed_limits():
+    drone = SimulatedTello([0.0, 0.0, 1.0, 0.0], TelloParams(disturbance=(0.0, 0.0, 0.0)))
+    poses = np.array([drone.tick(np.array([0.5, -0.3, 1.3, 1.0])) for _ in range(120 * 15)])
+    np.testing.assert_allclose(poses[-1], [0.5, -0.3, 1.3, 1.0], atol=0.02)
+    speed = np.linalg.norm(np.diff(poses[:, :2], axis=0), axis=1) * 120
+    assert speed.max() <= 0.2 + 1e-6
+    rc = quantise_rc(np.array([0.1234, -0.3, 0.05, 2.5]), np.array([0.2, 0.2, 0.3, 2.0]))
+    np.testing.assert_allclose(rc * 100 / np.array([0.2, 0.2, 0.3, 2.0]), [62, -100, 17, 100])
+
+
+def test_tasks_load_and_plan(panel_scene):
+    from conftest import ROOT
+
+    for name in ("task1", "task2", "task3"):
+        task = load_task(ROOT / "examples" / "tasks" / f"{name}.yaml")
+        assert task.steps and task.duration > 10
+    task = load_task(ROOT / "examples" / "tasks" / "task1.yaml")
+    p, R, idx = plan_goals(task, np.array([0.3, 0, 0.5]), np.eye(3), 100.0)
+    assert len(p) == int(task.duration * 100) and np.allclose(p[-1], task.steps[-1].position)
+    R0 = pointing_into(np.array([-1.0, 0, 0]))
+    np.testing.assert_allclose(R0[:, 2], [1, 0, 0])  # gripper approaches the panel along +x
+    np.testing.assert_allclose(R0.T @ R0, np.eye(3), atol=1e-12)
+
+
+def _task(tmp_path, steps, scene="panel"):
+    from conftest import PANEL_SCENE
+
+    path = tmp_path / "t.yaml"
+    path.write_text(yaml.safe_dump({"scene": str(PANEL_SCENE) if scene == "panel" else scene, "steps": steps}))
+    return path
+
+
+def test_bad_tasks_are_clear_errors(tmp_path):
+    with pytest.raises(TaskError, match="not found"):
+        load_task(tmp_path / "none.yaml")
+    with pytest.raises(TaskError, match="no target named 'nope'"):
+        load_task(_task(tmp_path, [{"target": "nope"}]))
+    with pytest.raises(TaskError, match="exactly one"):
+        load_task(_task(tmp_path, [{"target": "e-stop", "position": [0, 0, 0]}]))
+    with pytest.raises(TaskError, match="position"):
+        load_task(_task(tmp_path, [{"position": [0, float("nan"), 0]}]))
+    with pytest.raises(TaskError, match="scene file not found"):
+        load_task(_task(tmp_path, [{"target": "e-stop"}], scene="missing.yaml"))
+    with pytest.raises(TaskError, match="non-empty"):
+        load_task(_task(tmp_path, []))
+
+
+def test_unreachable_waypoint_fails_before_the_run(tmp_path, panel_scene):
+    task = load_task(_task(tmp_path, [{"target": "e-stop"}, {"name": "far", "position": [1.6, 0.0, 0.5]}]))
+    with pytest.raises(TaskError, match=r"step #2 \(far\) is not reachable"):
+        check_reachable(task, IK(), np.asarray(panel_scene.q0))
+
+
+def test_characterize_recovers_the_disturbance_bound(tmp_path):
+    log = hover_log(seconds=40, seed=1)
+    np.savez(tmp_path / "log.npz", **log)
+    dev = characterize_log(tmp_path / "log.npz", tmp_path / "cfg.yaml")
+    bound = TelloParams().disturbance
+    for axis, b in zip("xyz", bound):
+        assert 0.4 * b <= dev[axis] <= 1.3 * b + 0.005
+    cfg = jv.Config.load_yaml(tmp_path / "cfg.yaml")
+    assert cfg.dp == pytest.approx((dev["x"], dev["y"], dev["z"]))
+    with pytest.raises(ValueError, match="non-finite"):
+        deviations(np.full((3, 4), np.nan), np.zeros((3, 4)))
+
+
+def test_rising_edges():
+    assert rising_edges(np.array([0, 1, 1, 0, 1, 0], bool)) == 2
+    assert rising_edges(np.array([1, 1, 0], bool)) == 1
