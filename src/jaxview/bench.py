@@ -124,6 +124,18 @@ def run_bench(scene: Scene, quick: bool = False) -> dict:
         samples.append(time.perf_counter() - t)
     results["ik_step"] = _pcts(samples)
 
+    # mapping: a 200k-point synthetic scan of the scene
+    from jaxview.mapping import extract_planes
+    from jaxview.scan import synthetic_scan
+
+    area = sum(pl.area for pl in scene.planes)
+    pts, _ = synthetic_scan(list(scene.planes), [[-0.3, 0, 1.2], [0.2, 0.3, 1.0], [0.2, -0.3, 1.0]],
+                            density=200_000 / max(area, 1e-9) * 1.15, seed=0)
+    pts = pts[:200_000]
+    t = time.perf_counter()
+    found, _ = extract_planes(pts)
+    results["mapping_200k"] = {"points": len(pts), "seconds": time.perf_counter() - t, "planes": len(found)}
+
     # cost map
     planner.cost_map(q, resolution=500)
     results["cost_map_500"] = _pcts(_timed(lambda: planner.cost_map(q, resolution=500), 3))

@@ -1,4 +1,4 @@
-"""Command line: `jaxview sim | evaluate | characterize | cost | costmap | bench`."""
+"""Command line: `jaxview sim | evaluate | characterize | planes | cost | costmap | bench`."""
 
 from __future__ import annotations
 
@@ -129,6 +129,40 @@ def cmd_costmap(args) -> int:
     return 0
 
 
+def cmd_planes(args) -> int:
+    from rich.console import Console
+    from rich.progress import Progress
+    from rich.table import Table
+
+    from jaxview.mapping import CloudError, MappingParams, load_cloud, scene_from_cloud
+
+    try:
+        points = load_cloud(args.cloud)
+        params = MappingParams(voxel=args.voxel, distance_threshold=args.threshold)
+        with Progress(transient=True) as bar:
+            job = bar.add_task("extracting planes", total=1.0)
+            scene, counts = scene_from_cloud(points, name=Path(args.cloud).stem, params=params,
+                                             sensor=args.sensor, progress=lambda f: bar.update(job, completed=f))
+    except CloudError as exc:
+        print(f"jaxview planes: error: {exc}", file=sys.stderr)
+        return 2
+    scene.save(args.out)
+    table = Table(title=f"{len(scene.planes)} planes from {len(points)} points -> {args.out}")
+    for col in ("plane", "centre (m)", "normal", "size (m)", "inliers"):
+        table.add_column(col)
+    for p, n in zip(scene.planes, counts):
+        table.add_row(p.name, "%.3f %.3f %.3f" % p.center, "%.2f %.2f %.2f" % p.normal, "%.3f x %.3f" % p.size,
+                      str(n))
+    Console().print(table)
+    if args.rrd:
+        from jaxview import viz
+
+        rec = viz.recording(args.rrd)
+        viz.log_planes_cloud(rec, points, scene.planes)
+        print(f"wrote {args.rrd}")
+    return 0
+
+
 def cmd_bench(args) -> int:
     from jaxview.bench import run_bench, write
 
@@ -170,6 +204,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--resolution", type=int, default=500)
     p.add_argument("--out", default="costmap.png")
     p.set_defaults(fn=cmd_costmap)
+    p = sub.add_parser("planes", help="point cloud -> planes (scene YAML), open3d")
+    p.add_argument("cloud", help=".ply .pcd .xyz .pts .npz .npy")
+    p.add_argument("-o", "--out", default="scene.yaml")
+    p.add_argument("--rrd", help="also write a rerun recording of the cloud coloured by plane")
+    p.add_argument("--voxel", type=float, default=0.01)
+    p.add_argument("--threshold", type=float, default=0.015, help="RANSAC inlier distance (m)")
+    p.add_argument("--sensor", type=float, nargs=3, default=(0.0, 0.0, 1.0), help="scan origin (m)")
+    p.set_defaults(fn=cmd_planes)
     p = sub.add_parser("bench", help="benchmark kernels against scipy (JSON)")
     p.add_argument("--scene")
     p.add_argument("--out")

@@ -95,8 +95,8 @@ class Scene:
     def to_dict(self) -> dict[str, Any]:
         planes = []
         for p in self.planes:
-            d = {"name": p.name, "center": list(p.center), "normal": list(p.normal), "u": list(p.u),
-                 "size": list(p.size)}
+            d = {"name": p.name, "center": _floats(p.center), "normal": _floats(p.normal), "u": _floats(p.u),
+                 "size": _floats(p.size)}
             if p.thickness != DEFAULT_THICKNESS:
                 d["thickness"] = p.thickness
             planes.append(d)
@@ -170,6 +170,10 @@ class Planes:
 jax.tree_util.register_dataclass(
     Planes, data_fields=["center", "normal", "u", "v", "half_size", "half_thickness", "mask"], meta_fields=[]
 )
+
+
+def _floats(v) -> list[float]:
+    return [float(x) for x in v]
 
 
 def _next_pow2(n: int) -> int:

@@ -77,3 +77,20 @@ def log_cost_map(rec: rr.RecordingStream, grid: np.ndarray, name: str = "cost_ma
     g = (g - g.min()) / max(g.max() - g.min(), 1e-9)
     rgb = (colormaps["magma_r"](g[::-1])[..., :3] * 255).astype(np.uint8)  # rows: +y up
     rec.log(name, rr.Image(rgb))
+
+
+def log_planes_cloud(rec: rr.RecordingStream, points: np.ndarray, planes, tolerance: float = 0.02) -> None:
+    """A mapped cloud coloured by the plane each point belongs to, with the fitted rectangles."""
+    colors = np.full((len(points), 3), 120, np.uint8)
+    rng = np.random.default_rng(0)
+    palette = rng.integers(60, 255, (max(len(planes), 1), 3)).astype(np.uint8)
+    for k, p in enumerate(planes):
+        rel = points - np.asarray(p.center)
+        on = (np.abs(rel @ np.asarray(p.normal)) < tolerance) & (np.abs(rel @ np.asarray(p.u)) <= p.size[0] / 2) \
+            & (np.abs(rel @ np.asarray(p.v)) <= p.size[1] / 2)
+        colors[on] = palette[k]
+    rec.log("map/cloud", rr.Points3D(points, colors=colors, radii=0.004), static=True)
+    corners = [p.corners() for p in planes]
+    rec.log("map/rectangles", rr.LineStrips3D([np.vstack([c, c[:1]]) for c in corners],
+                                              labels=[p.name for p in planes], colors=palette[: len(planes)]),
+            static=True)

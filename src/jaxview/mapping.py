@@ -1,0 +1,250 @@
+"""From a point cloud to the planes the optimizer uses (open3d), as in the paper:
+segment planes, find their boundaries, subdivide non-rectangular surfaces.
+
+Pipeline (`extract_planes`): voxel down-sampling, statistical outlier removal,
+iterative RANSAC (`segment_plane`) until too few points remain; each plane's
+inliers are split into connected pieces (DBSCAN), projected into the plane,
+and fitted with the minimum-area oriented rectangle; a rectangle whose
+occupancy (cells of an occupancy image that hold points) is below
+``fill_split`` is cut into quadrants recursively, pieces below ``fill_drop``
+or with too few points are dropped (the reference's thresholds, as
+parameters). Normals point towards the sensor (free space).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import ConvexHull, QhullError
+
+from jaxview.scene import Plane, Scene
+
+TRIM = 0.003  # quantile trimmed at each end of a rectangle's extent (stray points)
+SUFFIXES = (".ply", ".pcd", ".xyz", ".pts", ".npz", ".npy")
+
+
+class CloudError(ValueError):
+    """The point cloud cannot be used; the message says why."""
+
+
+@dataclasses.dataclass(frozen=True)
+class MappingParams:
+    voxel: float = 0.01  # m, down-sampling
+    outlier_neighbors: int = 20
+    outlier_std: float = 2.5
+    distance_threshold: float = 0.015  # m, RANSAC inlier band (3 sigma of 5 mm noise)
+    ransac_iterations: int = 1000
+    min_plane_points: int = 150  # stop RANSAC when a plane has fewer inliers
+    cluster_eps: float = 0.05  # m, DBSCAN neighbourhood for connected pieces
+    normal_radius: float = 0.05  # m, neighbourhood for per-point normals
+    normal_agreement: float = 0.8  # |cos| between a point's normal and its plane's to count as an inlier
+    cell: float = 0.02  # m, finest occupancy image resolution (coarsened to 2x the point spacing)
+    fill_split: float = 0.6
+    fill_drop: float = 0.1
+    min_piece_points: int = 40
+    max_depth: int = 4
+    max_planes: int = 64
+    thickness: float = 0.02
+
+
+# --------------------------------------------------------------------------- input
+def load_cloud(path: str | Path) -> np.ndarray:
+    """Read a cloud (.ply .pcd .xyz .pts via open3d, .npz/.npy via numpy) as (N, 3) float64."""
+    path = Path(path)
+    if not path.is_file():
+        raise CloudError(f"{path}: file not found")
+    suffix = path.suffix.lower()
+    if suffix not in SUFFIXES:
+        raise CloudError(f"{path}: unsupported format {suffix!r} (use one of {', '.join(SUFFIXES)})")
+    if suffix in (".npz", ".npy"):
+        try:
+            data = np.load(path)
+        except Exception as exc:  # numpy raises several types for a corrupt file
+            raise CloudError(f"{path}: unreadable: {exc}") from exc
+        if suffix == ".npz":
+            key = "points" if "points" in data else (data.files[0] if data.files else None)
+            if key is None:
+                raise CloudError(f"{path}: no arrays in the file")
+            data = data[key]
+        points = np.asarray(data, float)
+    else:
+        import open3d as o3d
+
+        if path.stat().st_size == 0:
+            raise CloudError(f"{path}: empty file")
+        pcd = o3d.io.read_point_cloud(str(path))
+        points = np.asarray(pcd.points, float)
+    return validate_points(points, str(path))
+
+
+def validate_points(points: np.ndarray, where: str = "cloud") -> np.ndarray:
+    points = np.asarray(points, float)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise CloudError(f"{where}: points must be (N, 3), got {points.shape}")
+    if len(points) == 0:
+        raise CloudError(f"{where}: the cloud is empty")
+    bad = ~np.all(np.isfinite(points), axis=1)
+    if bad.any():
+        raise CloudError(f"{where}: {int(bad.sum())} of {len(points)} points are NaN or infinite")
+    return points
+
+
+# --------------------------------------------------------------------------- rectangle fitting
+def min_area_rectangle(xy: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
+    """Minimum-area rectangle of 2-D points (rotating calipers over the hull edges):
+    (centre (2,), angle of the first side (rad), full size (2,))."""
+    try:
+        hull = xy[ConvexHull(xy).vertices]
+    except QhullError as exc:
+        raise CloudError("points are collinear or coincident: no plane can be fitted") from exc
+    best = (np.inf, 0.0, None, None)
+    edges = np.diff(np.vstack([hull, hull[:1]]), axis=0)
+    for e in edges:
+        ang = np.arctan2(e[1], e[0])
+        c, s = np.cos(ang), np.sin(ang)
+        R = np.array([[c, s], [-s, c]])
+        r = hull @ R.T
+        lo, hi = r.min(0), r.max(0)
+        area = np.prod(hi - lo)
+        if area < best[0]:
+            best = (area, ang, (lo + hi) / 2 @ R, hi - lo)
+    return best[2], best[1], best[3]
+
+
+def fill_ratio(uv: np.ndarray, size: np.ndarray, cell: float) -> float:
+    """Fraction of occupancy-image cells over the rectangle [-size/2, size/2] that hold points."""
+    n = np.maximum(1, np.ceil(size / cell).astype(int))
+    idx = np.floor((uv + size / 2) / size * n).astype(int)
+    idx = np.clip(idx, 0, n - 1)
+    occupied = np.zeros(n, bool)
+    occupied[idx[:, 0], idx[:, 1]] = True
+    return float(occupied.mean())
+
+
+@dataclasses.dataclass
+class _Frame:
+    origin: np.ndarray
+    normal: np.ndarray
+    e1: np.ndarray
+    e2: np.ndarray
+
+
+def _plane_frame(points: np.ndarray, normal: np.ndarray) -> _Frame:
+    n = normal / np.linalg.norm(normal)
+    ref = np.array([0.0, 0.0, 1.0]) if abs(n[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    e1 = np.cross(ref, n)
+    e1 /= np.linalg.norm(e1)
+    return _Frame(points.mean(0), n, e1, np.cross(n, e1))
+
+
+def _floats(v) -> tuple[float, ...]:
+    return tuple(float(x) for x in v)
+
+
+def rectangles(points: np.ndarray, frame: _Frame, params: MappingParams, name: str, depth: int = 0) -> list[Plane]:
+    """Fit, test the fill, subdivide recursively: the rectangles covering a planar piece."""
+    if len(points) < params.min_piece_points:
+        return []
+    rel = points - frame.origin
+    xy = np.stack([rel @ frame.e1, rel @ frame.e2], axis=1)
+    center2, ang, size = min_area_rectangle(xy)
+    c, s = np.cos(ang), np.sin(ang)
+    a1, a2 = c * frame.e1 + s * frame.e2, -s * frame.e1 + c * frame.e2
+    center = frame.origin + center2[0] * frame.e1 + center2[1] * frame.e2
+    uv = np.stack([(points - center) @ a1, (points - center) @ a2], axis=1)
+    # robust extents: trimmed quantiles, rescaled so a uniform fill keeps its full size
+    lo, hi = np.quantile(uv, TRIM, axis=0), np.quantile(uv, 1 - TRIM, axis=0)
+    size = (hi - lo) / (1 - 2 * TRIM)
+    center = center + ((lo + hi) / 2) @ np.stack([a1, a2])
+    uv = uv - (lo + hi) / 2
+    # cells no finer than twice the mean point spacing, so sparse scans do not look holey
+    cell = max(params.cell, 2.0 * float(np.sqrt(np.prod(size) / len(points))))
+    fill = fill_ratio(uv, size, cell)
+    if fill < params.fill_drop:
+        return []
+    if fill >= params.fill_split or depth >= params.max_depth:
+        u, sz = (a1, size) if size[0] >= size[1] else (a2, size[::-1])
+        return [Plane(name, _floats(center), _floats(frame.normal), _floats(u), (float(sz[0]), float(sz[1])),
+                      params.thickness)]
+    out = []
+    for qi, (su, sv) in enumerate(((-1, -1), (1, -1), (1, 1), (-1, 1))):
+        sel = (np.sign(uv[:, 0] + 1e-12) == su) & (np.sign(uv[:, 1] + 1e-12) == sv)
+        out += rectangles(points[sel], frame, params, f"{name}.{qi}", depth + 1)
+    return out
+
+
+# --------------------------------------------------------------------------- the pipeline
+def extract_planes(points: np.ndarray, params: MappingParams | None = None, sensor=(0.0, 0.0, 1.0),
+                   progress=None, seed: int = 0) -> tuple[list[Plane], list[int]]:
+    """Planes found in a cloud, and the number of inliers behind each.
+
+    ``sensor`` (m) orients normals towards free space; ``progress`` is an
+    optional callable(fraction_done); ``seed`` makes RANSAC reproducible."""
+    import open3d as o3d
+
+    o3d.utility.random.seed(seed)
+    params = params or MappingParams()
+    points = validate_points(points)
+    if len(points) < max(3, params.min_plane_points):
+        raise CloudError(f"cloud: {len(points)} points are fewer than the {params.min_plane_points} a plane needs")
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    pcd = pcd.voxel_down_sample(params.voxel)
+    if len(pcd.points) > params.outlier_neighbors:
+        pcd, _ = pcd.remove_statistical_outlier(params.outlier_neighbors, params.outlier_std)
+    total = len(pcd.points)
+    if total < params.min_plane_points:
+        raise CloudError(f"cloud: {total} points left after filtering, fewer than {params.min_plane_points}")
+    check_not_collinear(np.asarray(pcd.points))
+    # per-point normals, so the edge strips of perpendicular faces are not taken as inliers
+    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=params.normal_radius, max_nn=30))
+    sensor = np.asarray(sensor, float)
+    planes, counts = [], []
+    remaining = pcd
+    while len(remaining.points) >= params.min_plane_points and len(planes) < params.max_planes:
+        model, inliers = remaining.segment_plane(params.distance_threshold, 3, params.ransac_iterations)
+        if len(inliers) < params.min_plane_points:
+            break
+        normal = np.asarray(model[:3], float) / np.linalg.norm(model[:3])
+        agree = np.abs(np.asarray(remaining.normals)[inliers] @ normal) >= params.normal_agreement
+        if agree.sum() >= params.min_plane_points:
+            inliers = list(np.asarray(inliers)[agree])
+        plane_pcd = remaining.select_by_index(inliers)
+        remaining = remaining.select_by_index(inliers, invert=True)
+        labels = np.asarray(plane_pcd.cluster_dbscan(params.cluster_eps, min_points=5))
+        pts = np.asarray(plane_pcd.points)
+        for lab in sorted(set(labels.tolist()) - {-1}):
+            piece = pts[labels == lab]
+            if len(piece) < params.min_piece_points:
+                continue
+            n = normal / np.linalg.norm(normal)
+            if n @ (sensor - piece.mean(0)) < 0:
+                n = -n
+            # refine the normal on the piece (least squares), keep its orientation
+            _, _, vt = np.linalg.svd(piece - piece.mean(0), full_matrices=False)
+            n_fit = vt[2] * np.sign(vt[2] @ n)
+            found = rectangles(piece, _plane_frame(piece, n_fit), params, f"plane-{len(planes)}")
+            for p in found:
+                planes.append(p)
+                counts.append(int(np.sum(np.abs((piece - np.asarray(p.center)) @ np.asarray(p.normal))
+                                         < params.distance_threshold)))
+        if progress:
+            progress(1.0 - len(remaining.points) / total)
+    if not planes:
+        raise CloudError("cloud: no plane found (the points do not lie on planar surfaces)")
+    planes = [dataclasses.replace(p, name=f"plane-{i}") for i, p in enumerate(planes)]
+    return planes, counts
+
+
+def check_not_collinear(points: np.ndarray, tol: float = 1e-3) -> None:
+    centered = points - points.mean(0)
+    s = np.linalg.svd(centered[:: max(1, len(points) // 5000)], compute_uv=False)
+    if len(s) < 2 or s[1] < tol * max(s[0], 1e-12):
+        raise CloudError("cloud: all points are collinear (or coincident): no plane can be fitted")
+
+
+def scene_from_cloud(points: np.ndarray, name: str = "mapped", params: MappingParams | None = None,
+                     sensor=(0.0, 0.0, 1.0), progress=None) -> tuple[Scene, list[int]]:
+    planes, counts = extract_planes(points, params, sensor, progress)
+    return Scene(name, tuple(planes)), counts

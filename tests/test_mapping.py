@@ -1,0 +1,132 @@
+"""Point cloud -> planes: recovery on synthetic scans, subdivision, bad input, CLI."""
+
+import numpy as np
+import pytest
+
+import jaxview as jv
+from jaxview.cli import main
+from jaxview.mapping import CloudError, extract_planes, load_cloud, min_area_rectangle
+from jaxview.scan import l_panel, synthetic_scan
+
+ORIGINS = [[-0.3, 0, 1.2], [0.2, -0.3, 1.0], [0.2, 0.3, 1.0], [0.3, 0, 0.3], [0.0, -0.5, 1.0]]
+
+
+def on_rectangle(p: jv.Plane, pts: np.ndarray, tol: float = 0.03) -> np.ndarray:
+    rel = pts - np.asarray(p.center)
+    return (np.abs(rel @ np.asarray(p.normal)) < tol) & (np.abs(rel @ np.asarray(p.u)) <= p.size[0] / 2) & \
+        (np.abs(rel @ np.asarray(p.v)) <= p.size[1] / 2)
+
+
+@pytest.fixture(scope="module")
+def mapped(panel_scene):
+    lpan, larea = l_panel()
+    truth = list(panel_scene.planes) + lpan
+    pts, _ = synthetic_scan(truth, ORIGINS, density=3000, noise=0.005, seed=0)
+    planes, counts = extract_planes(pts, sensor=(0.2, 0.0, 1.0))
+    return truth, lpan, larea, planes, counts
+
+
+def test_large_planes_recovered(mapped):
+    truth, _, _, planes, _ = mapped
+    for tp in truth:
+        if tp.area <= 0.1 or tp.name.startswith("l-panel"):
+            continue
+        cands = [p for p in planes if np.degrees(np.arccos(np.clip(np.dot(p.normal, tp.normal), -1, 1))) < 2.0]
+        assert cands, f"{tp.name}: no plane with its normal (within 2 deg, oriented to free space)"
+        best = min(cands, key=lambda p: np.linalg.norm(np.subtract(p.center, tp.center)))
+        assert np.linalg.norm(np.subtract(best.center, tp.center)) < 0.02, tp.name
+        np.testing.assert_allclose(sorted(best.size), sorted(tp.size), atol=0.03, err_msg=tp.name)
+
+
+def test_no_spurious_planes(mapped):
+    truth, _, _, planes, _ = mapped
+    rng = np.random.default_rng(0)
+    for p in planes:
+        if p.area <= 0.05:
+            continue
+        # most of a found rectangle must lie on some true rectangle
+        samples = np.asarray(p.center) + rng.uniform(-0.5, 0.5, (400, 1)) * p.size[0] * np.asarray(p.u) + \
+            rng.uniform(-0.5, 0.5, (400, 1)) * p.size[1] * np.asarray(p.v)
+        covered = np.zeros(len(samples), bool)
+        for tp in truth:
+            covered |= on_rectangle(tp, samples)
+        assert covered.mean() > 0.9, (p.name, p.center, p.size, covered.mean())
+
+
+def test_l_panel_is_subdivided_with_good_coverage(mapped):
+    _, lpan, larea, planes, _ = mapped
+    rng = np.random.default_rng(1)
+    inside = np.concatenate([np.asarray(t.center) + rng.uniform(-0.5, 0.5, (4000, 1)) * t.size[0] * np.asarray(t.u)
+                             + rng.uniform(-0.5, 0.5, (4000, 1)) * t.size[1] * np.asarray(t.v) for t in lpan])
+    mine = [p for p in planes if abs(p.center[1] + 1.2) < 0.03 and abs(p.normal[1]) > 0.99]
+    assert len(mine) >= 2  # an L is not one rectangle
+    covered = np.zeros(len(inside), bool)
+    for p in mine:
+        covered |= on_rectangle(p, inside)
+    assert covered.mean() >= 0.9
+    # overfill: found area outside the L, by sampling the found rectangles
+    outside_area = 0.0
+    for p in mine:
+        s = np.asarray(p.center) + rng.uniform(-0.5, 0.5, (4000, 1)) * p.size[0] * np.asarray(p.u) + \
+            rng.uniform(-0.5, 0.5, (4000, 1)) * p.size[1] * np.asarray(p.v)
+        out = ~(on_rectangle(lpan[0], s) | on_rectangle(lpan[1], s))
+        outside_area += out.mean() * p.area
+    assert outside_area <= 0.1 * larea
+
+
+def test_min_area_rectangle_of_a_rotated_rectangle():
+    rng = np.random.default_rng(0)
+    ang = 0.4
+    R = np.array([[np.cos(ang), -np.sin(ang)], [np.sin(ang), np.cos(ang)]])
+    pts = (rng.uniform([-0.5, -0.2], [0.5, 0.2], (2000, 2)) @ R.T) + [1.0, 2.0]
+    c, a, size = min_area_rectangle(pts)
+    np.testing.assert_allclose(c, [1.0, 2.0], atol=0.01)
+    np.testing.assert_allclose(sorted(size), [0.4, 1.0], atol=0.01)
+
+
+@pytest.mark.parametrize("case", ["empty", "nan", "few", "collinear", "missing", "garbage"])
+def test_bad_clouds_are_clear_errors(case, tmp_path):
+    path = tmp_path / "cloud.npy"
+    if case == "empty":
+        np.save(path, np.zeros((0, 3)))
+    elif case == "nan":
+        pts = np.random.default_rng(0).uniform(size=(1000, 3))
+        pts[5] = np.nan
+        np.save(path, pts)
+    elif case == "few":
+        np.save(path, np.random.default_rng(0).uniform(size=(10, 3)))
+    elif case == "collinear":
+        t = np.linspace(0, 1, 5000)
+        np.save(path, np.stack([t, 2 * t, 0.5 + 0 * t], axis=1))
+    elif case == "garbage":
+        path = tmp_path / "cloud.ply"
+        path.write_text("this is not a ply file\n")
+    else:
+        path = tmp_path / "nope.ply"
+    with pytest.raises(CloudError):
+        extract_planes(load_cloud(path))
+    assert main(["planes", str(path), "-o", str(tmp_path / "out.yaml")]) == 2
+    assert not (tmp_path / "out.yaml").exists()
+
+
+def test_planes_cli_writes_a_scene_and_recording(tmp_path, panel_scene, capsys):
+    import open3d as o3d
+
+    pts, _ = synthetic_scan(list(panel_scene.planes), ORIGINS, density=1500, noise=0.005, seed=2)
+    cloud = tmp_path / "scan.ply"
+    o3d.io.write_point_cloud(str(cloud), o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts)))
+    out = tmp_path / "mapped.yaml"
+    assert main(["planes", str(cloud), "-o", str(out), "--rrd", str(tmp_path / "planes.rrd"),
+                 "--sensor", "0.2", "0", "1"]) == 0
+    scene = jv.load_scene(out)  # the output is a valid scene file
+    assert len(scene.planes) >= 6
+    assert (tmp_path / "planes.rrd").stat().st_size > 10_000
+    assert "inliers" in capsys.readouterr().out
+    # and it can replace a running planner's planes without recompiling
+    planner = jv.ViewpointPlanner(panel_scene)
+    x = np.array([0.0, -1.0, 0.8, 1.2])
+    planner.step(x, x, panel_scene.q0)
+    before = planner._step._cache_size()
+    planner.set_planes(scene)
+    planner.step(x, x, panel_scene.q0)
+    assert planner._step._cache_size() == before
