@@ -37,7 +37,9 @@ class Config:
 
     Weights: ``w1..w9`` of c1 (env collision), c2 (arm collision), c3 (visual
     target), c4 (distance), c5 (perspective), c6 (env occlusion), c7 (arm
-    occlusion), c8 (motion), c9 (alternates: 1/(eps + d)).
+    occlusion), c8 (motion), c9 (alternates: 1/(eps + d)); ``w_fov`` weighs our
+    field-of-view term (the paper's c3 penalises the angle to the EE but not its
+    leaving the level camera's +-19.8 deg vertical field; 0 turns it off).
 
     View constants: ``f_fov`` (-), ``d_min`` (m), ``sigma`` (m) and ``P`` (-)
     of g(x) = exp(-(x^2/(2 sigma^2))^P), ``theta_ref`` (rad), ``eps`` (m).
@@ -62,6 +64,9 @@ class Config:
     w7: float = 100.0
     w8: float = 1000.0
     w9: float = 1.0
+    # our extension (0 reproduces the paper): keep the EE inside the camera's field of view
+    w_fov: float = 1000.0
+    fov_margin: float = 0.8  # fraction of the half field of view the EE may use
     # view constants
     f_fov: float = 2.0
     d_min: float = 0.3
@@ -99,13 +104,13 @@ class Config:
     fx: float = 1000.0
     fy: float = 1000.0
     # solver budgets
-    local_iters: int = 20
+    local_iters: int = 10
     global_restarts: int = 1024
     global_iters: int = 30
 
     def weights(self) -> dict[str, float]:
-        """The weights keyed by term name ``c1``..``c9``."""
-        return {f"c{i}": getattr(self, f"w{i}") for i in range(1, 10)}
+        """The weights keyed by term name ``c1``..``c9`` and ``fov``."""
+        return {**{f"c{i}": getattr(self, f"w{i}") for i in range(1, 10)}, "fov": self.w_fov}
 
     def replace(self, **changes: Any) -> Config:
         """A copy with some fields changed (validated)."""

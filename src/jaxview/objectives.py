@@ -14,6 +14,8 @@ Terms follow the paper's equations:
     c7 = ((d_vh->mo)_-)^2               c8 = d_c->new^6
     c9 = 1 / (eps + d_c->new)
 
+and our extension fov = ((|azimuth| - m h_h)_+)^2 + ((|elevation| - m h_v)_+)^2 of
+the EE in the camera image (h: half fields of view, m: margin), weight w_fov;
 with g(x) = exp(-(x^2 / (2 sigma^2))^P) and (.)_+ read as "of the distance
 clamped at zero", so an intersecting hull costs g(0) = 1 per plane (the
 reference implementation's ncollide distance is zero when intersecting).
@@ -30,10 +32,10 @@ from jaxview import geometry as geo
 from jaxview.config import Config
 from jaxview.scene import Planes
 
-TERMS = tuple(f"c{i}" for i in range(1, 10))
-LOCAL_TERMS = ("c1", "c2", "c3", "c4", "c5", "c6", "c7", "c8")
-GLOBAL_TERMS = ("c1", "c2", "c3", "c4", "c5", "c6", "c7", "c9")
-VIEW_COLLISION_TERMS = ("c1", "c2", "c3", "c4", "c5", "c6", "c7")
+TERMS = (*(f"c{i}" for i in range(1, 10)), "fov")
+VIEW_COLLISION_TERMS = ("c1", "c2", "c3", "c4", "c5", "c6", "c7", "fov")
+LOCAL_TERMS = (*VIEW_COLLISION_TERMS, "c8")
+GLOBAL_TERMS = (*VIEW_COLLISION_TERMS, "c9")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -183,6 +185,20 @@ def c9_alternate(x, ctx: Context, cfg: Config) -> jax.Array:
     return 1.0 / (cfg.eps + d_c_new(x, ctx, cfg))
 
 
+def fov_field_of_view(x, ctx: Context, cfg: Config) -> jax.Array:
+    """How far (rad, squared) the EE lies outside the margin of the camera's field of view."""
+    rel = ctx.ee - geo.camera_position(x, cfg.camera_offset)
+    c, s = jnp.cos(x[3]), jnp.sin(x[3])
+    forward = c * rel[0] + s * rel[1]
+    left = -s * rel[0] + c * rel[1]
+    azimuth = jnp.abs(geo.safe_atan2(left, forward))
+    elevation = jnp.abs(geo.safe_atan2(rel[2], forward))
+    half_h = jnp.arctan(cfg.image_width / 2 / cfg.fx)
+    half_v = jnp.arctan(cfg.image_height / 2 / cfg.fy)
+    return jnp.maximum(azimuth - cfg.fov_margin * half_h, 0.0) ** 2 + \
+        jnp.maximum(elevation - cfg.fov_margin * half_v, 0.0) ** 2
+
+
 TERM_FUNCTIONS = {
     "c1": c1_environment_collision,
     "c2": c2_manipulator_collision,
@@ -193,6 +209,7 @@ TERM_FUNCTIONS = {
     "c7": c7_manipulator_occlusion,
     "c8": c8_motion,
     "c9": c9_alternate,
+    "fov": fov_field_of_view,
 }
 
 

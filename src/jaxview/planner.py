@@ -29,7 +29,7 @@ ArmFn = Callable[[jax.Array], jax.Array]
 @dataclasses.dataclass(frozen=True)
 class Alternates:
     """Alternate viewpoints: poses (K, 4) [x, y, z, yaw] and their view +
-    collision costs (K,) (terms c1..c7, lower is better), best first."""
+    collision costs (K,) (terms c1..c7 and fov, lower is better), best first."""
 
     poses: jax.Array
     costs: jax.Array
@@ -72,7 +72,7 @@ def local_step(drone, last_command, q, planes: Planes, cfg: Config, arm: ArmFn):
 
 
 def global_candidates(key, drone, q, planes: Planes, cfg: Config, arm: ArmFn, n: int):
-    """``n`` random restarts over the workspace (terms c1..c7 + c9), vmapped.
+    """``n`` random restarts over the workspace (terms c1..c7, fov and c9), vmapped.
 
     Returns (poses (n, 4), view+collision costs (n,) without c9)."""
     ctx = ob.Context(planes, arm_points(arm, q), drone)
@@ -108,7 +108,7 @@ def distinct_best(poses, costs, k: int, radius: float) -> Alternates:
 
 
 def view_cost_points(q, planes: Planes, cfg: Config, positions, *, arm: ArmFn):
-    """View + collision cost (c1..c7) at positions (..., 3) (m), yaw facing the EE."""
+    """View + collision cost (c1..c7, fov) at positions (..., 3) (m), yaw facing the EE."""
     pts = arm_points(arm, q)
     ctx = ob.Context(planes, pts, jnp.zeros(4, positions.dtype))
     ee = pts[-1]
@@ -126,7 +126,7 @@ class ViewpointPlanner:
     >>> planner = ViewpointPlanner(scene)
     >>> cmd = planner.step(drone, last_command, q)      # local step, (4,)
     >>> alts = planner.search(key, drone, q)            # Alternates
-    >>> cost, terms = planner.cost(drone, q)            # c1..c7 (+ c8, c9 with current=)
+    >>> cost, terms = planner.cost(drone, q)            # c1..c7, fov (+ c8, c9 with current=)
     >>> grid = planner.cost_map(q, resolution=500)
     """
 
@@ -136,9 +136,14 @@ class ViewpointPlanner:
         self.config = config or Config(workspace_min=scene.workspace_min, workspace_max=scene.workspace_max)
         self.arm = arm if arm is not None else Arm(scene.arm_model)
         self.dtype = dtype
-        self.planes = scene.to_planes(capacity=capacity, dtype=dtype)
+        # capacity: the scene's plane count rounded up to a power of two (>= 16) unless
+        # given; pass a larger one to leave room for planes added at run time
+        self.planes = scene.to_planes(capacity=capacity or max(16, 1 << max(0, (len(scene.planes) - 1).bit_length())),
+                                      dtype=dtype)
         self.last_info: SolveInfo | None = None
         self.last_status = "ok"
+        self._cfg_src: Config | None = None
+        self._cfg_dev: Config | None = None
         self._step = jax.jit(partial(local_step, arm=self.arm))
         self._search = jax.jit(partial(global_candidates, arm=self.arm), static_argnames=("n",))
         self._distinct = jax.jit(distinct_best, static_argnames=("k",))
@@ -174,27 +179,38 @@ class ViewpointPlanner:
         return ob.weighted_cost(x, ctx, cfg, terms)
 
     # ------------------------------------------------------------ API
+    def _device_config(self) -> Config:
+        """The config with its float leaves on the device, converted once per config
+        (passing ~45 Python floats per call costs more than the solve)."""
+        if self._cfg_src is not self.config:
+            self._cfg_dev = jax.tree.map(lambda v: jnp.asarray(v, self.dtype), self.config)
+            self._cfg_src = self.config
+        return self._cfg_dev
+
     def step(self, drone, last_command, q) -> np.ndarray:
         """Local step: the next (4,) command [x, y, z, yaw] (m, rad).
 
         Non-finite ``drone`` or ``q`` holds ``last_command`` (``last_status``
         says why); a non-finite ``last_command`` is an error (nothing safe to hold)."""
-        last = np.asarray(last_command, dtype=np.float64)
-        if last.shape != (4,) or not np.all(np.isfinite(last)):
+        np_dtype = np.dtype(self.dtype)
+        held = np.array(last_command, dtype=np.float64)
+        last = held.astype(np_dtype)
+        if last.shape != (4,) or not np.isfinite(last).all():
             raise ValueError(f"last_command must be 4 finite numbers, got {last_command!r}")
-        drone_a, q_a = np.asarray(drone, dtype=np.float64), np.asarray(q, dtype=np.float64)
+        drone_a, q_a = np.asarray(drone, dtype=np_dtype), np.asarray(q, dtype=np_dtype)
         if drone_a.shape != (4,):
             raise ValueError(f"drone must be [x, y, z, yaw], got shape {drone_a.shape}")
-        if not (np.all(np.isfinite(drone_a)) and np.all(np.isfinite(q_a))):
+        if q_a.ndim not in (1, 2):
+            raise ValueError(f"q must be joint angles (n,) or keypoints (K, 3), got shape {q_a.shape}")
+        if not (np.isfinite(drone_a).all() and np.isfinite(q_a).all()):
             self.last_status = "held: non-finite drone pose or arm state"
-            return last.copy()
-        cmd, info = self._step(jnp.asarray(drone_a, self.dtype), jnp.asarray(last, self.dtype),
-                               self._arm_input(q_a), self.planes, self.config)
+            return held
+        cmd, info = self._step(drone_a, last, q_a, self.planes, self._device_config())
         cmd = np.asarray(cmd, dtype=np.float64)
         self.last_info = info
-        if not np.all(np.isfinite(cmd)):
+        if not np.isfinite(cmd).all():
             self.last_status = "held: solver produced a non-finite command"
-            return last.copy()
+            return held
         self.last_status = "ok"
         return cmd
 
@@ -210,14 +226,15 @@ class ViewpointPlanner:
 
     def search_candidates(self, key, drone, q, n: int | None = None):
         """All restart results: poses (n, 4) and view + collision costs (n,)."""
-        return self._search(key, self._arr(drone, "drone", (4,)), self._arm_input(q), self.planes, self.config,
-                            n=n or self.config.global_restarts)
+        return self._search(key, self._arr(drone, "drone", (4,)), self._arm_input(q), self.planes,
+                            self._device_config(), n=n or self.config.global_restarts)
 
     def cost(self, drone, q, current=None) -> tuple[float, dict[str, float]]:
-        """View + collision cost c1..c7 of a pose; with ``current`` also c8 and c9."""
+        """View + collision cost (c1..c7, fov) of a pose; with ``current`` also c8 and c9."""
         terms = ob.VIEW_COLLISION_TERMS if current is None else ob.TERMS
         cur = self._arr(current if current is not None else np.zeros(4), "current", (4,))
-        total, br = self._cost(self._arr(drone, "drone", (4,)), self._arm_input(q), cur, self.planes, self.config,
+        total, br = self._cost(self._arr(drone, "drone", (4,)), self._arm_input(q), cur, self.planes,
+                               self._device_config(),
                                terms=terms)
         return float(total), {k: float(v) for k, v in br.items()}
 
@@ -226,7 +243,7 @@ class ViewpointPlanner:
 
     def cost_at(self, q, positions) -> np.ndarray:
         """View + collision cost at positions (..., 3), yaw facing the EE."""
-        return np.asarray(self._points_cost(self._arm_input(q), self.planes, self.config,
+        return np.asarray(self._points_cost(self._arm_input(q), self.planes, self._device_config(),
                                             jnp.asarray(positions, self.dtype)))
 
     def cost_map(self, q, resolution: int | None = None, z: float | None = None) -> np.ndarray:

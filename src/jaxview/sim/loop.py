@@ -40,6 +40,7 @@ class OperatorPolicy:
     high_cost_s: float = 2.0  # ... for this long
     cooldown_s: float = 5.0  # no new switch this soon after a transition
     improvement: float = 0.5  # the alternate must cost less than this fraction of the current view
+    give_up_s: float = 2.0  # occluded this long: take the best alternate whatever the costs say
 
 
 def check_reachable(task: Task, ik: IK, q0: np.ndarray) -> None:
@@ -147,9 +148,10 @@ def run_sim(task: Task, out: Path | None, seed: int = 0, uncertainty: bool = Tru
         # the scripted operator
         occluded_for = 0.0 if visible else occluded_for + dt
         high_for = high_for + dt if view_cost > policy.high_cost else 0.0
+        unhappy = (occluded_for >= policy.occluded_s or high_for >= policy.high_cost_s) and \
+            bank.entries[0].cost < policy.improvement * view_cost if len(bank) else False
         if transition is None and sim_t - last_switch > policy.cooldown_s and len(bank) and \
-                (occluded_for >= policy.occluded_s or high_for >= policy.high_cost_s) and \
-                bank.entries[0].cost < policy.improvement * view_cost:
+                (unhappy or occluded_for >= policy.give_up_s):
             bank.cursor = 0
             transition = bank.select(measured)
             selected += 1
