@@ -8,7 +8,8 @@ import yaml
 import jaxview as jv
 from jaxview.ik import IK
 from jaxview.sim.characterize import characterize_log, deviations, hover_log
-from jaxview.sim.drone import SimulatedTello, TelloParams, quantise_rc
+from jaxview.control import quantise_rc
+from jaxview.sim.drone import SimulatedTello, TelloParams
 from jaxview.sim.loop import check_reachable, rising_edges
 from jaxview.sim.tasks import TaskError, load_task, plan_goals, pointing_into
 from jaxview.sim.world import GroundTruthWorld
@@ -88,7 +89,7 @@ def test_tello_reaches_a_goal_within_speed_limits():
     speed = np.linalg.norm(np.diff(poses[:, :2], axis=0), axis=1) * 120
     assert speed.max() <= 0.2 + 1e-6
     rc = quantise_rc(np.array([0.1234, -0.3, 0.05, 2.5]), np.array([0.2, 0.2, 0.3, 2.0]))
-    np.testing.assert_allclose(rc * 100 / np.array([0.2, 0.2, 0.3, 2.0]), [62, -100, 17, 100])
+    np.testing.assert_array_equal(rc, [62, -100, 17, 100])
 
 
 def test_tasks_load_and_plan(panel_scene):

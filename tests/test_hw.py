@@ -1,0 +1,213 @@
+"""Hardware shells against real peers: UDP mocap and Franka bridge on loopback, and
+djitellopy talking the Tello SDK protocol to a stand-in drone at the Tello's own
+address inside a network namespace made for the test."""
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from conftest import ROOT
+
+sys.path.insert(0, str(ROOT))
+
+from hw.franka import FrankaBridge  # noqa: E402
+from hw.mocap import UdpPoseReceiver, parse_pose  # noqa: E402
+from hw.safety import Action, Supervisor  # noqa: E402
+
+
+def test_supervisor_fails_safe():
+    s = Supervisor(stale_hover_s=0.15, stale_land_s=1.0)
+    assert s.decide(0.01, True, True) is Action.TRACK
+    assert s.decide(0.01, False, True) is Action.HOVER  # a held / NaN command
+    assert s.decide(0.5, True, True) is Action.HOVER  # stale mocap: hover first
+    assert s.decide(0.01, True, True) is Action.TRACK  # fresh again
+    assert s.decide(1.5, True, True) is Action.LAND  # stale for too long: land
+    assert s.decide(0.01, True, True) is Action.LAND  # landing is final
+    assert "old" in s.reason
+    s = Supervisor()
+    assert s.decide(0.01, True, False) is Action.LAND and "answering" in s.reason
+    assert Supervisor().decide(None, True, True) is Action.LAND
+    assert Supervisor().decide(0.01, True, True, land_requested=True) is Action.LAND
+
+
+def test_mocap_receiver_keeps_valid_poses_only():
+    rx = UdpPoseReceiver(0)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        assert rx.latest() == (None, None)
+        tx.sendto(json.dumps({"t": 0, "pose": [1, 2, 3, 0.5]}).encode(), ("127.0.0.1", rx.port))
+        for bad in (b"garbage", json.dumps({"pose": [1, 2, 3]}).encode(), b'{"pose": [NaN, 0, 0, 0]}'):
+            tx.sendto(bad, ("127.0.0.1", rx.port))
+        time.sleep(0.3)
+        pose, age = rx.latest()
+        assert pose == [1, 2, 3, 0.5] and 0 <= age < 1.0 and rx.rejected == 3
+        time.sleep(0.2)
+        assert rx.latest()[1] > age  # the age keeps growing: staleness is visible
+    finally:
+        rx.close()
+        tx.close()
+    assert parse_pose(b'{"pose": [0, 0, 0, Infinity]}') is None
+
+
+def test_franka_bridge_round_trip_and_refusals():
+    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    peer.bind(("127.0.0.1", 0))
+    peer.settimeout(1.0)
+    lo, hi = -np.ones(7), np.ones(7)
+    bridge = FrankaBridge(peer.getsockname(), 0, lo, hi)
+    try:
+        peer.sendto(json.dumps({"q": [0.1] * 7}).encode(), ("127.0.0.1", bridge.port))
+        peer.sendto(b'{"q": [1, 2]}', ("127.0.0.1", bridge.port))
+        time.sleep(0.3)
+        q, age = bridge.state()
+        np.testing.assert_allclose(q, 0.1) and age < 1.0
+        assert bridge.rejected == 1
+        assert bridge.command(np.full(7, 0.2))
+        assert json.loads(peer.recv(4096).decode())["q_cmd"] == [0.2] * 7
+        assert not bridge.command(np.full(7, 2.0))  # outside the limits: refused, nothing sent
+        assert not bridge.command([np.nan] * 7)
+        with pytest.raises(socket.timeout):
+            peer.recv(4096)
+    finally:
+        bridge.close()
+        peer.close()
+
+
+# --------------------------------------------------------------------------- the Tello protocol
+TELLO_IP, HOST_IP = "192.168.10.1", "192.168.10.2"
+
+
+def _ip(*args, ns=None):
+    cmd = ["ip", "netns", "exec", ns, "ip", *args] if ns else ["ip", *args]
+    subprocess.run(cmd, check=True, capture_output=True)
+
+
+@pytest.fixture
+def tello_netns(tmp_path):
+    """A network namespace holding the Tello's address, with a veth link to this one."""
+    tag = str(os.getpid() % 100000)
+    ns, host_if, ns_if = f"jvtello{tag}", f"jvh{tag}", f"jvt{tag}"
+    _ip("netns", "add", ns)
+    try:
+        _ip("link", "add", host_if, "type", "veth", "peer", "name", ns_if)
+        _ip("link", "set", ns_if, "netns", ns)
+        _ip("addr", "add", f"{HOST_IP}/24", "dev", host_if)
+        _ip("link", "set", host_if, "up")
+        _ip("addr", "add", f"{TELLO_IP}/24", "dev", ns_if, ns=ns)
+        _ip("link", "set", ns_if, "up", ns=ns)
+        _ip("link", "set", "lo", "up", ns=ns)
+        procs = []
+
+        def start(*extra):
+            logfile = tmp_path / f"tello{len(procs)}.jsonl"
+            p = subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, "-m", "hw.fake_tello", "--log",
+                                  str(logfile), "--lifetime", "60", *extra], cwd=ROOT)
+            procs.append(p)
+            time.sleep(1.0)
+            return logfile
+
+        yield start
+    finally:
+        for p in locals().get("procs", []):
+            p.kill()
+            p.wait()
+        subprocess.run(["ip", "link", "del", host_if], capture_output=True)
+        subprocess.run(["ip", "netns", "del", ns], capture_output=True)
+
+
+def read_log(path):
+    return [json.loads(line) for line in path.read_text().splitlines()]
+
+
+class MocapSender:
+    """Streams a pose at 100 Hz to a receiver until stopped."""
+
+    def __init__(self, port, pose, stop_after=None):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.port, self.pose, self.stop_after = port, pose, stop_after
+        self.done = threading.Event()
+        self.thread = threading.Thread(target=self.run, daemon=True)
+        self.thread.start()
+
+    def run(self):
+        t0 = time.monotonic()
+        while not self.done.is_set():
+            if self.stop_after is None or time.monotonic() - t0 < self.stop_after:  # set to 0.0: silent
+                self.sock.sendto(json.dumps({"t": time.monotonic(), "pose": self.pose}).encode(),
+                                 ("127.0.0.1", self.port))
+            time.sleep(0.01)
+
+    def close(self):
+        self.done.set()
+        self.thread.join()
+        self.sock.close()
+
+
+def _hardware_run(panel_scene, mocap_stop_after=None, duration=4.0, log=None):
+    """Run the hardware loop; with mocap_stop_after, the mocap falls silent that long after takeoff."""
+    from hw.run import HardwareRun
+    from hw.tello import TelloDriver
+
+    mocap = UdpPoseReceiver(0)
+    sender = MocapSender(mocap.port, list(panel_scene.drone_start))
+    if mocap_stop_after is not None:
+        def silence_after_takeoff():
+            while not (log.exists() and "takeoff" in log.read_text()):
+                time.sleep(0.02)
+            time.sleep(mocap_stop_after)
+            sender.stop_after = 0.0
+
+        threading.Thread(target=silence_after_takeoff, daemon=True).start()
+    try:
+        run = HardwareRun(panel_scene, TelloDriver(TELLO_IP, response_timeout_s=1.0), mocap, restarts=32)
+        return run.run(duration)
+    finally:
+        sender.close()
+        mocap.close()
+
+
+def test_djitellopy_flies_the_loop_and_lands(tello_netns, panel_scene):
+    log = tello_netns()
+    result = _hardware_run(panel_scene)
+    cmds = [e["cmd"] for e in read_log(log)]
+    assert cmds[0] == "command" and "takeoff" in cmds
+    rcs = [c for c in cmds if c.startswith("rc ")]
+    assert len(rcs) > 100  # ~120 Hz for a few seconds
+    assert all(len(c.split()) == 5 and all(-100 <= int(v) <= 100 for v in c.split()[1:]) for c in rcs)
+    assert cmds[-1] == "land" and cmds.index("takeoff") < cmds.index("land")
+    assert result["plan"] > 100 and result["search"] >= 5
+
+
+def test_stale_mocap_hovers_then_lands(tello_netns, panel_scene):
+    log = tello_netns()
+    result = _hardware_run(panel_scene, mocap_stop_after=1.0, duration=10.0, log=log)
+    entries = read_log(log)
+    cmds = [e["cmd"] for e in entries]
+    assert "land" in cmds
+    t_land = next(e["t"] for e in entries if e["cmd"] == "land")
+    t_takeoff = next(e["t"] for e in entries if e["cmd"] == "takeoff")
+    assert t_land - t_takeoff < 6.0  # landed on its own, well before the 10 s run ended
+    before_land = [c for c in cmds[: cmds.index("land")] if c.startswith("rc ")]
+    assert before_land[-1] == "rc 0 0 0 0"  # hovering when it decided to land
+    assert result["hover"] > 0 and "old" in result["reason"]
+
+
+def test_drone_that_stops_answering_is_landed_without_a_crash(tello_netns, panel_scene):
+    from hw.tello import TelloDriver
+
+    log = tello_netns("--silent-after", "2.0")
+    drone = TelloDriver(TELLO_IP, response_timeout_s=0.5)
+    drone.connect()
+    drone.takeoff()
+    time.sleep(2.5)
+    assert drone.hover()  # rc commands are fire-and-forget: still "sent"
+    assert drone.land() is False  # no acknowledgement: reported, not raised
+    cmds = [e["cmd"] for e in read_log(log)]
+    assert cmds.count("land") >= 1 and "takeoff" in cmds
