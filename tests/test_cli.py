@@ -56,3 +56,13 @@ def test_cost_command_and_bad_inputs(tmp_path, capsys):
     assert "normal" in capsys.readouterr().err
     assert main(["sim", "--task", str(tmp_path / "missing.yaml"), "--quiet"]) == 2
     assert "not found" in capsys.readouterr().err
+
+
+def test_quickstart_example_runs(capsys):
+    import runpy
+
+    from conftest import ROOT
+
+    runpy.run_path(str(ROOT / "examples" / "quickstart.py"), run_name="__main__")
+    out = capsys.readouterr().out
+    assert "alternates" in out and "view + collision cost" in out

@@ -1,8 +1,9 @@
 """Franka Panda forward kinematics from Franka's published modified-DH table.
 
-Gives the arm polyline the objectives need (base, joint 1, joint 3, joint 4,
-joint 6, joint 7, end effector) and the end-effector pose, as pure JAX, so the
-planner's kernels take joint angles directly. Parameters: Franka Control
+The pure-JAX chain behind `jaxview.arm.Arm`'s "analytic" backend: the frames
+whose origins give the polyline the objectives need (base, joint 1, joint 3,
+joint 4, joint 6, joint 7, end effector), so the planner's kernels take joint
+angles directly. Parameters: Franka Control
 Interface documentation, "Robot and interface specifications" (Craig's
 convention); the end effector is the Franka Hand's TCP, 0.1034 m beyond the
 flange, rotated -pi/4 about the flange z axis.
@@ -31,8 +32,6 @@ PANDA_TCP_OFFSET = 0.1034
 PANDA_Q_MIN = np.array([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])
 PANDA_Q_MAX = np.array([2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973])
 PANDA_Q_READY = np.array([0.0, -math.pi / 4, 0.0, -3 * math.pi / 4, 0.0, math.pi / 2, math.pi / 4])
-# frames whose origins form the polyline: base(0), joint1(1), joint3(3), joint4(4), joint6(6), joint7(7), EE
-KEYPOINT_FRAMES = (1, 3, 4, 6, 7)
 
 
 def _dh(a: float, d: float, alpha: float, theta: jax.Array) -> jax.Array:
@@ -61,17 +60,3 @@ def panda_frames(q: jax.Array) -> jax.Array:
     tcp = T @ _dh(0.0, PANDA_TCP_OFFSET, 0.0, jnp.asarray(-math.pi / 4, q.dtype))
     frames.append(tcp)
     return jnp.stack(frames)
-
-
-def panda_keypoints(q: jax.Array) -> jax.Array:
-    """(7, 3) polyline: base, joint 1, joint 3, joint 4, joint 6, joint 7, EE (m)."""
-    frames = panda_frames(q)
-    origins = frames[:, :3, 3]
-    pts = [jnp.zeros(3, origins.dtype)] + [origins[i - 1] for i in KEYPOINT_FRAMES] + [origins[-1]]
-    return jnp.stack(pts)
-
-
-def panda_ee_pose(q: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """End-effector (TCP) position (3,) in m and rotation matrix (3, 3)."""
-    tcp = panda_frames(q)[-1]
-    return tcp[:3, 3], tcp[:3, :3]

@@ -1,0 +1,23 @@
+"""The library in a few lines: load the bundled scene, track for a second, search
+alternates, print the cost breakdown. Run: python examples/quickstart.py"""
+
+from pathlib import Path
+
+import jax
+import numpy as np
+
+import jaxview as jv
+
+scene = jv.load_scene(Path(__file__).parent / "scenes" / "panel_workspace.yaml")
+planner = jv.ViewpointPlanner(scene, jv.Config(global_restarts=256))
+q = np.array(scene.q0)
+command = np.array(scene.drone_start)
+for _ in range(100):  # one second of 100 Hz local steps, the drone assumed on its command
+    command = planner.step(command, command, q)
+cost, terms = planner.cost(command, q)
+alts = planner.search(jax.random.PRNGKey(0), command, q)
+print("command after 1 s:", np.round(command, 3))
+print("view + collision cost: %.4f" % cost, {k: round(v, 4) for k, v in terms.items()})
+print("alternates (x, y, z, yaw; cost):")
+for pose, c in zip(np.asarray(alts.poses), np.asarray(alts.costs)):
+    print("  ", np.round(pose, 2), round(float(c), 4))
