@@ -74,11 +74,24 @@ def test_global_search_finds_both_sides_of_a_panel():
 
 def test_search_candidates_match_their_costs(planner, panel_scene):
     q = np.asarray(panel_scene.q0)
-    poses, costs = planner.search_candidates(jax.random.PRNGKey(3), panel_scene.drone_start, q, n=32)
-    assert poses.shape == (32, 4) and costs.shape == (32,)
-    for i in range(0, 32, 8):
+    poses, costs = planner.search_candidates(jax.random.PRNGKey(3), panel_scene.drone_start, q, n=128)
+    m = 128 // planner.config.global_screen  # the screened starts that were optimised
+    assert poses.shape == (m, 4) and costs.shape == (m,)
+    for i in range(0, m, 8):
         np.testing.assert_allclose(planner.cost(poses[i], q)[0], costs[i], rtol=1e-4, atol=1e-5)
     assert np.all(np.asarray(poses[:, 2]) >= planner.config.workspace_min[2] - 1e-6)
+
+
+def test_screening_keeps_the_cheapest_starts(panel_scene):
+    """With screening off every start is optimised; with it, the best of them survive."""
+    q = np.asarray(panel_scene.q0)
+    full = ViewpointPlanner(panel_scene, jv.Config(global_screen=1, global_iters=1))
+    screened = ViewpointPlanner(panel_scene, jv.Config(global_screen=4, global_iters=1))
+    _, c_full = full.search_candidates(jax.random.PRNGKey(5), panel_scene.drone_start, q, n=64)
+    _, c_scr = screened.search_candidates(jax.random.PRNGKey(5), panel_scene.drone_start, q, n=64)
+    assert c_full.shape == (64,) and c_scr.shape == (16,)
+    # one iteration barely moves the starts: the screened set's costs are the low end of the full set's
+    assert np.median(np.asarray(c_scr)) < np.median(np.asarray(c_full))
 
 
 def test_distinct_best_keeps_cheapest_and_spreads():

@@ -107,6 +107,7 @@ class Config:
     local_iters: int = 10
     global_restarts: int = 1024
     global_iters: int = 30
+    global_screen: int = 4  # optimise the best 1/global_screen of the random starts
 
     def weights(self) -> dict[str, float]:
         """The weights keyed by term name ``c1``..``c9`` and ``fov``."""

@@ -72,18 +72,31 @@ def local_step(drone, last_command, q, planes: Planes, cfg: Config, arm: ArmFn):
 
 
 def global_candidates(key, drone, q, planes: Planes, cfg: Config, arm: ArmFn, n: int):
-    """``n`` random restarts over the workspace (terms c1..c7, fov and c9), vmapped.
+    """``n`` random starts over the workspace, screened, then optimised in one vmapped batch
+    (terms c1..c7, fov and c9).
 
-    Returns (poses (n, 4), view+collision costs (n,) without c9)."""
-    ctx = ob.Context(planes, arm_points(arm, q), drone)
+    Each start faces the EE (yaw is otherwise a free guess that c3 punishes); the
+    cheapest n // global_screen of them are optimised for ``global_iters``
+    iterations (screening is a forward pass only, so it costs a fraction of an
+    iteration). Returns (poses (m, 4), view+collision costs (m,) without c9),
+    m = n // global_screen."""
+    pts = arm_points(arm, q)
+    ctx = ob.Context(planes, pts, drone)
     lo_x = jnp.asarray(cfg.workspace_min, drone.dtype)
     hi_x = jnp.asarray(cfg.workspace_max, drone.dtype)
     center = jnp.concatenate([(lo_x + hi_x) / 2, jnp.zeros(1, drone.dtype)])
     scale = jnp.concatenate([(hi_x - lo_x) / 2, jnp.full(1, jnp.pi, drone.dtype)])
     lo = jnp.asarray([-1.0, -1.0, -1.0, -jnp.inf], drone.dtype)
     hi = -lo
-    z0 = jax.random.uniform(key, (n, 4), drone.dtype, -1.0, 1.0)
-    fun = lambda z: ob.total_cost(center + scale * z, ctx, cfg, ob.GLOBAL_TERMS)
+    z_pos = jax.random.uniform(key, (n, 3), drone.dtype, -1.0, 1.0)
+    p0 = center[:3] + scale[:3] * z_pos
+    yaw0 = jnp.arctan2(pts[-1, 1] - p0[:, 1], pts[-1, 0] - p0[:, 0]) / jnp.pi
+    z0 = jnp.concatenate([z_pos, yaw0[:, None]], axis=1)
+    fun = lambda z: ob.total_cost(center + scale * z, ctx, cfg, ob.GLOBAL_TERMS)  # noqa: E731
+    m = max(1, n // cfg.global_screen)
+    if m < n:
+        _, best = jax.lax.top_k(-jax.vmap(fun)(z0), m)
+        z0 = z0[best]
     z, _ = jax.vmap(lambda z: minimize_box(fun, z, lo, hi, cfg.global_iters, first_step=0.05))(z0)
     x = center + scale * z
     x = x.at[:, 3].set(wrap_angle(x[:, 3]))
