@@ -12,53 +12,41 @@ from __future__ import annotations
 
 import json
 import math
-import socket
-import threading
 import time
 
 import numpy as np
+
+from hw.udp import LatestDatagram
+
+
+def parse_state(data: bytes) -> np.ndarray | None:
+    try:
+        q = [float(v) for v in json.loads(data.decode())["q"]]
+    except (ValueError, KeyError, TypeError, UnicodeDecodeError):
+        return None
+    if len(q) != 7 or not all(math.isfinite(v) for v in q):
+        return None
+    return np.array(q)
 
 
 class FrankaBridge:
     def __init__(self, bridge: tuple[str, int], listen_port: int = 0, q_min=None, q_max=None,
                  clock=time.monotonic):
         self.bridge = bridge
-        self.clock = clock
         self.q_min = None if q_min is None else np.asarray(q_min, float)
         self.q_max = None if q_max is None else np.asarray(q_max, float)
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1" if bridge[0] in ("127.0.0.1", "localhost") else "0.0.0.0", listen_port))
-        self.sock.settimeout(0.05)
-        self.port = self.sock.getsockname()[1]
-        self._lock = threading.Lock()
-        self._q, self._arrived = None, None
-        self.rejected = 0
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
+        local = "127.0.0.1" if bridge[0] in ("127.0.0.1", "localhost") else "0.0.0.0"
+        self.rx = LatestDatagram(parse_state, listen_port, local, clock)
+        self.port = self.rx.port
 
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            try:
-                data, _ = self.sock.recvfrom(4096)
-            except (socket.timeout, OSError):
-                continue
-            try:
-                q = [float(v) for v in json.loads(data.decode())["q"]]
-                if len(q) != 7 or not all(math.isfinite(v) for v in q):
-                    raise ValueError("bad q")
-            except (ValueError, KeyError, TypeError, UnicodeDecodeError):
-                self.rejected += 1
-                continue
-            with self._lock:
-                self._q, self._arrived = np.array(q), self.clock()
+    @property
+    def rejected(self) -> int:
+        return self.rx.rejected
 
     def state(self) -> tuple[np.ndarray | None, float | None]:
         """(q, age in s) of the newest joint state, or (None, None)."""
-        with self._lock:
-            if self._q is None:
-                return None, None
-            return self._q.copy(), self.clock() - self._arrived
+        q, age = self.rx.latest()
+        return (None, None) if q is None else (q.copy(), age)
 
     def command(self, q_cmd) -> bool:
         """Send a joint target; refuses (False) non-finite or out-of-limit targets."""
@@ -67,10 +55,8 @@ class FrankaBridge:
             return False
         if self.q_min is not None and (np.any(q_cmd < self.q_min) or np.any(q_cmd > self.q_max)):
             return False
-        self.sock.sendto(json.dumps({"q_cmd": q_cmd.tolist()}).encode(), self.bridge)
+        self.rx.sock.sendto(json.dumps({"q_cmd": q_cmd.tolist()}).encode(), self.bridge)
         return True
 
     def close(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=1.0)
-        self.sock.close()
+        self.rx.close()

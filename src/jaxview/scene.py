@@ -186,16 +186,20 @@ _PLANE_KEYS = {"name", "center", "normal", "u", "size", "thickness"}
 _TARGET_KEYS = {"name", "position"}
 
 
+def read_yaml(path: Path, kind: str, error: type[ValueError]) -> Any:
+    """Parse a YAML file; a missing file or bad YAML raises ``error`` naming the file."""
+    if not path.is_file():
+        raise error(f"{path}: {kind} file not found")
+    try:
+        return yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise error(f"{path}: not valid YAML: {exc}") from exc
+
+
 def load_scene(path: str | Path) -> Scene:
     """Read and validate a scene YAML file (format: DESIGN.md)."""
     path = Path(path)
-    if not path.is_file():
-        raise SceneError(f"{path}: scene file not found")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise SceneError(f"{path}: not valid YAML: {exc}") from exc
-    scene = scene_from_dict(data, source=str(path))
+    scene = scene_from_dict(read_yaml(path, "scene", SceneError), source=str(path))
     if scene.arm_model != "panda" and not Path(scene.arm_model).is_absolute():
         candidate = path.parent / scene.arm_model
         if candidate.exists():

@@ -14,9 +14,8 @@ import math
 from pathlib import Path
 
 import numpy as np
-import yaml
 
-from jaxview.scene import Scene, SceneError, load_scene
+from jaxview.scene import Scene, SceneError, load_scene, read_yaml
 from jaxview.teleop import exp_so3
 
 _STEP_KEYS = {"target", "position", "rpy", "duration", "dwell", "name"}
@@ -80,12 +79,7 @@ def nearest_plane_normal(scene: Scene, point: np.ndarray) -> np.ndarray:
 def load_task(path: str | Path, scene: Scene | None = None) -> Task:
     """Read and validate a task file; the scene path is relative to the task file."""
     path = Path(path)
-    if not path.is_file():
-        raise TaskError(f"{path}: task file not found")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise TaskError(f"{path}: not valid YAML: {exc}") from exc
+    data = read_yaml(path, "task", TaskError)
     if not isinstance(data, dict):
         raise TaskError(f"{path}: a task must be a mapping")
     unknown = sorted(set(data) - {"name", "scene", "steps"})
