@@ -67,7 +67,8 @@ def test_franka_bridge_round_trip_and_refusals():
         peer.sendto(b'{"q": [1, 2]}', ("127.0.0.1", bridge.port))
         time.sleep(0.3)
         q, age = bridge.state()
-        np.testing.assert_allclose(q, 0.1) and age < 1.0
+        np.testing.assert_allclose(q, 0.1)
+        assert 0 <= age < 1.0
         assert bridge.rejected == 1
         assert bridge.command(np.full(7, 0.2))
         assert json.loads(peer.recv(4096).decode())["q_cmd"] == [0.2] * 7

@@ -32,7 +32,8 @@ def test_local_step_stays_in_box_and_never_increases_cost(planner, panel_scene, 
         after = planner.cost(cmd, q, current=drone)
         local = lambda br: sum(v for k, v in br.items() if k != "c9")
         assert local(after[1]) <= local(before[1]) * (1 + 1e-5) + 1e-6
-        assert planner.last_info.accepted >= 0
+        info = planner.last_info
+        assert float(info.cost) <= float(info.start_cost) and 0 <= int(info.accepted) <= cfg.local_iters
 
 
 def test_yaw_wraps_across_pi(planner, panel_scene):
