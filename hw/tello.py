@@ -38,7 +38,7 @@ class TelloDriver:
             return None
 
     def takeoff(self) -> None:
-        self.tello.takeoff()
+        self.tello.takeoff()  # djitellopy waits up to its 20 s takeoff timeout
         self.flying = True
 
     def send(self, rc: np.ndarray) -> bool:
@@ -61,7 +61,9 @@ class TelloDriver:
             return True
         try:
             self.tello.send_rc_control(0, 0, 0, 0)
-            self.tello.land()
+            # djitellopy's land() waits its 7 s default; a fail-safe should not
+            self.tello.send_control_command("land", timeout=max(1, int(round(self.timeout))))
+            self.tello.is_flying = False
             self.flying = False
             return True
         except Exception as exc:
