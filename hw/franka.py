@@ -11,22 +11,16 @@ so the run script can freeze the arm when the bridge falls silent.
 from __future__ import annotations
 
 import json
-import math
 import time
 
 import numpy as np
 
-from hw.udp import LatestDatagram
+from hw.udp import LatestDatagram, parse_floats
 
 
 def parse_state(data: bytes) -> np.ndarray | None:
-    try:
-        q = [float(v) for v in json.loads(data.decode())["q"]]
-    except (ValueError, KeyError, TypeError, UnicodeDecodeError):
-        return None
-    if len(q) != 7 or not all(math.isfinite(v) for v in q):
-        return None
-    return np.array(q)
+    q = parse_floats(data, "q", 7)
+    return None if q is None else np.array(q)
 
 
 class FrankaBridge:

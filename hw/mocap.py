@@ -9,21 +9,13 @@ ignored, never used.
 
 from __future__ import annotations
 
-import json
-import math
 import time
 
-from hw.udp import LatestDatagram
+from hw.udp import LatestDatagram, parse_floats
 
 
 def parse_pose(data: bytes) -> list[float] | None:
-    try:
-        pose = [float(v) for v in json.loads(data.decode())["pose"]]
-    except (ValueError, KeyError, TypeError, UnicodeDecodeError):
-        return None
-    if len(pose) != 4 or not all(math.isfinite(v) for v in pose):
-        return None
-    return pose
+    return parse_floats(data, "pose", 4)
 
 
 class UdpPoseReceiver(LatestDatagram):

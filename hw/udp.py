@@ -6,11 +6,24 @@ only the latest valid one and how old it is; invalid ones are counted, never use
 
 from __future__ import annotations
 
+import json
+import math
 import socket
 import threading
 import time
 from collections.abc import Callable
 from typing import Any
+
+
+def parse_floats(data: bytes, key: str, n: int) -> list[float] | None:
+    """The list of ``n`` finite floats under ``key`` of a JSON datagram, or None."""
+    try:
+        values = [float(v) for v in json.loads(data.decode())[key]]
+    except (ValueError, KeyError, TypeError, UnicodeDecodeError):
+        return None
+    if len(values) != n or not all(math.isfinite(v) for v in values):
+        return None
+    return values
 
 
 class LatestDatagram:

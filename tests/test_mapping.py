@@ -130,3 +130,19 @@ def test_planes_cli_writes_a_scene_and_recording(tmp_path, panel_scene, capsys):
     planner.set_planes(scene)
     planner.step(x, x, panel_scene.q0)
     assert planner._step._cache_size() == before
+
+
+def test_box_faces_point_outwards_and_are_seen_from_outside():
+    from jaxview.scan import box_faces
+
+    faces = box_faces("crate", (0.5, 0.0, 0.3), (0.2, 0.1, 0.3))
+    assert len(faces) == 6
+    for f in faces:
+        out = np.asarray(f.center) - [0.5, 0.0, 0.3]
+        assert np.dot(out, f.normal) > 0 and abs(np.dot(f.u, f.normal)) < 1e-12
+    assert sorted(round(f.area, 6) for f in faces) == sorted([0.08, 0.08, 0.24, 0.24, 0.12, 0.12])
+    pts, own = synthetic_scan(faces, [[2.0, 0.0, 0.3]], density=2000, noise=0.0, seed=0)
+    seen = set(own.tolist())
+    plus_x = next(k for k, f in enumerate(faces) if f.normal[0] > 0.5)
+    minus_x = next(k for k, f in enumerate(faces) if f.normal[0] < -0.5)
+    assert plus_x in seen and minus_x not in seen  # the near face is scanned, the far one hidden

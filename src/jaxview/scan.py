@@ -69,7 +69,7 @@ def box_faces(name: str, center, half) -> list[Plane]:
             u[i] = 1.0
             v = np.cross(n, u)
             size = (2 * h[i], 2 * h[int(np.argmax(np.abs(v)))])
-            faces.append(Plane(f"{name}-{'xyz'[k]}{'+' if s > 0 else '-'}", tuple(c + s * h[k] * n), tuple(n),
+            faces.append(Plane(f"{name}-{'xyz'[k]}{'+' if s > 0 else '-'}", tuple(c + h[k] * n), tuple(n),
                                tuple(u), size))
     return faces
 

@@ -95,6 +95,7 @@ def run_sim(task: Task, out: Path | None, seed: int = 0, uncertainty: bool = Tru
         if record:
             rec = viz.recording(out / "run.rrd")
             viz.log_scene(rec, scene)
+            viz.log_cost_map(rec, planner.cost_map(q, resolution=100), "cost_map_start")
 
     fields = ("t", "drone", "command", "q", "ee", "arm_points", "visible", "collision", "mode", "view_cost",
               "clearance")
