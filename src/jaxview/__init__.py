@@ -6,23 +6,39 @@ Support Remote Robot Manipulation" (METHOD and IMPLEMENTATION sections).
 
 from jaxview.alternates import AlternateBank, Transition
 from jaxview.arm import Arm
-from jaxview.config import Config
+from jaxview.camera import Camera
+from jaxview.config import BankParams, Config, CostParams, PDGains, Rates, SearchParams
 from jaxview.ik import IK
-from jaxview.objectives import Context, cost_terms, make_context, total_cost, weighted_cost
-from jaxview.planner import Alternates, ViewpointPlanner
-from jaxview.scene import Plane, Planes, Scene, SceneError, Target, load_scene, scene_from_dict
+from jaxview.objectives import cost_terms, total_cost, weighted_cost
+from jaxview.pilot import Pilot
+from jaxview.planner import ViewpointPlanner
+from jaxview.scene import Plane, Scene, SceneError, Target, load_scene, scene_from_dict
+from jaxview.types import (Alternates, ArmState, Context, IKWeights, Planes, SolveInfo, Status, StepResult,
+                           make_context)
 
 __all__ = [
     "AlternateBank",
     "Alternates",
     "Arm",
+    "ArmState",
+    "BankParams",
+    "Camera",
     "Config",
-    "IK",
     "Context",
+    "CostParams",
+    "IK",
+    "IKWeights",
+    "PDGains",
+    "Pilot",
     "Plane",
     "Planes",
+    "Rates",
     "Scene",
     "SceneError",
+    "SearchParams",
+    "SolveInfo",
+    "Status",
+    "StepResult",
     "Target",
     "Transition",
     "ViewpointPlanner",
@@ -33,4 +49,4 @@ __all__ = [
     "total_cost",
     "weighted_cost",
 ]
-__version__ = "0.1.0"
+__version__ = "0.2.0"

@@ -3,11 +3,15 @@
 `AlternateBank` is the small stateful shell around the global search's
 results (paper, "Alternate Viewpoint Generation and Selection"): merge
 candidates within ``merge_radius`` (keep the cheaper, refresh its time stamp),
-keep the ``alternates_keep`` best, expire entries older than
-``alternates_expire_s``, re-score against the current arm state, toggle
+keep the ``keep`` best, expire entries older than ``expire_s`` (`BankParams`),
+re-score against the current arm state, toggle
 through them, select one. Selecting yields a `Transition`: climb to the
-workspace's maximum height, fly above the chosen viewpoint, descend (the arm
-is frozen meanwhile). The clock is injected so tests run on a fake clock.
+ceiling (the workspace's maximum height), fly above the chosen viewpoint,
+descend (the arm is frozen meanwhile). The clock is injected so tests run on
+a fake clock.
+
+`distinct_best` is the jitted kernel that turns the global search's restart
+results into the ``k`` best distinct candidates the bank merges.
 """
 
 from __future__ import annotations
@@ -16,9 +20,26 @@ import dataclasses
 import time
 from collections.abc import Callable
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
-from jaxview.config import Config
+from jaxview.config import BankParams, Config
+from jaxview.types import Alternates
+
+
+def distinct_best(poses, costs, k: int, radius: float) -> Alternates:
+    """The ``k`` cheapest of ``poses`` (M, 4) with ``costs`` (M,) at least ``radius``
+    (m) apart (greedy suppression). Slots that cannot be filled hold cost +inf."""
+
+    def pick(remaining, _):
+        i = jnp.argmin(remaining)
+        close = jnp.linalg.norm(poses[:, :3] - poses[i, :3], axis=1) < radius
+        return jnp.where(close, jnp.inf, remaining), (poses[i], remaining[i])
+
+    masked = jnp.where(jnp.isfinite(costs), costs, jnp.inf)
+    _, (best_poses, best_costs) = jax.lax.scan(pick, masked, None, length=k)
+    return Alternates(best_poses, best_costs)
 
 
 @dataclasses.dataclass
@@ -68,8 +89,15 @@ def transition_path(start: np.ndarray, goal: np.ndarray, ceiling: float) -> np.n
 class AlternateBank:
     """Stored alternate viewpoints, best first."""
 
-    def __init__(self, config: Config | None = None, clock: Callable[[], float] = time.monotonic):
-        self.config = config or Config()
+    def __init__(self, params: BankParams | Config | None = None, clock: Callable[[], float] = time.monotonic,
+                 ceiling: float | None = None):
+        """``params``: a `BankParams` (or a `Config`, whose bank section and workspace
+        ceiling are used); ``ceiling`` (m): the height of the transition's traverse."""
+        if isinstance(params, Config):
+            ceiling = params.search.workspace_max[2] if ceiling is None else ceiling
+            params = params.bank
+        self.params = params or BankParams()
+        self.ceiling = Config().search.workspace_max[2] if ceiling is None else float(ceiling)
         self.clock = clock
         self.entries: list[Entry] = []
         self.cursor = 0
@@ -96,7 +124,7 @@ class AlternateBank:
 
     def _merge(self, new: Entry) -> None:
         for e in self.entries:
-            if np.linalg.norm(e.pose[:3] - new.pose[:3]) < self.config.merge_radius:
+            if np.linalg.norm(e.pose[:3] - new.pose[:3]) < self.params.merge_radius:
                 if new.cost < e.cost:
                     e.pose, e.cost = new.pose, new.cost
                 e.stamp = new.stamp
@@ -105,9 +133,9 @@ class AlternateBank:
 
     def _expire_and_rank(self, now: float) -> None:
         highlighted = self.highlighted
-        self.entries = [e for e in self.entries if now - e.stamp <= self.config.alternates_expire_s]
+        self.entries = [e for e in self.entries if now - e.stamp <= self.params.expire_s]
         self.entries.sort(key=lambda e: e.cost)
-        del self.entries[self.config.alternates_keep:]
+        del self.entries[self.params.keep:]
         self.cursor = self._index_of(highlighted)
 
     def _index_of(self, entry: Entry | None) -> int:
@@ -144,4 +172,4 @@ class AlternateBank:
             return None
         self.entries.remove(entry)
         self.cursor = 0
-        return Transition(transition_path(drone, entry.pose, self.config.workspace_max[2]))
+        return Transition(transition_path(drone, entry.pose, self.ceiling))

@@ -22,7 +22,7 @@ from scipy.optimize import minimize
 
 from jaxview import objectives as ob
 from jaxview.config import Config
-from jaxview.planner import ViewpointPlanner, arm_points
+from jaxview.planner import ViewpointPlanner
 from jaxview.scene import Scene
 
 
@@ -43,14 +43,13 @@ def _pcts(samples_s: list[float]) -> dict:
 
 def scipy_restarts(planner: ViewpointPlanner, drone, q, starts: np.ndarray, maxiter: int) -> tuple[float, float]:
     """Run L-BFGS-B from each start; returns (seconds, best view+collision cost)."""
-    cfg = planner.config
-    ctx = ob.Context(planner.planes, arm_points(planner.arm, jnp.asarray(q, jnp.float32)),
-                     jnp.asarray(drone, jnp.float32))
-    vg = jax.jit(jax.value_and_grad(lambda x: ob.total_cost(x, ctx, cfg, ob.GLOBAL_TERMS)))
-    view = jax.jit(lambda x: ob.total_cost(x, ctx, cfg, ob.VIEW_COLLISION_TERMS))
+    cost, search = planner.config.cost, planner.config.search
+    ctx = ob.Context(planner.planes, planner.keypoints(q).astype(np.float32), jnp.asarray(drone, jnp.float32))
+    vg = jax.jit(jax.value_and_grad(lambda x: ob.total_cost(x, ctx, cost, ob.GLOBAL_TERMS)))
+    view = jax.jit(lambda x: ob.total_cost(x, ctx, cost, ob.VIEW_COLLISION_TERMS))
     vg(jnp.zeros(4, jnp.float32))
     view(jnp.zeros(4, jnp.float32))
-    bounds = list(zip(cfg.workspace_min, cfg.workspace_max)) + [(-np.pi, np.pi)]
+    bounds = list(zip(search.workspace_min, search.workspace_max, strict=True)) + [(-np.pi, np.pi)]
 
     def f(x):
         v, g = vg(jnp.asarray(x, jnp.float32))
@@ -68,7 +67,7 @@ def run_bench(scene: Scene, quick: bool = False) -> dict:
     cache = os.environ.get("JAX_COMPILATION_CACHE_DIR")
     results: dict = {"machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "jax": jax.__version__,
                                  "persistent_cache": cache}}
-    cfg = Config(workspace_min=scene.workspace_min, workspace_max=scene.workspace_max)
+    cfg = Config.for_scene(scene)
     q = np.asarray(scene.q0)
     drone = np.asarray(scene.drone_start)
     t = time.perf_counter()
@@ -85,7 +84,7 @@ def run_bench(scene: Scene, quick: bool = False) -> dict:
         t = time.perf_counter()
         cmd = planner.step(cmd, cmd, q)
         samples.append(time.perf_counter() - t)
-    results["local_step"] = {**_pcts(samples), "iterations": cfg.local_iters,
+    results["local_step"] = {**_pcts(samples), "iterations": cfg.search.local_iters,
                              "projected_gradient": float(planner.last_info.projected_gradient)}
 
     # global search
@@ -142,11 +141,10 @@ def run_bench(scene: Scene, quick: bool = False) -> dict:
 
     # scipy baseline at equal restart counts
     n_cmp = 32 if quick else 64
-    starts = np.random.default_rng(0).uniform(list(cfg.workspace_min) + [-np.pi], list(cfg.workspace_max) + [np.pi],
-                                              (n_cmp, 4))
-    sp_time, sp_best = scipy_restarts(planner, drone, q, starts, maxiter=cfg.global_iters * 3)
-    ours = _timed(lambda: planner.search_candidates(jax.random.PRNGKey(11), drone, q, n=n_cmp)[1], 1)
-    planner.search_candidates(jax.random.PRNGKey(11), drone, q, n=n_cmp)
+    ws_lo, ws_hi = list(cfg.search.workspace_min), list(cfg.search.workspace_max)
+    starts = np.random.default_rng(0).uniform(ws_lo + [-np.pi], ws_hi + [np.pi], (n_cmp, 4))
+    sp_time, sp_best = scipy_restarts(planner, drone, q, starts, maxiter=cfg.search.global_iters * 3)
+    planner.search_candidates(jax.random.PRNGKey(11), drone, q, n=n_cmp)[1].block_until_ready()  # compile
     ours = _timed(lambda: planner.search_candidates(jax.random.PRNGKey(11), drone, q, n=n_cmp)[1], 3)
     our_best = float(np.nanmin(np.asarray(planner.search_candidates(jax.random.PRNGKey(11), drone, q, n=n_cmp)[1])))
     sp_rate = n_cmp / sp_time

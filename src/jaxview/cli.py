@@ -7,9 +7,8 @@ import os
 import sys
 from pathlib import Path
 
-EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
-BUNDLED_SCENE = EXAMPLES / "scenes" / "panel_workspace.yaml"
-BUNDLED_TASKS = EXAMPLES / "tasks"
+DEFAULT_SCENE = "panel_workspace"  # bundled (jaxview.bundled); any scene YAML path works too
+DEFAULT_TASK = "task1"
 
 
 def _enable_cache() -> None:
@@ -24,7 +23,7 @@ def _enable_cache() -> None:
 def _scene(path: str | None):
     import jaxview as jv
 
-    return jv.load_scene(path or BUNDLED_SCENE)
+    return jv.load_scene(path or DEFAULT_SCENE)
 
 
 def _metrics_table(title: str, metrics: dict):
@@ -47,7 +46,7 @@ def cmd_sim(args) -> int:
     from jaxview.sim.tasks import load_task
 
     scene = _scene(args.scene) if args.scene else None
-    task = load_task(args.task or BUNDLED_TASKS / "task1.yaml", scene=scene)
+    task = load_task(args.task or DEFAULT_TASK, scene=scene)
     metrics = run_sim(task, Path(args.out), seed=args.seed, uncertainty=not args.no_uncertainty,
                       restarts=args.restarts, progress=not args.quiet, max_seconds=args.max_seconds)
     Console().print(_metrics_table(f"jaxview sim {task.name} -> {args.out} (run.rrd, trajectory.npz, metrics.json)",
@@ -70,7 +69,9 @@ def cmd_evaluate(args) -> int:
 
     from jaxview.sim.evaluate import evaluate, markdown_table
 
-    summary = evaluate(Path(args.tasks or BUNDLED_TASKS), Path(args.out), seeds=args.seeds,
+    from jaxview import bundled
+
+    summary = evaluate(Path(args.tasks) if args.tasks else bundled.data_dir("tasks"), Path(args.out), seeds=args.seeds,
                        restarts=args.restarts, progress=not args.quiet)
     Console().print(markdown_table(summary))
     print(f"wrote {args.out}/results.md, results.json, results.png")
@@ -112,8 +113,8 @@ def cmd_costmap(args) -> int:
     planner = ViewpointPlanner(scene)
     q = np.asarray(scene.q0)
     grid = planner.cost_map(q, resolution=args.resolution)
-    cfg = planner.config
-    ext = [cfg.workspace_min[0], cfg.workspace_max[0], cfg.workspace_min[1], cfg.workspace_max[1]]
+    lo, hi = planner.config.search.workspace_min, planner.config.search.workspace_max
+    ext = [lo[0], hi[0], lo[1], hi[1]]
     fig, ax = plt.subplots(figsize=(6, 5))
     im = ax.imshow(np.maximum(grid, 1e-4), origin="lower", extent=ext, norm=LogNorm(), cmap="magma_r")
     for p in scene.planes:
@@ -174,8 +175,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="jaxview", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("sim", help="simulate a task (default: Task 1); writes run.rrd, trajectory.npz, metrics.json")
-    p.add_argument("--scene")
-    p.add_argument("--task")
+    p.add_argument("--scene", help="scene YAML (default: the task's scene)")
+    p.add_argument("--task", help=f"task YAML or bundled task name (default {DEFAULT_TASK})")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="out/sim")
     p.add_argument("--no-uncertainty", action="store_true", help="Delta-p = 0 in the optimizer (not the drone)")

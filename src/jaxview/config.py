@@ -1,10 +1,24 @@
-"""`Config`: every constant of the method, one frozen dataclass, a JAX PyTree.
+"""`Config`: every constant of the method, split by who reads it.
 
-Float fields are PyTree leaves, so changing a weight under `jit` does not
-recompile; integer fields (iteration budgets, counts, resolutions) are static
-metadata, because they set array shapes or loop lengths.
+| section | type | read by |
+|---|---|---|
+| ``cost`` | `CostParams` | the objectives c1..c9 and fov (inside every kernel) |
+| ``search`` | `SearchParams` | the local step and the global search (box, workspace, budgets) |
+| ``pd`` | `PDGains` | the Tello PD velocity controller (simulator and hardware) |
+| ``bank`` | `BankParams` | the alternate-viewpoint bank |
+| ``rates`` | `Rates` | the run loops (local step, global search, PD control) |
 
-Units: metres, radians, seconds, Hz, pixels.
+Each section is a frozen dataclass and a JAX PyTree: float fields are
+leaves (a new weight does not recompile), fields marked static (iteration
+budgets, counts, image sizes) are metadata, because they set array shapes or
+loop lengths. Kernels receive only the sections they read.
+
+Units: metres, radians, seconds, Hz, pixels. Every default has one place: the
+field below.
+
+YAML: nested sections (``cost: {w1: 50}``, ``search: {global_restarts: 256}``).
+Flat files of the first release (``w1: 50`` at the top level) still load,
+with a `DeprecationWarning` naming the new section.
 
 theta_ref: the paper's table prints 4*pi/3, which an unsigned angle in [0, pi]
 cannot reach. The reference implementation aims for 2*pi/3 between EE->closest
@@ -16,45 +30,43 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import warnings
 from pathlib import Path
 from typing import Any
 
-import jax
+import numpy as np
 import yaml
+
+from jaxview.camera import Camera
+from jaxview.types import pytree, static
 
 Vec3 = tuple[float, float, float]
 
 
+@pytree
 @dataclasses.dataclass(frozen=True)
-class Config:
-    """Constants of the drone-viewpoint method (DESIGN.md, paper Table I).
+class CostParams:
+    """What the objectives read (paper Table I, plus our field-of-view term).
 
     Geometry (m): ``dp`` drone pose uncertainty Delta-p per axis (inflates the
     collision cuboid; half-size of the viewing-hull base cuboid),
-    ``drone_half_size`` collision cuboid before inflation, ``camera_offset``
-    camera ahead of the drone centre along the body x axis, ``robot_width``
-    radius around the arm polyline, ``plane_thickness`` default plane slab.
+    ``drone_half_size`` collision cuboid before inflation, ``robot_width``
+    radius around the arm polyline; ``camera`` the drone camera.
 
     Weights: ``w1..w9`` of c1 (env collision), c2 (arm collision), c3 (visual
     target), c4 (distance), c5 (perspective), c6 (env occlusion), c7 (arm
     occlusion), c8 (motion), c9 (alternates: 1/(eps + d)); ``w_fov`` weighs our
     field-of-view term (the paper's c3 penalises the angle to the EE but not its
-    leaving the level camera's +-19.8 deg vertical field; 0 turns it off).
+    leaving the level camera's +-19.8 deg vertical field; 0 turns it off), with
+    ``fov_margin`` the fraction of the half field of view the EE may use.
 
     View constants: ``f_fov`` (-), ``d_min`` (m), ``sigma`` (m) and ``P`` (-)
     of g(x) = exp(-(x^2/(2 sigma^2))^P), ``theta_ref`` (rad), ``eps`` (m).
-
-    Local step: box +-``local_box_xyz`` (m) and +-``local_box_yaw`` (rad)
-    around the last command, clamped to ``workspace_min``/``workspace_max``.
     """
 
-    # geometry
     dp: Vec3 = (0.05, 0.05, 0.02)
     drone_half_size: Vec3 = (0.09, 0.09, 0.02)
-    camera_offset: float = 0.05
     robot_width: float = 0.10
-    plane_thickness: float = 0.02
-    # weights
     w1: float = 50.0
     w2: float = 50.0
     w3: float = 10.0
@@ -64,127 +76,255 @@ class Config:
     w7: float = 100.0
     w8: float = 1000.0
     w9: float = 1.0
-    # our extension (0 reproduces the paper): keep the EE inside the camera's field of view
     w_fov: float = 1000.0
-    fov_margin: float = 0.8  # fraction of the half field of view the EE may use
-    # view constants
+    fov_margin: float = 0.8
     f_fov: float = 2.0
     d_min: float = 0.3
     sigma: float = 0.1
     theta_ref: float = 2.0 * math.pi / 3.0
     eps: float = 0.1
-    P: int = 3
-    # search space
-    local_box_xyz: float = 0.01
-    local_box_yaw: float = 0.1
-    workspace_min: Vec3 = (-2.0, -2.0, 0.2)
-    workspace_max: Vec3 = (2.0, 2.0, 2.0)
-    # rates (Hz); the paper's, ours run faster
-    local_rate_hz: float = 100.0
-    global_rate_hz: float = 5.0
-    # alternate-viewpoint bank
-    merge_radius: float = 0.2
-    alternates_keep: int = 5
-    alternates_expire_s: float = 5.0
-    # cost map
-    cost_map_resolution: int = 500
-    # drone PD velocity controller (120 Hz)
-    k_h: float = 0.8
-    d_h: float = 5.0
-    k_v: float = 3.0
-    d_v: float = 2.0
-    k_yaw: float = 3.0
-    max_v_h: float = 0.2
-    max_v_v: float = 0.3
-    max_yaw_rate: float = 2.0
-    control_rate_hz: float = 120.0
-    # camera
-    image_width: int = 1280
-    image_height: int = 720
-    fx: float = 1000.0
-    fy: float = 1000.0
-    # solver budgets
-    local_iters: int = 10
-    global_restarts: int = 1024
-    global_iters: int = 30
-    global_screen: int = 4  # optimise the best 1/global_screen of the random starts
+    P: int = static(3)
+    camera: Camera = Camera()
 
     def weights(self) -> dict[str, float]:
         """The weights keyed by term name ``c1``..``c9`` and ``fov``."""
         return {**{f"c{i}": getattr(self, f"w{i}") for i in range(1, 10)}, "fov": self.w_fov}
 
-    def replace(self, **changes: Any) -> Config:
-        """A copy with some fields changed (validated)."""
-        return dataclasses.replace(self, **changes)
+
+@pytree
+@dataclasses.dataclass(frozen=True)
+class SearchParams:
+    """What the local step and the global search read.
+
+    Local step: box +-``local_box_xyz`` (m) and +-``local_box_yaw`` (rad) around
+    the last command, clamped to ``workspace_min``/``workspace_max`` (m), with
+    ``local_iters`` solver iterations. Global search: ``global_restarts``
+    random starts over the workspace, the best 1/``global_screen`` of them
+    optimised for ``global_iters`` iterations.
+    """
+
+    local_box_xyz: float = 0.01
+    local_box_yaw: float = 0.1
+    workspace_min: Vec3 = (-2.0, -2.0, 0.2)
+    workspace_max: Vec3 = (2.0, 2.0, 2.0)
+    local_iters: int = static(10)
+    global_restarts: int = static(1024)
+    global_iters: int = static(30)
+    global_screen: int = static(4)
+
+
+@pytree
+@dataclasses.dataclass(frozen=True)
+class PDGains:
+    """The paper's PD velocity controller: gains (1/s, -) and the Tello's limits."""
+
+    k_h: float = 0.8
+    d_h: float = 5.0
+    k_v: float = 3.0
+    d_v: float = 2.0
+    k_yaw: float = 3.0
+    max_v_h: float = 0.2  # m/s, horizontal speed at full stick
+    max_v_v: float = 0.3  # m/s, vertical
+    max_yaw_rate: float = 2.0  # rad/s
+
+    @property
+    def limits(self) -> np.ndarray:
+        """[max_v_h, max_v_h, max_v_v, max_yaw_rate] as a numpy array."""
+        return np.array([self.max_v_h, self.max_v_h, self.max_v_v, self.max_yaw_rate])
+
+
+@dataclasses.dataclass(frozen=True)
+class BankParams:
+    """The alternate-viewpoint bank: merge candidates closer than ``merge_radius``
+    (m), keep the ``keep`` best, expire entries older than ``expire_s`` (s)."""
+
+    merge_radius: float = 0.2
+    keep: int = 5
+    expire_s: float = 5.0
+
+
+@dataclasses.dataclass(frozen=True)
+class Rates:
+    """Loop rates (Hz): local step (the paper's 100), global search (5), PD control (120)."""
+
+    local_hz: float = 100.0
+    global_hz: float = 5.0
+    control_hz: float = 120.0
+
+
+SECTIONS: dict[str, type] = {"cost": CostParams, "search": SearchParams, "pd": PDGains, "bank": BankParams,
+                             "rates": Rates}
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """All of jaxview's constants, by section (see the module docstring).
+
+    >>> cfg = Config()                                  # the paper's values
+    >>> cfg = Config.for_scene(scene)                   # the scene's workspace
+    >>> cfg = cfg.replace(global_restarts=256, w7=200)  # field names route to their section
+    """
+
+    cost: CostParams = CostParams()
+    search: SearchParams = SearchParams()
+    pd: PDGains = PDGains()
+    bank: BankParams = BankParams()
+    rates: Rates = Rates()
+    cost_map_resolution: int = 500  # cells per side of `ViewpointPlanner.cost_map`
 
     def __post_init__(self) -> None:
         _validate(self)
 
+    @classmethod
+    def for_scene(cls, scene, base: Config | None = None) -> Config:
+        """``base`` (default `Config()`) with the scene's workspace bounds."""
+        base = base or cls()
+        return base.replace(workspace_min=tuple(scene.workspace_min), workspace_max=tuple(scene.workspace_max))
+
+    def replace(self, **changes: Any) -> Config:
+        """A copy with some fields changed (validated). Keys are section names
+        (``cost=CostParams(...)``), top-level fields, or any section's field name
+        (``w1=60``, ``global_restarts=256``), which goes to its section."""
+        top = {f.name for f in dataclasses.fields(self)}
+        direct = {k: v for k, v in changes.items() if k in top}
+        by_section: dict[str, dict[str, Any]] = {}
+        for key, value in changes.items():
+            if key in top:
+                continue
+            section = FIELD_SECTION.get(key)
+            if section is None:
+                raise ValueError(f"config: unknown field {key!r}")
+            by_section.setdefault(section, {})[key] = value
+        for section, fields in by_section.items():
+            base = direct.get(section, getattr(self, section))
+            direct[section] = dataclasses.replace(base, **fields)
+        return dataclasses.replace(self, **direct)
+
     # ---------------------------------------------------------------- YAML
     def to_dict(self) -> dict[str, Any]:
-        return {f.name: _plain(getattr(self, f.name)) for f in dataclasses.fields(self)}
+        """Nested plain data (YAML-ready)."""
+        return _plain(dataclasses.asdict(self))
 
     def dump_yaml(self, path: str | Path) -> None:
         Path(path).write_text(yaml.safe_dump(self.to_dict(), sort_keys=False))
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], source: str = "<dict>") -> Config:
-        names = {f.name: f for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - set(names))
-        if unknown:
-            raise ValueError(f"{source}: unknown config key(s) {unknown}")
-        kwargs = {}
+        """A config from nested sections; flat first-release keys load with a warning."""
+        if not isinstance(data, dict):
+            raise ValueError(f"{source}: a config must be a mapping")
+        changes: dict[str, Any] = {}
+        camera: dict[str, Any] = {}
+        flat = []
         for key, value in data.items():
-            default = getattr(cls, key) if hasattr(cls, key) else None
-            if isinstance(default, tuple):
-                if not isinstance(value, (list, tuple)) or len(value) != len(default):
-                    raise ValueError(f"{source}: config key {key!r} needs {len(default)} numbers")
-                kwargs[key] = tuple(float(v) for v in value)
-            elif isinstance(default, int) and not isinstance(default, bool):
-                kwargs[key] = int(value)
+            if key in SECTIONS:
+                if not isinstance(value, dict):
+                    raise ValueError(f"{source}: config section {key!r} must be a mapping")
+                for name, v in value.items():
+                    if FIELD_SECTION.get(name) != key:
+                        raise ValueError(f"{source}: unknown config key {key}.{name}")
+                    changes[name] = _coerce(key, name, v, source)
+            elif key == "cost_map_resolution":
+                changes[key] = _coerce(None, key, value, source)
+            elif key in _CAMERA_FLAT:
+                flat.append(f"{key} -> cost.camera.{_CAMERA_FLAT[key]}")
+                camera[_CAMERA_FLAT[key]] = value
+            elif key in FLAT_ALIASES:
+                section, name = FLAT_ALIASES[key]
+                if name is None:
+                    flat.append(f"{key} (no longer used, ignored)")
+                    continue
+                flat.append(f"{key} -> {section}.{name}")
+                changes[name] = _coerce(section, name, value, source)
             else:
-                kwargs[key] = float(value)
-        return cls(**kwargs)
+                raise ValueError(f"{source}: unknown config key(s) [{key!r}]")
+        if camera:
+            changes["camera"] = _coerce("cost", "camera", camera, source)
+        if flat:
+            warnings.warn(f"{source}: flat config keys are deprecated; use nested sections: " + ", ".join(flat),
+                          DeprecationWarning, stacklevel=2)
+        return cls().replace(**changes)
 
     @classmethod
     def load_yaml(cls, path: str | Path) -> Config:
         data = yaml.safe_load(Path(path).read_text()) or {}
-        if not isinstance(data, dict):
-            raise ValueError(f"{path}: a config file must be a mapping")
         return cls.from_dict(data, source=str(path))
 
 
-# Integer fields set shapes and loop lengths: static metadata, not leaves.
-STATIC_FIELDS = tuple(f.name for f in dataclasses.fields(Config) if f.type == "int")
-DATA_FIELDS = tuple(f.name for f in dataclasses.fields(Config) if f.name not in STATIC_FIELDS)
+def _section_fields(section_cls: type) -> list[str]:
+    return [f.name for f in dataclasses.fields(section_cls)]
 
-jax.tree_util.register_dataclass(Config, data_fields=list(DATA_FIELDS), meta_fields=list(STATIC_FIELDS))
+
+# field name -> its section (field names are unique across sections)
+FIELD_SECTION: dict[str, str] = {name: sec for sec, cls in SECTIONS.items() for name in _section_fields(cls)}
+
+# first-release flat keys -> (section, field); None: dropped
+FLAT_ALIASES: dict[str, tuple[str, str | None]] = {
+    **{name: (sec, name) for name, sec in FIELD_SECTION.items() if name != "camera"},
+    "merge_radius": ("bank", "merge_radius"), "alternates_keep": ("bank", "keep"),
+    "alternates_expire_s": ("bank", "expire_s"),
+    "local_rate_hz": ("rates", "local_hz"), "global_rate_hz": ("rates", "global_hz"),
+    "control_rate_hz": ("rates", "control_hz"),
+    "plane_thickness": ("cost", None),  # planes carry their own thickness (scene YAML)
+}
+_CAMERA_FLAT = {"camera_offset": "offset", "image_width": "width", "image_height": "height", "fx": "fx", "fy": "fy"}
+
+
+def _coerce(section: str | None, name: str, value: Any, source: str) -> Any:
+    """A YAML value as the field's type (tuples of floats, ints, floats)."""
+    if section is None:
+        default = getattr(Config(), name)
+    else:
+        default = getattr(SECTIONS[section](), name)
+    if isinstance(default, Camera):
+        if not isinstance(value, dict):
+            raise ValueError(f"{source}: config key 'camera' must be a mapping")
+        unknown = set(value) - set(_CAMERA_FLAT.values())
+        if unknown:
+            raise ValueError(f"{source}: unknown camera key(s) {sorted(unknown)}")
+        return Camera(**{k: int(v) if k in ("width", "height") else float(v) for k, v in value.items()})
+    if isinstance(default, tuple):
+        if not isinstance(value, (list, tuple)) or len(value) != len(default):
+            raise ValueError(f"{source}: config key {name!r} needs {len(default)} numbers")
+        return tuple(float(v) for v in value)
+    if isinstance(default, int) and not isinstance(default, bool):
+        return int(value)
+    return float(value)
 
 
 def _plain(value: Any) -> Any:
-    return list(value) if isinstance(value, tuple) else value
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, tuple):
+        return [_plain(v) for v in value]
+    return value
 
 
 def _validate(cfg: Config) -> None:
     """Reject configurations that would silently produce garbage."""
-    # Under jax transformations the leaves can be tracers: only check concrete values.
+    cost, search = cfg.cost, cfg.search
+    if not isinstance(cost, CostParams) or not isinstance(search, SearchParams):
+        return  # a traced or device copy of a section: checked when it was built
+
     def concrete(v: Any) -> bool:
         return isinstance(v, (int, float))
 
-    for name in ("sigma", "eps", "robot_width", "local_rate_hz", "global_rate_hz", "fx", "fy"):
-        v = getattr(cfg, name)
+    checks = [("cost.sigma", cost.sigma), ("cost.eps", cost.eps), ("cost.robot_width", cost.robot_width),
+              ("cost.camera.fx", cost.camera.fx), ("cost.camera.fy", cost.camera.fy),
+              ("rates.local_hz", cfg.rates.local_hz), ("rates.global_hz", cfg.rates.global_hz),
+              ("rates.control_hz", cfg.rates.control_hz)]
+    for name, v in checks:
         if concrete(v) and not (math.isfinite(v) and v > 0):
             raise ValueError(f"config: {name} must be a positive finite number, got {v}")
-    for name in ("dp", "drone_half_size"):
-        vals = getattr(cfg, name)
-        if isinstance(vals, tuple) and all(concrete(v) for v in vals):
-            if any(not math.isfinite(v) or v < 0 for v in vals):
-                raise ValueError(f"config: {name} must be non-negative, got {vals}")
-    lo, hi = cfg.workspace_min, cfg.workspace_max
-    if isinstance(lo, tuple) and isinstance(hi, tuple) and all(concrete(v) for v in lo + hi):
-        if any(a >= b for a, b in zip(lo, hi)):
-            raise ValueError(f"config: workspace_min {lo} must be below workspace_max {hi}")
-    for name in ("P", "local_iters", "global_restarts", "global_iters", "alternates_keep"):
-        v = getattr(cfg, name)
-        if isinstance(v, int) and v < 1:
+    for name, vals in (("cost.dp", cost.dp), ("cost.drone_half_size", cost.drone_half_size)):
+        if all(concrete(v) for v in vals) and any(not math.isfinite(v) or v < 0 for v in vals):
+            raise ValueError(f"config: {name} must be non-negative, got {vals}")
+    lo, hi = search.workspace_min, search.workspace_max
+    if all(concrete(v) for v in lo + hi) and any(a >= b for a, b in zip(lo, hi, strict=True)):
+        raise ValueError(f"config: workspace_min {lo} must be below workspace_max {hi}")
+    for name, v in (("cost.P", cost.P), ("search.local_iters", search.local_iters),
+                    ("search.global_restarts", search.global_restarts), ("search.global_iters", search.global_iters),
+                    ("search.global_screen", search.global_screen), ("bank.keep", cfg.bank.keep),
+                    ("cost_map_resolution", cfg.cost_map_resolution)):
+        if v < 1:
             raise ValueError(f"config: {name} must be >= 1, got {v}")

@@ -9,35 +9,12 @@ of each limit). Returns body-frame [forward, left, up, yaw rate] commands.
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 
-from jaxview.config import Config
+from jaxview.config import PDGains
+from jaxview.frames import wrap_angle
 
-
-def wrap(a: float) -> float:
-    return (a + np.pi) % (2 * np.pi) - np.pi
-
-
-@dataclasses.dataclass(frozen=True)
-class PDGains:
-    k_h: float = 0.8
-    d_h: float = 5.0
-    k_v: float = 3.0
-    d_v: float = 2.0
-    k_yaw: float = 3.0
-    max_v_h: float = 0.2  # m/s
-    max_v_v: float = 0.3  # m/s
-    max_yaw_rate: float = 2.0  # rad/s
-
-    @staticmethod
-    def from_config(cfg: Config) -> "PDGains":
-        return PDGains(cfg.k_h, cfg.d_h, cfg.k_v, cfg.d_v, cfg.k_yaw, cfg.max_v_h, cfg.max_v_v, cfg.max_yaw_rate)
-
-    @property
-    def limits(self) -> np.ndarray:
-        return np.array([self.max_v_h, self.max_v_h, self.max_v_v, self.max_yaw_rate])
+__all__ = ["PDGains", "TelloPD", "quantise_rc"]
 
 
 def quantise_rc(u: np.ndarray, limits: np.ndarray) -> np.ndarray:
@@ -59,7 +36,7 @@ class TelloPD:
         """The rc integers [forward, left, up, yaw] (each -100..100) for this tick."""
         g = self.gains
         err = np.asarray(command, float) - np.asarray(measured, float)
-        err[3] = wrap(err[3])
+        err[3] = wrap_angle(err[3])
         c, s = np.cos(measured[3]), np.sin(measured[3])
         body = np.array([c * err[0] + s * err[1], -s * err[0] + c * err[1], err[2], err[3]])
         d_err = np.zeros(4) if self.prev_error is None else body - self.prev_error

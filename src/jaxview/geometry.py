@@ -39,7 +39,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxview.scene import Planes
+from jaxview.types import Planes
 
 TINY = 1e-20
 AXIS_EPS = 1e-9  # squared norm below which a candidate axis is degenerate
@@ -106,16 +106,6 @@ def normalize_axes(axes: jax.Array) -> tuple[jax.Array, jax.Array]:
 
 
 # --------------------------------------------------------------------------- shapes
-def camera_position(x: jax.Array, camera_offset: float) -> jax.Array:
-    """Camera centre (m): ``camera_offset`` ahead of the drone along its yawed body x axis."""
-    return x[:3] + camera_offset * jnp.stack([jnp.cos(x[3]), jnp.sin(x[3]), jnp.zeros_like(x[3])])
-
-
-def camera_direction(yaw: jax.Array) -> jax.Array:
-    """Unit optical axis of the level Tello camera for a yaw (rad)."""
-    return jnp.stack([jnp.cos(yaw), jnp.sin(yaw), jnp.zeros_like(yaw)])
-
-
 def cuboid_corners(center: jax.Array, half: jax.Array) -> jax.Array:
     """(8, 3) corners of an axis-aligned cuboid."""
     return center + jnp.asarray(_CORNER_SIGNS, center.dtype) * half
@@ -175,15 +165,6 @@ def hull_edge_directions(cam: jax.Array, half: jax.Array, apex: jax.Array) -> ja
 
 
 # --------------------------------------------------------------------------- distances
-def box_slab_separation(center, half, slab_center, u, v, n, half_size, half_thickness) -> jax.Array:
-    """SAT separation (m) between an axis-aligned box and a plane slab (15 axes)."""
-    eye = jnp.asarray(_EYE, center.dtype)
-    slab_axes = jnp.stack([u, v, n])
-    axes, ok = normalize_axes(jnp.concatenate([eye, slab_axes, _crosses(eye, slab_axes)]))
-    return sat_separation(aabb_interval(center, half, axes),
-                          slab_interval(slab_center, u, v, n, half_size, half_thickness, axes), ok)
-
-
 def segment_box_separation(p, q, center, half) -> jax.Array:
     """SAT separation (m) between segment [p, q] and an axis-aligned box (6 axes)."""
     eye = jnp.asarray(_EYE, center.dtype)
@@ -293,8 +274,8 @@ def point_rectangle_closest(point, center, u, v, half_size) -> jax.Array:
 def box_planes_separation(center: jax.Array, half: jax.Array, planes: Planes) -> jax.Array:
     """(C,) SAT separation (m) of an axis-aligned box from every plane slab.
 
-    The same 15 axes as `box_slab_separation` (box normals e_k, slab axes
-    s in {u, v, n}, and e_k x s), written in closed form so that the work is
+    The complete SAT axis set of a box and a slab, 15 axes (box normals e_k,
+    slab axes s in {u, v, n}, and e_k x s), written in closed form so that the work is
     elementwise over planes (the hot path of c1)."""
     delta = planes.center - center  # (C, 3)
     u, v, n = planes.u, planes.v, planes.normal

@@ -14,12 +14,11 @@ fixed budget (`solvers.minimize_box`), float32 by default.
 Tuning: the reference weighted the barrier 0.1. With hard bounds already
 keeping q 0.1 rad inside the limits, that barrier only biases the answer:
 on targets within +-0.8 rad of the ready pose it left up to 18 mm of error;
-at 0.001 the worst was 0.3 mm and 0.04 deg (tests/test_ik.py pins 1 mm, 1 deg).
+at 0.001 the worst was 0.3 mm and 0.04 deg (tests/test_arm_ik.py pins 1 mm, 1 deg).
 """
 
 from __future__ import annotations
 
-import dataclasses
 from functools import partial
 
 import jax
@@ -27,21 +26,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxview.arm import Arm
-from jaxview.solvers import SolveInfo, minimize_box
+from jaxview.solvers import minimize_box
+from jaxview.types import IKWeights, SolveInfo
 
 LIMIT_MARGIN = 0.1  # rad
-
-
-@dataclasses.dataclass(frozen=True)
-class IKWeights:
-    position: float = 100.0
-    rotation: float = 10.0
-    motion: float = 1.0
-    barrier: float = 0.001  # the reference used 0.1; see the module docstring
-
-
-jax.tree_util.register_dataclass(IKWeights, data_fields=["position", "rotation", "motion", "barrier"],
-                                 meta_fields=[])
 
 
 def joint_limit_barrier(q, lo, hi):

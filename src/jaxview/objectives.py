@@ -23,54 +23,20 @@ reference implementation's ncollide distance is zero when intersecting).
 
 from __future__ import annotations
 
-import dataclasses
-
 import jax
 import jax.numpy as jnp
 
 from jaxview import geometry as geo
-from jaxview.config import Config
-from jaxview.scene import Planes
+from jaxview.camera import camera_coordinates, camera_direction, camera_position
+from jaxview.config import CostParams
+from jaxview.types import Context, make_context
+
+__all__ = ["Context", "make_context", "TERMS", "TERM_FUNCTIONS", "cost_terms", "weighted_cost", "total_cost"]
 
 TERMS = (*(f"c{i}" for i in range(1, 10)), "fov")
 VIEW_COLLISION_TERMS = ("c1", "c2", "c3", "c4", "c5", "c6", "c7", "fov")
 LOCAL_TERMS = (*VIEW_COLLISION_TERMS, "c8")
 GLOBAL_TERMS = (*VIEW_COLLISION_TERMS, "c9")
-
-
-@dataclasses.dataclass(frozen=True)
-class Context:
-    """What the objectives know of the world at one instant.
-
-    planes: `Planes` (padded); arm_points: (K, 3) polyline base..EE (m), the
-    last point is the end effector; current: (4,) the drone's current pose
-    (for c8 and c9).
-    """
-
-    planes: Planes
-    arm_points: jax.Array
-    current: jax.Array
-
-    @property
-    def ee(self) -> jax.Array:
-        return self.arm_points[-1]
-
-    @property
-    def collision_polyline(self) -> jax.Array:
-        return self.arm_points
-
-    @property
-    def occlusion_polyline(self) -> jax.Array:
-        """The collision polyline without its last segment (the EE must not occlude itself)."""
-        return self.arm_points[:-1]
-
-
-jax.tree_util.register_dataclass(Context, data_fields=["planes", "arm_points", "current"], meta_fields=[])
-
-
-def make_context(planes: Planes, arm_points, current) -> Context:
-    dtype = planes.center.dtype
-    return Context(planes, jnp.asarray(arm_points, dtype), jnp.asarray(current, dtype))
 
 
 # --------------------------------------------------------------------------- building blocks
@@ -79,38 +45,38 @@ def higher_order_gaussian(x: jax.Array, sigma: float, P: int) -> jax.Array:
     return jnp.exp(-((x * x / (2.0 * sigma * sigma)) ** P))
 
 
-def collision_half_extents(cfg: Config, dtype=jnp.float32) -> jax.Array:
+def collision_half_extents(cfg: CostParams, dtype=jnp.float32) -> jax.Array:
     """Half-extents (m) of the drone collision cuboid inflated by Delta-p."""
     return jnp.asarray(cfg.drone_half_size, dtype) + jnp.asarray(cfg.dp, dtype)
 
 
-def d_dr_pl(x, ctx: Context, cfg: Config) -> jax.Array:
+def d_dr_pl(x, ctx: Context, cfg: CostParams) -> jax.Array:
     """(C,) distance drone collision hull -> each plane (m, negative when intersecting)."""
     return geo.box_planes_separation(x[:3], collision_half_extents(cfg, x.dtype), ctx.planes)
 
 
-def d_dr_mc(x, ctx: Context, cfg: Config) -> jax.Array:
+def d_dr_mc(x, ctx: Context, cfg: CostParams) -> jax.Array:
     """Distance drone collision hull -> manipulator collision hull (m)."""
     return geo.polyline_box_separation(ctx.collision_polyline, x[:3], collision_half_extents(cfg, x.dtype)) \
         - cfg.robot_width
 
 
-def d_dr_ee(x, ctx: Context, cfg: Config) -> jax.Array:
+def d_dr_ee(x, ctx: Context, cfg: CostParams) -> jax.Array:
     """Distance drone centre -> end effector (m)."""
     return geo.safe_norm(ctx.ee - x[:3])
 
 
-def d_ee_cp(x, ctx: Context, cfg: Config) -> jax.Array:
+def d_ee_cp(x, ctx: Context, cfg: CostParams) -> jax.Array:
     """Distance end effector -> closest point on the nearest plane (m); 0 without planes."""
     return geo.closest_plane_point(ctx.ee, ctx.planes)[1]
 
 
-def viewing_hull(x, ctx: Context, cfg: Config):
+def viewing_hull(x, ctx: Context, cfg: CostParams):
     """(camera centre, half-extents Delta-p, apex = EE) of the viewing hull."""
-    return geo.camera_position(x, cfg.camera_offset), jnp.asarray(cfg.dp, x.dtype), ctx.ee
+    return camera_position(x, cfg.camera.offset), jnp.asarray(cfg.dp, x.dtype), ctx.ee
 
 
-def d_vh_pl(x, ctx: Context, cfg: Config) -> jax.Array:
+def d_vh_pl(x, ctx: Context, cfg: CostParams) -> jax.Array:
     """(C,) viewing hull -> each plane: minus the depth the plane cuts the hull (m, <= 0).
 
     Only its negative part enters c6, so this is the penetration side of the
@@ -119,7 +85,7 @@ def d_vh_pl(x, ctx: Context, cfg: Config) -> jax.Array:
     return -geo.rays_planes_penetration(geo.viewing_ray_origins(cam, half), apex, ctx.planes)
 
 
-def d_vh_mo(x, ctx: Context, cfg: Config) -> jax.Array:
+def d_vh_mo(x, ctx: Context, cfg: CostParams) -> jax.Array:
     """Distance viewing hull -> manipulator occlusion hull (m): the rays' distance
     to the occlusion polyline minus the robot width."""
     cam, half, apex = viewing_hull(x, ctx, cfg)
@@ -127,17 +93,17 @@ def d_vh_mo(x, ctx: Context, cfg: Config) -> jax.Array:
         - cfg.robot_width
 
 
-def d_c_new(x, ctx: Context, cfg: Config) -> jax.Array:
+def d_c_new(x, ctx: Context, cfg: CostParams) -> jax.Array:
     """Distance current drone position -> proposed position (m)."""
     return geo.safe_norm(x[:3] - ctx.current[:3])
 
 
-def theta_alpha(x, ctx: Context, cfg: Config) -> jax.Array:
+def theta_alpha(x, ctx: Context, cfg: CostParams) -> jax.Array:
     """Angle (rad) between the camera direction and the vector drone -> EE."""
-    return geo.angle_between(geo.camera_direction(x[3]), ctx.ee - x[:3])
+    return geo.angle_between(camera_direction(x[3]), ctx.ee - x[:3])
 
 
-def theta_beta(x, ctx: Context, cfg: Config) -> jax.Array:
+def theta_beta(x, ctx: Context, cfg: CostParams) -> jax.Array:
     """Angle (rad) between EE -> closest plane point and EE -> drone projected to EE height."""
     cp = geo.closest_plane_point(ctx.ee, ctx.planes)[0]
     drone_at_ee_height = jnp.stack([x[0], x[1], ctx.ee[2]])
@@ -145,56 +111,52 @@ def theta_beta(x, ctx: Context, cfg: Config) -> jax.Array:
 
 
 # --------------------------------------------------------------------------- the nine terms
-def c1_environment_collision(x, ctx: Context, cfg: Config) -> jax.Array:
+def c1_environment_collision(x, ctx: Context, cfg: CostParams) -> jax.Array:
     g = higher_order_gaussian(jnp.maximum(d_dr_pl(x, ctx, cfg), 0.0), cfg.sigma, cfg.P)
     return jnp.sum(jnp.where(ctx.planes.mask, g, 0.0))
 
 
-def c2_manipulator_collision(x, ctx: Context, cfg: Config) -> jax.Array:
+def c2_manipulator_collision(x, ctx: Context, cfg: CostParams) -> jax.Array:
     return higher_order_gaussian(jnp.maximum(d_dr_mc(x, ctx, cfg), 0.0), cfg.sigma, cfg.P)
 
 
-def c3_visual_target(x, ctx: Context, cfg: Config) -> jax.Array:
+def c3_visual_target(x, ctx: Context, cfg: CostParams) -> jax.Array:
     return theta_alpha(x, ctx, cfg) ** 2
 
 
-def c4_distance(x, ctx: Context, cfg: Config) -> jax.Array:
+def c4_distance(x, ctx: Context, cfg: CostParams) -> jax.Array:
     return (d_dr_ee(x, ctx, cfg) - cfg.f_fov * d_ee_cp(x, ctx, cfg) - cfg.d_min) ** 2
 
 
-def c5_perspective(x, ctx: Context, cfg: Config) -> jax.Array:
+def c5_perspective(x, ctx: Context, cfg: CostParams) -> jax.Array:
     """Zero without planes: there is no surface to give perspective on."""
     has_planes = jnp.any(ctx.planes.mask)
     return jnp.where(has_planes, (theta_beta(x, ctx, cfg) - cfg.theta_ref) ** 2, 0.0)
 
 
-def c6_environment_occlusion(x, ctx: Context, cfg: Config) -> jax.Array:
+def c6_environment_occlusion(x, ctx: Context, cfg: CostParams) -> jax.Array:
     d = jnp.minimum(d_vh_pl(x, ctx, cfg), 0.0)
     return jnp.sum(jnp.where(ctx.planes.mask, d * d, 0.0))
 
 
-def c7_manipulator_occlusion(x, ctx: Context, cfg: Config) -> jax.Array:
+def c7_manipulator_occlusion(x, ctx: Context, cfg: CostParams) -> jax.Array:
     return jnp.minimum(d_vh_mo(x, ctx, cfg), 0.0) ** 2
 
 
-def c8_motion(x, ctx: Context, cfg: Config) -> jax.Array:
+def c8_motion(x, ctx: Context, cfg: CostParams) -> jax.Array:
     return d_c_new(x, ctx, cfg) ** 6
 
 
-def c9_alternate(x, ctx: Context, cfg: Config) -> jax.Array:
+def c9_alternate(x, ctx: Context, cfg: CostParams) -> jax.Array:
     return 1.0 / (cfg.eps + d_c_new(x, ctx, cfg))
 
 
-def fov_field_of_view(x, ctx: Context, cfg: Config) -> jax.Array:
+def fov_field_of_view(x, ctx: Context, cfg: CostParams) -> jax.Array:
     """How far (rad, squared) the EE lies outside the margin of the camera's field of view."""
-    rel = ctx.ee - geo.camera_position(x, cfg.camera_offset)
-    c, s = jnp.cos(x[3]), jnp.sin(x[3])
-    forward = c * rel[0] + s * rel[1]
-    left = -s * rel[0] + c * rel[1]
+    forward, left, up = camera_coordinates(x, ctx.ee, cfg.camera.offset)
     azimuth = jnp.abs(geo.safe_atan2(left, forward))
-    elevation = jnp.abs(geo.safe_atan2(rel[2], forward))
-    half_h = jnp.arctan(cfg.image_width / 2 / cfg.fx)
-    half_v = jnp.arctan(cfg.image_height / 2 / cfg.fy)
+    elevation = jnp.abs(geo.safe_atan2(up, forward))
+    half_h, half_v = cfg.camera.half_fov()
     return jnp.maximum(azimuth - cfg.fov_margin * half_h, 0.0) ** 2 + \
         jnp.maximum(elevation - cfg.fov_margin * half_v, 0.0) ** 2
 
@@ -213,12 +175,12 @@ TERM_FUNCTIONS = {
 }
 
 
-def cost_terms(x, ctx: Context, cfg: Config, terms: tuple[str, ...] = TERMS) -> dict[str, jax.Array]:
+def cost_terms(x, ctx: Context, cfg: CostParams, terms: tuple[str, ...] = TERMS) -> dict[str, jax.Array]:
     """Unweighted values of the requested terms."""
     return {name: TERM_FUNCTIONS[name](x, ctx, cfg) for name in terms}
 
 
-def weighted_cost(x, ctx: Context, cfg: Config, terms: tuple[str, ...] = LOCAL_TERMS):
+def weighted_cost(x, ctx: Context, cfg: CostParams, terms: tuple[str, ...] = LOCAL_TERMS):
     """Total sum_i w_i c_i over ``terms`` and the per-term weighted breakdown."""
     raw = cost_terms(x, ctx, cfg, terms)
     weights = cfg.weights()
@@ -227,6 +189,6 @@ def weighted_cost(x, ctx: Context, cfg: Config, terms: tuple[str, ...] = LOCAL_T
     return total, breakdown
 
 
-def total_cost(x, ctx: Context, cfg: Config, terms: tuple[str, ...] = LOCAL_TERMS) -> jax.Array:
+def total_cost(x, ctx: Context, cfg: CostParams, terms: tuple[str, ...] = LOCAL_TERMS) -> jax.Array:
     """The weighted sum alone (what the solvers minimise)."""
     return weighted_cost(x, ctx, cfg, terms)[0]

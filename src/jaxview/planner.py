@@ -1,15 +1,15 @@
 """`ViewpointPlanner`: the paper's local step, global search, cost and cost map.
 
 The shell (this class) validates inputs, holds the scene's padded planes and
-the jitted kernels; the kernels are pure functions of (state, planes, arm
-input, config). Arm input is either joint angles q (7,), turned into the
-polyline by forward kinematics inside the kernel, or precomputed keypoints
-(K, 3).
+the jitted kernels; the kernels are pure functions of (state, arm, planes,
+parameters). The arm enters as an `ArmState`: joint angles, turned into the
+keypoint polyline by forward kinematics inside the kernel, or precomputed
+keypoints. Kernels receive only the config sections they read: `CostParams`
+(the objectives) and `SearchParams` (boxes, workspace, budgets).
 """
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable
 from functools import partial
 
@@ -18,60 +18,56 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxview import objectives as ob
-from jaxview.config import Config
+from jaxview.alternates import distinct_best
 from jaxview.arm import Arm
-from jaxview.scene import Planes, Scene
-from jaxview.solvers import SolveInfo, minimize_box
+from jaxview.config import Config, CostParams, SearchParams
+from jaxview.frames import wrap_angle
+from jaxview.scene import Scene
+from jaxview.solvers import minimize_box
+from jaxview.types import Alternates, ArmState, Planes, SolveInfo, Status, StepResult, next_pow2
+
+__all__ = ["Alternates", "ViewpointPlanner", "arm_points", "global_candidates", "local_step", "view_cost_points"]
 
 ArmFn = Callable[[jax.Array], jax.Array]
 
 
-@dataclasses.dataclass(frozen=True)
-class Alternates:
-    """Alternate viewpoints: poses (K, 4) [x, y, z, yaw] and their view +
-    collision costs (K,) (terms c1..c7 and fov, lower is better), best first."""
-
-    poses: jax.Array
-    costs: jax.Array
-
-    def __len__(self) -> int:
-        return int(self.costs.shape[0])
+def arm_points(arm: ArmFn, state: ArmState) -> jax.Array:
+    """Keypoints (K, 3) of an `ArmState`: its keypoints, or FK of its joint angles."""
+    return state.keypoints if state.keypoints is not None else arm(state.joints)
 
 
-jax.tree_util.register_dataclass(Alternates, data_fields=["poses", "costs"], meta_fields=[])
-
-
-def wrap_angle(a: jax.Array) -> jax.Array:
-    """Wrap radians to [-pi, pi)."""
-    return (a + jnp.pi) % (2 * jnp.pi) - jnp.pi
-
-
-def arm_points(arm: ArmFn, q_or_points: jax.Array) -> jax.Array:
-    """Keypoints (K, 3) from joint angles (via ``arm``) or passed through."""
-    return q_or_points if q_or_points.ndim == 2 else arm(q_or_points)
+def _workspace_bounds(search: SearchParams, dtype):
+    """(lo, hi) (4,) of [x, y, z, yaw]: the workspace box, yaw unbounded."""
+    lo = jnp.asarray(list(search.workspace_min) + [-jnp.inf], dtype)
+    hi = jnp.asarray(list(search.workspace_max) + [jnp.inf], dtype)
+    return lo, hi
 
 
 # --------------------------------------------------------------------------- pure kernels
-def local_step(drone, last_command, q, planes: Planes, cfg: Config, arm: ArmFn):
-    """One warm-started local step (terms c1..c8) in the box around the last command.
+def local_step(drone, last_command, arm_state: ArmState, planes: Planes, cost: CostParams, search: SearchParams,
+               arm: ArmFn):
+    """One warm-started local step (terms c1..c8, fov) in the box around the last command.
 
     Box: +-local_box_xyz per axis and +-local_box_yaw around ``last_command``,
     clamped to the workspace; c8 is measured from the drone's current pose.
     Returns (command (4,), SolveInfo)."""
-    ctx = ob.Context(planes, arm_points(arm, q), drone)
-    scale = jnp.asarray([cfg.local_box_xyz] * 3 + [cfg.local_box_yaw], drone.dtype)
-    ws_lo = jnp.asarray(list(cfg.workspace_min) + [-jnp.inf], drone.dtype)
-    ws_hi = jnp.asarray(list(cfg.workspace_max) + [jnp.inf], drone.dtype)
+    ctx = ob.Context(planes, arm_points(arm, arm_state), drone)
+    scale = jnp.asarray([search.local_box_xyz] * 3 + [search.local_box_yaw], drone.dtype)
+    ws_lo, ws_hi = _workspace_bounds(search, drone.dtype)
     center = jnp.clip(last_command, ws_lo, ws_hi)
     lo = jnp.maximum(-1.0, (ws_lo - center) / scale)
     hi = jnp.minimum(1.0, (ws_hi - center) / scale)
-    fun = lambda z: ob.total_cost(center + scale * z, ctx, cfg, ob.LOCAL_TERMS)
-    z, info = minimize_box(fun, jnp.zeros(4, drone.dtype), lo, hi, cfg.local_iters)
+
+    def fun(z):
+        return ob.total_cost(center + scale * z, ctx, cost, ob.LOCAL_TERMS)
+
+    z, info = minimize_box(fun, jnp.zeros(4, drone.dtype), lo, hi, search.local_iters)
     x = center + scale * z
     return x.at[3].set(wrap_angle(x[3])), info
 
 
-def global_candidates(key, drone, q, planes: Planes, cfg: Config, arm: ArmFn, n: int):
+def global_candidates(key, drone, arm_state: ArmState, planes: Planes, cost: CostParams, search: SearchParams,
+                      arm: ArmFn, n: int):
     """``n`` random starts over the workspace, screened, then optimised in one vmapped batch
     (terms c1..c7, fov and c9).
 
@@ -80,10 +76,10 @@ def global_candidates(key, drone, q, planes: Planes, cfg: Config, arm: ArmFn, n:
     iterations (screening is a forward pass only, so it costs a fraction of an
     iteration). Returns (poses (m, 4), view+collision costs (m,) without c9),
     m = n // global_screen."""
-    pts = arm_points(arm, q)
+    pts = arm_points(arm, arm_state)
     ctx = ob.Context(planes, pts, drone)
-    lo_x = jnp.asarray(cfg.workspace_min, drone.dtype)
-    hi_x = jnp.asarray(cfg.workspace_max, drone.dtype)
+    lo_x = jnp.asarray(search.workspace_min, drone.dtype)
+    hi_x = jnp.asarray(search.workspace_max, drone.dtype)
     center = jnp.concatenate([(lo_x + hi_x) / 2, jnp.zeros(1, drone.dtype)])
     scale = jnp.concatenate([(hi_x - lo_x) / 2, jnp.full(1, jnp.pi, drone.dtype)])
     lo = jnp.asarray([-1.0, -1.0, -1.0, -jnp.inf], drone.dtype)
@@ -92,44 +88,36 @@ def global_candidates(key, drone, q, planes: Planes, cfg: Config, arm: ArmFn, n:
     p0 = center[:3] + scale[:3] * z_pos
     yaw0 = jnp.arctan2(pts[-1, 1] - p0[:, 1], pts[-1, 0] - p0[:, 0]) / jnp.pi
     z0 = jnp.concatenate([z_pos, yaw0[:, None]], axis=1)
-    fun = lambda z: ob.total_cost(center + scale * z, ctx, cfg, ob.GLOBAL_TERMS)  # noqa: E731
-    m = max(1, n // cfg.global_screen)
+
+    def fun(z):
+        return ob.total_cost(center + scale * z, ctx, cost, ob.GLOBAL_TERMS)
+
+    m = max(1, n // search.global_screen)
     if m < n:
         _, best = jax.lax.top_k(-jax.vmap(fun)(z0), m)
         z0 = z0[best]
-    z, _ = jax.vmap(lambda z: minimize_box(fun, z, lo, hi, cfg.global_iters, first_step=0.05))(z0)
+    z, _ = jax.vmap(lambda z: minimize_box(fun, z, lo, hi, search.global_iters, first_step=0.05))(z0)
     x = center + scale * z
     x = x.at[:, 3].set(wrap_angle(x[:, 3]))
-    view_cost = jax.vmap(lambda x: ob.total_cost(x, ctx, cfg, ob.VIEW_COLLISION_TERMS))(x)
+    view_cost = jax.vmap(lambda x: ob.total_cost(x, ctx, cost, ob.VIEW_COLLISION_TERMS))(x)
     return x, view_cost
 
 
-def distinct_best(poses, costs, k: int, radius: float) -> Alternates:
-    """The ``k`` cheapest poses at least ``radius`` (m) apart (greedy suppression).
-
-    Slots that cannot be filled hold cost +inf."""
-    def pick(carry, _):
-        remaining = carry
-        i = jnp.argmin(remaining)
-        best_cost = remaining[i]
-        close = jnp.linalg.norm(poses[:, :3] - poses[i, :3], axis=1) < radius
-        return jnp.where(close, jnp.inf, remaining), (poses[i], best_cost)
-
-    masked = jnp.where(jnp.isfinite(costs), costs, jnp.inf)
-    _, (best_poses, best_costs) = jax.lax.scan(pick, masked, None, length=k)
-    return Alternates(best_poses, best_costs)
-
-
-def view_cost_points(q, planes: Planes, cfg: Config, positions, *, arm: ArmFn):
+def view_cost_points(arm_state: ArmState, planes: Planes, cost: CostParams, positions, *, arm: ArmFn):
     """View + collision cost (c1..c7, fov) at positions (..., 3) (m), yaw facing the EE."""
-    pts = arm_points(arm, q)
+    pts = arm_points(arm, arm_state)
     ctx = ob.Context(planes, pts, jnp.zeros(4, positions.dtype))
     ee = pts[-1]
     flat = positions.reshape(-1, 3)
     yaw = jnp.arctan2(ee[1] - flat[:, 1], ee[0] - flat[:, 0])
     states = jnp.concatenate([flat, yaw[:, None]], axis=1)
-    cost = jax.lax.map(lambda x: ob.total_cost(x, ctx, cfg, ob.VIEW_COLLISION_TERMS), states, batch_size=4096)
-    return cost.reshape(positions.shape[:-1])
+    costs = jax.lax.map(lambda x: ob.total_cost(x, ctx, cost, ob.VIEW_COLLISION_TERMS), states, batch_size=4096)
+    return costs.reshape(positions.shape[:-1])
+
+
+def weighted_cost_kernel(x, arm_state: ArmState, current, planes: Planes, cost: CostParams, *, arm: ArmFn, terms):
+    """Total and per-term weighted cost of one pose (``current`` for c8, c9)."""
+    return ob.weighted_cost(x, ob.Context(planes, arm_points(arm, arm_state), current), cost, terms)
 
 
 # --------------------------------------------------------------------------- the shell
@@ -138,29 +126,32 @@ class ViewpointPlanner:
 
     >>> planner = ViewpointPlanner(scene)
     >>> cmd = planner.step(drone, last_command, q)      # local step, (4,)
+    >>> res = planner.step_result(drone, last_command, q)  # StepResult(command, status, info)
     >>> alts = planner.search(key, drone, q)            # Alternates
     >>> cost, terms = planner.cost(drone, q)            # c1..c7, fov (+ c8, c9 with current=)
     >>> grid = planner.cost_map(q, resolution=500)
+
+    The arm is given as joint angles ``q`` (n,) rad or, instead, as its keypoint
+    polyline ``keypoints=`` (K, 3) m (base first, EE last). A (K, 3) array passed
+    as ``q`` is still read as keypoints (the first release's call form).
     """
 
     def __init__(self, scene: Scene, config: Config | None = None, arm: ArmFn | None = None,
                  capacity: int | None = None, dtype=jnp.float32):
         self.scene = scene
-        self.config = config or Config(workspace_min=scene.workspace_min, workspace_max=scene.workspace_max)
+        self.config = config or Config.for_scene(scene)
         self.arm = arm if arm is not None else Arm(scene.arm_model)
         self.dtype = dtype
         # capacity: the scene's plane count rounded up to a power of two (>= 16) unless
         # given; pass a larger one to leave room for planes added at run time
-        self.planes = scene.to_planes(capacity=capacity or max(16, 1 << max(0, (len(scene.planes) - 1).bit_length())),
-                                      dtype=dtype)
-        self.last_info: SolveInfo | None = None
-        self.last_status = "ok"
-        self._cfg_src: Config | None = None
-        self._cfg_dev: Config | None = None
+        self.planes = scene.to_planes(capacity=capacity or max(16, next_pow2(len(scene.planes))), dtype=dtype)
+        self.last_result: StepResult | None = None
+        self._params_src: Config | None = None
+        self._params_dev: tuple[CostParams, SearchParams] | None = None
         self._step = jax.jit(partial(local_step, arm=self.arm))
         self._search = jax.jit(partial(global_candidates, arm=self.arm), static_argnames=("n",))
         self._distinct = jax.jit(distinct_best, static_argnames=("k",))
-        self._cost = jax.jit(partial(self._cost_kernel, arm=self.arm), static_argnames=("terms",))
+        self._cost = jax.jit(partial(weighted_cost_kernel, arm=self.arm), static_argnames=("terms",))
         self._points_cost = jax.jit(partial(view_cost_points, arm=self.arm))
         self._keypoints = jax.jit(partial(arm_points, self.arm))
 
@@ -173,114 +164,151 @@ class ViewpointPlanner:
             raise ValueError(f"plane capacity {new.capacity} differs from the planner's {self.planes.capacity}")
         self.planes = new
 
-    # ------------------------------------------------------------ helpers
-    def _arr(self, a, name: str, shape: tuple[int, ...] | None = None) -> jax.Array:
-        arr = np.asarray(a, dtype=np.float64)
-        if shape is not None and arr.shape != shape:
-            raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
-        return jnp.asarray(arr, self.dtype)
+    # ------------------------------------------------------------ validation (one place)
+    @property
+    def n_joints(self) -> int | None:
+        """Joint count of the arm (None for a plain keypoint function)."""
+        return getattr(self.arm, "n_joints", None)
 
-    def _arm_input(self, q) -> jax.Array:
-        arr = np.asarray(q, dtype=np.float64)
-        if arr.ndim not in (1, 2) or (arr.ndim == 2 and arr.shape[1] != 3):
-            raise ValueError(f"q must be joint angles (n,) or keypoints (K, 3), got shape {arr.shape}")
-        return jnp.asarray(arr, self.dtype)
+    def _pose(self, value, name: str) -> np.ndarray:
+        """A (4,) [x, y, z, yaw] in the planner's dtype; a wrong shape is a ValueError."""
+        arr = np.asarray(value, dtype=np.dtype(self.dtype))
+        if arr.shape != (4,):
+            raise ValueError(f"{name} must be [x, y, z, yaw], got shape {arr.shape}")
+        return arr
+
+    def arm_state(self, q=None, keypoints=None) -> ArmState:
+        """Validate the arm input: joint angles ``q`` (n,) rad, or ``keypoints`` (K, 3) m."""
+        if (q is None) == (keypoints is None):
+            raise ValueError("give the arm as joint angles q or as keypoints=, exactly one")
+        if q is not None:
+            arr = np.asarray(q, dtype=np.dtype(self.dtype))
+            if arr.ndim == 2 and arr.shape[1] == 3:  # the first release's call form: keypoints as q
+                keypoints = arr
+            else:
+                n = self.n_joints
+                if arr.ndim != 1 or (n is not None and arr.shape[0] != n):
+                    raise ValueError(f"q must be {n or 'n'} joint angles, got shape {arr.shape}")
+                return ArmState(joints=arr)
+        arr = np.asarray(keypoints, dtype=np.dtype(self.dtype))
+        if arr.ndim != 2 or arr.shape[1] != 3 or arr.shape[0] < 2:
+            raise ValueError(f"keypoints must be a (K, 3) polyline with K >= 2, got shape {arr.shape}")
+        return ArmState(keypoints=arr)
 
     @staticmethod
-    def _cost_kernel(x, q, current, planes, cfg, arm, terms):
-        ctx = ob.Context(planes, arm_points(arm, q), current)
-        return ob.weighted_cost(x, ctx, cfg, terms)
+    def _finite(*arrays) -> bool:
+        return all(np.isfinite(np.asarray(a)).all() for a in jax.tree.leaves(arrays))
+
+    def _params(self) -> tuple[CostParams, SearchParams]:
+        """The cost and search sections with their float leaves on the device, converted
+        once per config (passing Python floats on every call costs more than the solve)."""
+        if self._params_src is not self.config:
+            def put(section):
+                return jax.tree.map(lambda v: jnp.asarray(v, self.dtype), section)
+
+            self._params_dev = (put(self.config.cost), put(self.config.search))
+            self._params_src = self.config
+        return self._params_dev
 
     # ------------------------------------------------------------ API
-    def _device_config(self) -> Config:
-        """The config with its float leaves on the device, converted once per config
-        (passing ~45 Python floats per call costs more than the solve)."""
-        if self._cfg_src is not self.config:
-            self._cfg_dev = jax.tree.map(lambda v: jnp.asarray(v, self.dtype), self.config)
-            self._cfg_src = self.config
-        return self._cfg_dev
-
-    def step(self, drone, last_command, q) -> np.ndarray:
-        """Local step: the next (4,) command [x, y, z, yaw] (m, rad).
-
-        Non-finite ``drone`` or ``q`` holds ``last_command`` (``last_status``
-        says why); a non-finite ``last_command`` is an error (nothing safe to hold)."""
-        np_dtype = np.dtype(self.dtype)
+    def step_result(self, drone, last_command, q=None, *, keypoints=None) -> StepResult:
+        """Local step with its status: `Status.OK` with the solver's `SolveInfo`, or a
+        held ``last_command`` (non-finite ``drone`` or arm input, or a non-finite
+        solution). A non-finite ``last_command`` is an error (nothing safe to hold)."""
         held = np.array(last_command, dtype=np.float64)
-        last = held.astype(np_dtype)
-        if last.shape != (4,) or not np.isfinite(last).all():
+        if held.shape != (4,) or not np.isfinite(held).all():
             raise ValueError(f"last_command must be 4 finite numbers, got {last_command!r}")
-        drone_a, q_a = np.asarray(drone, dtype=np_dtype), np.asarray(q, dtype=np_dtype)
-        if drone_a.shape != (4,):
-            raise ValueError(f"drone must be [x, y, z, yaw], got shape {drone_a.shape}")
-        if q_a.ndim not in (1, 2):
-            raise ValueError(f"q must be joint angles (n,) or keypoints (K, 3), got shape {q_a.shape}")
-        if not (np.isfinite(drone_a).all() and np.isfinite(q_a).all()):
-            self.last_status = "held: non-finite drone pose or arm state"
-            return held
-        cmd, info = self._step(drone_a, last, q_a, self.planes, self._device_config())
-        cmd = np.asarray(cmd, dtype=np.float64)
-        self.last_info = info
-        if not np.isfinite(cmd).all():
-            self.last_status = "held: solver produced a non-finite command"
-            return held
-        self.last_status = "ok"
-        return cmd
+        drone_a = self._pose(drone, "drone")
+        arm = self.arm_state(q, keypoints)
+        if not self._finite(drone_a, arm):
+            result = StepResult(held, Status.HELD_INPUT)
+        else:
+            cmd, info = self._step(drone_a, held.astype(np.dtype(self.dtype)), arm, self.planes, *self._params())
+            cmd = np.asarray(cmd, dtype=np.float64)
+            ok = np.isfinite(cmd).all()
+            result = StepResult(cmd if ok else held, Status.OK if ok else Status.HELD_SOLUTION, info)
+        self.last_result = result
+        return result
 
-    def search(self, key, drone, q, n: int | None = None, k: int | None = None) -> Alternates:
-        """Global search: ``n`` restarts (default config.global_restarts), the
-        ``k`` best distinct viewpoints (default config.alternates_keep)."""
-        drone_a = self._arr(drone, "drone", (4,))
-        q_a = self._arm_input(q)
-        if not (bool(jnp.all(jnp.isfinite(drone_a))) and bool(jnp.all(jnp.isfinite(q_a)))):
+    def step(self, drone, last_command, q=None, *, keypoints=None) -> np.ndarray:
+        """Local step: the next (4,) command [x, y, z, yaw] (m, rad); see `step_result`."""
+        return self.step_result(drone, last_command, q, keypoints=keypoints).command
+
+    @property
+    def last_status(self) -> str:
+        """The last step's status as text (``"ok"`` or ``"held: ..."``)."""
+        return Status.OK.value if self.last_result is None else self.last_result.status.value
+
+    @property
+    def last_info(self) -> SolveInfo | None:
+        return None if self.last_result is None else self.last_result.info
+
+    def search(self, key, drone, q=None, n: int | None = None, k: int | None = None, *,
+               keypoints=None) -> Alternates:
+        """Global search: ``n`` restarts (default config.search.global_restarts), the
+        ``k`` best distinct viewpoints (default config.bank.keep)."""
+        k = self.config.bank.keep if k is None else _positive_int(k, "k")
+        poses, costs = self.search_candidates(key, drone, q, n, keypoints=keypoints)
+        return self._distinct(poses, costs, k, self.config.bank.merge_radius)
+
+    def search_candidates(self, key, drone, q=None, n: int | None = None, *, keypoints=None):
+        """All optimised restarts: poses (m, 4) and view + collision costs (m,)."""
+        n = self.config.search.global_restarts if n is None else _positive_int(n, "n")
+        drone_a, arm = self._pose(drone, "drone"), self.arm_state(q, keypoints)
+        if not self._finite(drone_a, arm):
             raise ValueError("search needs a finite drone pose and arm state")
-        poses, costs = self.search_candidates(key, drone_a, q_a, n)
-        return self._distinct(poses, costs, k or self.config.alternates_keep, self.config.merge_radius)
+        return self._search(key, drone_a, arm, self.planes, *self._params(), n=n)
 
-    def search_candidates(self, key, drone, q, n: int | None = None):
-        """All restart results: poses (n, 4) and view + collision costs (n,)."""
-        return self._search(key, self._arr(drone, "drone", (4,)), self._arm_input(q), self.planes,
-                            self._device_config(), n=n or self.config.global_restarts)
-
-    def cost(self, drone, q, current=None) -> tuple[float, dict[str, float]]:
+    def cost(self, drone, q=None, current=None, *, keypoints=None) -> tuple[float, dict[str, float]]:
         """View + collision cost (c1..c7, fov) of a pose; with ``current`` also c8 and c9."""
         terms = ob.VIEW_COLLISION_TERMS if current is None else ob.TERMS
-        cur = self._arr(current if current is not None else np.zeros(4), "current", (4,))
-        total, br = self._cost(self._arr(drone, "drone", (4,)), self._arm_input(q), cur, self.planes,
-                               self._device_config(),
-                               terms=terms)
+        x = self._pose(drone, "drone")
+        cur = self._pose(np.zeros(4) if current is None else current, "current")
+        arm = self.arm_state(q, keypoints)
+        if not self._finite(x, cur, arm):
+            raise ValueError("cost needs a finite drone pose, current pose and arm state")
+        total, br = self._cost(x, arm, cur, self.planes, self._params()[0], terms=terms)
         return float(total), {k: float(v) for k, v in br.items()}
 
     def _axis(self, i: int, res: int) -> np.ndarray:
-        return np.linspace(self.config.workspace_min[i], self.config.workspace_max[i], res)
+        return np.linspace(self.config.search.workspace_min[i], self.config.search.workspace_max[i], res)
 
-    def cost_at(self, q, positions) -> np.ndarray:
+    def _resolution(self, resolution: int | None) -> int:
+        return self.config.cost_map_resolution if resolution is None else _positive_int(resolution, "resolution")
+
+    def cost_at(self, q, positions, *, keypoints=None) -> np.ndarray:
         """View + collision cost at positions (..., 3), yaw facing the EE."""
-        return np.asarray(self._points_cost(self._arm_input(q), self.planes, self._device_config(),
+        return np.asarray(self._points_cost(self.arm_state(q, keypoints), self.planes, self._params()[0],
                                             jnp.asarray(positions, self.dtype)))
 
     def cost_map(self, q, resolution: int | None = None, z: float | None = None) -> np.ndarray:
         """(res, res) view + collision cost over the workspace's x, y range at EE
         height (or ``z``), yaw facing the EE; rows are y, columns x."""
-        res = resolution or self.config.cost_map_resolution
+        res = self._resolution(resolution)
         height = self.keypoints(q)[-1, 2] if z is None else z
         X, Y = np.meshgrid(self._axis(0, res), self._axis(1, res))
         return self.cost_at(q, np.stack([X, Y, np.full_like(X, height)], axis=-1))
 
     def cost_slice(self, q, resolution: int | None = None, y: float | None = None) -> np.ndarray:
         """(res_z, res_x) vertical slice through the EE (or at ``y``): rows z, columns x."""
-        res = resolution or self.config.cost_map_resolution
+        res = self._resolution(resolution)
         at = self.keypoints(q)[-1, 1] if y is None else y
         X, Z = np.meshgrid(self._axis(0, res), self._axis(2, res))
         return self.cost_at(q, np.stack([X, np.full_like(X, at), Z], axis=-1))
 
     def cost_volume(self, q, resolution: int = 64) -> np.ndarray:
         """(res_x, res_y, res_z) view + collision cost over the whole workspace."""
-        X, Y, Z = np.meshgrid(self._axis(0, resolution), self._axis(1, resolution), self._axis(2, resolution),
-                              indexing="ij")
+        res = _positive_int(resolution, "resolution")
+        X, Y, Z = np.meshgrid(self._axis(0, res), self._axis(1, res), self._axis(2, res), indexing="ij")
         return self.cost_at(q, np.stack([X, Y, Z], axis=-1))
 
-    def keypoints(self, q) -> np.ndarray:
+    def keypoints(self, q=None, *, keypoints=None) -> np.ndarray:
         """(K, 3) arm polyline for joint angles (or the keypoints themselves)."""
-        return np.asarray(self._keypoints(self._arm_input(q)))
+        return np.asarray(self._keypoints(self.arm_state(q, keypoints)))
 
+
+def _positive_int(value, name: str) -> int:
+    """``value`` as an int >= 1, or a ValueError naming it."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    return int(value)

@@ -12,19 +12,18 @@ import math
 from pathlib import Path
 from typing import Any
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 import yaml
 
-DEFAULT_THICKNESS = 0.02
-DEFAULT_CAPACITY = 32
+from jaxview import bundled
+from jaxview.errors import SceneError
+from jaxview.types import Planes
+
+__all__ = ["Plane", "Planes", "Scene", "SceneError", "Target", "load_scene", "scene_from_dict", "read_yaml"]
+
+DEFAULT_THICKNESS = 0.02  # m, plane slab thickness when a scene gives none
 _ORTHO_TOL = 1e-3
 _UNIT_TOL = 1e-3
-
-
-class SceneError(ValueError):
-    """A scene file or scene value is malformed; the message names file, item and field."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -46,6 +45,24 @@ class Plane:
     @property
     def area(self) -> float:
         return float(self.size[0] * self.size[1])
+
+    def plane_coordinates(self, points) -> np.ndarray:
+        """(..., 3) coordinates (along u, along v, height along the normal) of points (m)."""
+        rel = np.asarray(points, float) - np.asarray(self.center)
+        return np.stack([rel @ np.asarray(self.u), rel @ np.asarray(self.v), rel @ np.asarray(self.normal)], -1)
+
+    def closest_point(self, point) -> np.ndarray:
+        """(3,) closest point of the rectangle (its mid-surface) to ``point`` (m)."""
+        a, b, _ = self.plane_coordinates(point)
+        a = np.clip(a, -self.size[0] / 2, self.size[0] / 2)
+        b = np.clip(b, -self.size[1] / 2, self.size[1] / 2)
+        return np.asarray(self.center) + a * np.asarray(self.u) + b * np.asarray(self.v)
+
+    def contains(self, points, tolerance: float = 0.0) -> np.ndarray:
+        """(...,) bool: the points lie within ``tolerance`` (m) of the plane and over the rectangle."""
+        c = self.plane_coordinates(points)
+        return (np.abs(c[..., 2]) < tolerance) & (np.abs(c[..., 0]) <= self.size[0] / 2) \
+            & (np.abs(c[..., 1]) <= self.size[1] / 2)
 
     def corners(self) -> np.ndarray:
         """(4, 3) rectangle corners (m), counter-clockwise about the normal."""
@@ -113,71 +130,8 @@ class Scene:
         Path(path).write_text(yaml.safe_dump(_flow_lists(self.to_dict()), sort_keys=False, width=120))
 
 
-# --------------------------------------------------------------------------- JAX form
-@dataclasses.dataclass(frozen=True)
-class Planes:
-    """Planes as padded arrays (capacity C). Padding rows are valid, far-away,
-    tiny rectangles with ``mask`` False, so every formula stays finite on them.
-
-    center, normal, u, v: (C, 3); half_size: (C, 2) m; half_thickness: (C,) m;
-    mask: (C,) bool.
-    """
-
-    center: jax.Array
-    normal: jax.Array
-    u: jax.Array
-    v: jax.Array
-    half_size: jax.Array
-    half_thickness: jax.Array
-    mask: jax.Array
-
-    @property
-    def capacity(self) -> int:
-        return int(self.mask.shape[0])
-
-    @property
-    def count(self) -> int:
-        return int(np.asarray(self.mask).sum())
-
-    @staticmethod
-    def from_list(planes: tuple[Plane, ...] | list[Plane], capacity: int | None = None,
-                  dtype: Any = None) -> Planes:
-        n = len(planes)
-        cap = capacity if capacity is not None else max(DEFAULT_CAPACITY, _next_pow2(n))
-        if n > cap:
-            raise SceneError(f"{n} planes do not fit a capacity of {cap}")
-        dtype = dtype or jnp.float32
-        center = np.tile([0.0, 0.0, -100.0], (cap, 1))
-        normal = np.tile([0.0, 0.0, 1.0], (cap, 1))
-        u = np.tile([1.0, 0.0, 0.0], (cap, 1))
-        half = np.full((cap, 2), 1e-3)
-        half_t = np.full((cap,), 1e-3)
-        mask = np.zeros((cap,), bool)
-        for i, p in enumerate(planes):
-            center[i], normal[i], u[i] = p.center, p.normal, p.u
-            half[i] = np.asarray(p.size) / 2
-            half_t[i] = p.thickness / 2
-            mask[i] = True
-        v = np.cross(normal, u)
-        arr = lambda a: jnp.asarray(a, dtype=dtype)
-        return Planes(arr(center), arr(normal), arr(u), arr(v), arr(half), arr(half_t), jnp.asarray(mask))
-
-    @staticmethod
-    def empty(capacity: int = DEFAULT_CAPACITY, dtype: Any = None) -> Planes:
-        return Planes.from_list([], capacity=capacity, dtype=dtype)
-
-
-jax.tree_util.register_dataclass(
-    Planes, data_fields=["center", "normal", "u", "v", "half_size", "half_thickness", "mask"], meta_fields=[]
-)
-
-
 def _floats(v) -> list[float]:
     return [float(x) for x in v]
-
-
-def _next_pow2(n: int) -> int:
-    return 1 << max(0, (n - 1).bit_length())
 
 
 # --------------------------------------------------------------------------- YAML
@@ -197,8 +151,10 @@ def read_yaml(path: Path, kind: str, error: type[ValueError]) -> Any:
 
 
 def load_scene(path: str | Path) -> Scene:
-    """Read and validate a scene YAML file (format: DESIGN.md)."""
-    path = Path(path)
+    """Read and validate a scene YAML file (format: README, "File formats").
+
+    ``path`` is a file, or the name of a bundled scene (``"panel_workspace"``)."""
+    path = bundled.resolve(path, "scenes")
     scene = scene_from_dict(read_yaml(path, "scene", SceneError), source=str(path))
     if scene.arm_model != "panda" and not Path(scene.arm_model).is_absolute():
         candidate = path.parent / scene.arm_model

@@ -12,26 +12,12 @@ one step length suits metres and radians alike.
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
 
-
-@dataclasses.dataclass(frozen=True)
-class SolveInfo:
-    """Diagnostics of one solve: final cost, cost at the start, norm of the
-    projected gradient at the solution (scaled units), accepted iterations."""
-
-    cost: jax.Array
-    start_cost: jax.Array
-    projected_gradient: jax.Array
-    accepted: jax.Array
-
-
-jax.tree_util.register_dataclass(
-    SolveInfo, data_fields=["cost", "start_cost", "projected_gradient", "accepted"], meta_fields=[])
+from jaxview.types import SolveInfo
 
 
 def projected_gradient_norm(z: jax.Array, g: jax.Array, lo: jax.Array, hi: jax.Array) -> jax.Array:

@@ -12,21 +12,9 @@ import dataclasses
 
 import numpy as np
 
+from jaxview.frames import exp_so3, rot_z
+
 FRAMES = ("drone", "ee", "base", "viewer")
-
-
-def rot_z(yaw: float) -> np.ndarray:
-    c, s = np.cos(yaw), np.sin(yaw)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def exp_so3(w: np.ndarray) -> np.ndarray:
-    """Rotation matrix of the rotation vector w (rad), Rodrigues' formula."""
-    theta = float(np.linalg.norm(w))
-    K = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
-    if theta < 1e-9:
-        return np.eye(3) + K
-    return np.eye(3) + np.sin(theta) / theta * K + (1 - np.cos(theta)) / theta**2 * K @ K
 
 
 def frame_rotation(frame: str, drone_yaw: float | None = None, ee_rotation: np.ndarray | None = None,

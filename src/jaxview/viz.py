@@ -85,10 +85,7 @@ def log_planes_cloud(rec: rr.RecordingStream, points: np.ndarray, planes, tolera
     rng = np.random.default_rng(0)
     palette = rng.integers(60, 255, (max(len(planes), 1), 3)).astype(np.uint8)
     for k, p in enumerate(planes):
-        rel = points - np.asarray(p.center)
-        on = (np.abs(rel @ np.asarray(p.normal)) < tolerance) & (np.abs(rel @ np.asarray(p.u)) <= p.size[0] / 2) \
-            & (np.abs(rel @ np.asarray(p.v)) <= p.size[1] / 2)
-        colors[on] = palette[k]
+        colors[p.contains(points, tolerance)] = palette[k]
     rec.log("map/cloud", rr.Points3D(points, colors=colors, radii=0.004), static=True)
     corners = [p.corners() for p in planes]
     rec.log("map/rectangles", rr.LineStrips3D([np.vstack([c, c[:1]]) for c in corners],

@@ -15,8 +15,9 @@ import dataclasses
 
 import numpy as np
 
-from jaxview.config import Config
-from jaxview.control import PDGains, TelloPD, wrap
+from jaxview.config import Config, Rates
+from jaxview.control import PDGains, TelloPD
+from jaxview.frames import wrap_angle
 
 
 @dataclasses.dataclass(frozen=True)
@@ -24,14 +25,15 @@ class TelloParams:
     """The simulated drone: controller gains, rate, response lag and disturbance."""
 
     gains: PDGains = PDGains()
-    rate_hz: float = 120.0
+    rate_hz: float = Rates.control_hz
     lag_s: float = 0.25  # first-order velocity response
     disturbance: tuple[float, float, float] = (0.05, 0.05, 0.02)  # m, bound of the wobble per axis
     wobble_time_s: float = 0.7  # correlation time of the wobble
 
     @staticmethod
     def from_config(cfg: Config) -> "TelloParams":
-        return TelloParams(PDGains.from_config(cfg), cfg.control_rate_hz, disturbance=tuple(cfg.dp))
+        """The config's PD gains and control rate; the wobble bounded by its Delta-p."""
+        return TelloParams(cfg.pd, cfg.rates.control_hz, disturbance=tuple(cfg.cost.dp))
 
 
 class SimulatedTello:
@@ -68,7 +70,7 @@ class SimulatedTello:
         alpha = 1.0 - np.exp(-self.dt / self.p.lag_s)
         self.velocity += alpha * (target - self.velocity)
         self.nominal += self.velocity * self.dt
-        self.nominal[3] = wrap(self.nominal[3])
+        self.nominal[3] = wrap_angle(self.nominal[3])
         bound = np.asarray(self.p.disturbance, float)
         if np.any(bound > 0):
             theta = self.dt / self.p.wobble_time_s

@@ -17,15 +17,13 @@ import json
 import time
 from pathlib import Path
 
-import jax
 import numpy as np
 
 from jaxview import viz
-from jaxview.alternates import AlternateBank, Transition
 from jaxview.arm import Arm
 from jaxview.config import Config
 from jaxview.ik import IK
-from jaxview.planner import ViewpointPlanner
+from jaxview.pilot import Pilot
 from jaxview.sim.drone import SimulatedTello, TelloParams
 from jaxview.sim.tasks import Task, TaskError, plan_goals
 from jaxview.sim.world import GroundTruthWorld
@@ -59,35 +57,29 @@ def check_reachable(task: Task, ik: IK, q0: np.ndarray) -> None:
 def run_sim(task: Task, out: Path | None, seed: int = 0, uncertainty: bool = True, restarts: int = 128,
             progress: bool = True, config: Config | None = None, policy: OperatorPolicy | None = None,
             record: bool = True, max_seconds: float | None = None) -> dict:
-    """Run a task; writes trajectory.npz, metrics.json and run.rrd to ``out``. Returns the metrics."""
+    """Run a task; writes trajectory.npz, metrics.json and run.rrd to ``out``. Returns the metrics.
+
+    ``uncertainty=False`` sets Delta-p = 0 in the optimizer only (the simulated
+    drone still wobbles by Delta-p): the paper's ablation."""
     scene = task.scene
-    base = config or Config(workspace_min=scene.workspace_min, workspace_max=scene.workspace_max)
-    cfg = base.replace(global_restarts=restarts)
-    planner_cfg = cfg if uncertainty else cfg.replace(dp=(0.0, 0.0, 0.0))
+    cfg = (config or Config.for_scene(scene)).replace(global_restarts=restarts)
     policy = policy or OperatorPolicy()
     arm = Arm(scene.arm_model)
-    ik = IK(arm, rate_hz=cfg.local_rate_hz)
     q = np.asarray(scene.q0, float)
-    check_reachable(task, ik, q)
-    planner = ViewpointPlanner(scene, planner_cfg, arm=arm)
+    clock = SimClock()
+    pilot = Pilot(scene, cfg, planner_config=cfg if uncertainty else cfg.replace(dp=(0.0, 0.0, 0.0)), arm=arm,
+                  seed=seed, clock=clock)
+    check_reachable(task, pilot.ik, q)
     world = GroundTruthWorld(scene, arm, cfg)
     drone = SimulatedTello(scene.drone_start, TelloParams.from_config(cfg), seed=seed)
-    sim_t = 0.0
-    bank = AlternateBank(cfg, clock=lambda: sim_t)
-    key = jax.random.PRNGKey(seed)
 
     p0, R0 = (np.asarray(a, float) for a in arm.ee_pose(np.asarray(q, np.float32)))
-    goals_p, goals_R, _ = plan_goals(task, p0, R0, cfg.local_rate_hz)
-    dt = 1.0 / cfg.local_rate_hz
-    search_every = int(round(cfg.local_rate_hz / cfg.global_rate_hz))
-    ctrl_per_tick = cfg.control_rate_hz / cfg.local_rate_hz
+    goals_p, goals_R, _ = plan_goals(task, p0, R0, cfg.rates.local_hz)
+    dt = 1.0 / cfg.rates.local_hz
+    search_every = int(round(cfg.rates.local_hz / cfg.rates.global_hz))
+    ctrl_per_tick = cfg.rates.control_hz / cfg.rates.local_hz
 
-    t0 = time.perf_counter()
-    measured = drone.pose
-    planner.step(measured, measured, q)
-    planner.search(key, measured, q)
-    planner.cost(measured, q)
-    compile_s = time.perf_counter() - t0
+    compile_s = pilot.warm_up(drone.pose, q)
 
     rec = None
     if out is not None:
@@ -95,46 +87,40 @@ def run_sim(task: Task, out: Path | None, seed: int = 0, uncertainty: bool = Tru
         if record:
             rec = viz.recording(out / "run.rrd")
             viz.log_scene(rec, scene)
-            viz.log_cost_map(rec, planner.cost_map(q, resolution=100), "cost_map_start")
+            viz.log_cost_map(rec, pilot.planner.cost_map(q, resolution=100), "cost_map_start")
 
     fields = ("t", "drone", "command", "q", "ee", "arm_points", "visible", "collision", "mode", "view_cost",
               "clearance")
     log = {k: [] for k in fields}
     step_ms, search_s = [], []
-    command = measured.copy()
-    transition: Transition | None = None
     goal_i = 0
     occluded_for = high_for = 0.0
     last_switch = -np.inf
     selected = 0
-    n_ticks = len(goals_p) if max_seconds is None else min(len(goals_p), int(max_seconds * cfg.local_rate_hz))
+    n_ticks = len(goals_p) if max_seconds is None else min(len(goals_p), int(max_seconds * cfg.rates.local_hz))
     ticks = range(n_ticks)
     if progress:
         from rich.progress import track
+
         ticks = track(ticks, description=f"{task.name} seed {seed}", total=n_ticks)
     wall0 = time.perf_counter()
     ctrl_done = 0
     for i in ticks:
-        sim_t = i * dt
+        clock.t = sim_t = i * dt
         measured = drone.pose  # motion capture
-        moving = transition is not None
+        moving = pilot.moving
         if not moving:
-            q = ik.solve(q, goals_p[goal_i], goals_R[goal_i])
+            q = pilot.follow(q, goals_p[goal_i], goals_R[goal_i])
             goal_i = min(goal_i + 1, len(goals_p) - 1)
-            s0 = time.perf_counter()
-            command = planner.step(measured, command, q)
+        s0 = time.perf_counter()
+        command = pilot.tick(measured, q).command
+        if not moving:
             step_ms.append((time.perf_counter() - s0) * 1e3)
-        else:
-            command = transition.advance(measured)
-            if transition.done:
-                transition = None
-                last_switch = sim_t
+        elif not pilot.moving:  # the transition ended this tick
+            last_switch = sim_t
         if i % search_every == 0:
-            key, sub = jax.random.split(key)
             s0 = time.perf_counter()
-            alts = planner.search(sub, measured, q)
-            bank.update(np.asarray(alts.poses), np.asarray(alts.costs))
-            bank.rescore(lambda pose: planner.cost(pose, q)[0])
+            pilot.refresh(measured, q)
             search_s.append(time.perf_counter() - s0)
         n_ctrl = int((i + 1) * ctrl_per_tick) - ctrl_done
         for _ in range(n_ctrl):
@@ -144,27 +130,28 @@ def run_sim(task: Task, out: Path | None, seed: int = 0, uncertainty: bool = Tru
         world.set_state(q, true_pose)
         visible = world.visible(true_pose)
         collision = world.in_collision()
-        view_cost = planner.cost(measured, q)[0]
+        view_cost = pilot.planner.cost(measured, q)[0]
 
         # the scripted operator
         occluded_for = 0.0 if visible else occluded_for + dt
         high_for = high_for + dt if view_cost > policy.high_cost else 0.0
+        best = pilot.best_alternate_cost()
         unhappy = (occluded_for >= policy.occluded_s or high_for >= policy.high_cost_s) and \
-            bank.entries[0].cost < policy.improvement * view_cost if len(bank) else False
-        if transition is None and sim_t - last_switch > policy.cooldown_s and len(bank) and \
+            best < policy.improvement * view_cost
+        if not pilot.moving and sim_t - last_switch > policy.cooldown_s and np.isfinite(best) and \
                 (unhappy or occluded_for >= policy.give_up_s):
-            bank.cursor = 0
-            transition = bank.select(measured)
+            pilot.select(measured, index=0)
             selected += 1
             occluded_for = high_for = 0.0
 
-        pts = planner.keypoints(q)
+        pts = pilot.planner.keypoints(q)
         for k, v in (("t", sim_t), ("drone", true_pose), ("command", command.copy()), ("q", q.copy()),
                      ("ee", world.ee), ("arm_points", pts), ("visible", visible), ("collision", collision),
                      ("mode", 1 if moving else 0), ("view_cost", view_cost), ("clearance", world.clearance())):
             log[k].append(v)
         if rec is not None and i % 5 == 0:
-            viz.log_tick(rec, sim_t, true_pose, command, pts, cfg.drone_half_size, None, bank.poses,
+            bank = pilot.bank
+            viz.log_tick(rec, sim_t, true_pose, command, pts, cfg.cost.drone_half_size, None, bank.poses,
                          bank.cursor if len(bank) else None)
             rec.log("metrics/view_cost", viz.rr.Scalars(float(view_cost)))
             rec.log("metrics/visible", viz.rr.Scalars(float(visible)))
@@ -181,6 +168,16 @@ def run_sim(task: Task, out: Path | None, seed: int = 0, uncertainty: bool = Tru
         np.savez_compressed(out / "trajectory.npz", **arrays)
         (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     return metrics
+
+
+class SimClock:
+    """Simulated time (s) for the alternate bank's time stamps."""
+
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def __call__(self) -> float:
+        return self.t
 
 
 def rising_edges(flags: np.ndarray) -> int:

@@ -15,8 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxview import bundled
+from jaxview.frames import exp_so3, rpy_matrix
 from jaxview.scene import Scene, SceneError, load_scene, read_yaml
-from jaxview.teleop import exp_so3
 
 _STEP_KEYS = {"target", "position", "rpy", "duration", "dwell", "name"}
 
@@ -46,14 +47,6 @@ class Task:
         return float(sum(s.duration + s.dwell for s in self.steps))
 
 
-def rpy_matrix(rpy) -> np.ndarray:
-    r, p, y = rpy
-    Rx = exp_so3(np.array([r, 0, 0]))
-    Ry = exp_so3(np.array([0, p, 0]))
-    Rz = exp_so3(np.array([0, 0, y]))
-    return Rz @ Ry @ Rx
-
-
 def pointing_into(normal: np.ndarray) -> np.ndarray:
     """EE rotation whose z axis (the gripper's approach) points along -normal,
     with its x axis as close to world -z... or world x for horizontal planes."""
@@ -67,18 +60,16 @@ def pointing_into(normal: np.ndarray) -> np.ndarray:
 def nearest_plane_normal(scene: Scene, point: np.ndarray) -> np.ndarray:
     best, normal = math.inf, np.array([0.0, 0.0, 1.0])
     for p in scene.planes:
-        rel = point - np.asarray(p.center)
-        a = np.clip(rel @ np.asarray(p.u), -p.size[0] / 2, p.size[0] / 2)
-        b = np.clip(rel @ np.asarray(p.v), -p.size[1] / 2, p.size[1] / 2)
-        d = np.linalg.norm(rel - a * np.asarray(p.u) - b * np.asarray(p.v))
+        d = np.linalg.norm(point - p.closest_point(point))
         if d < best:
             best, normal = d, np.asarray(p.normal)
     return normal
 
 
 def load_task(path: str | Path, scene: Scene | None = None) -> Task:
-    """Read and validate a task file; the scene path is relative to the task file."""
-    path = Path(path)
+    """Read and validate a task file (or a bundled task by name, ``"task2"``); the
+    scene path is relative to the task file."""
+    path = bundled.resolve(path, "tasks")
     data = read_yaml(path, "task", TaskError)
     if not isinstance(data, dict):
         raise TaskError(f"{path}: a task must be a mapping")

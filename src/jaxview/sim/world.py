@@ -17,6 +17,7 @@ import mujoco
 import numpy as np
 
 from jaxview.arm import Arm
+from jaxview.camera import Camera, camera_coordinates, camera_position
 from jaxview.config import Config
 from jaxview.scene import Plane, Scene
 
@@ -32,7 +33,9 @@ def plane_quat(p: Plane) -> np.ndarray:
     return q
 
 
-def world_xml(scene: Scene, arm: Arm, drone_half_size) -> str:
+def world_xml(scene: Scene, arm: Arm, drone_half_size, camera: Camera | None = None) -> str:
+    """MJCF of the ground-truth world: the planes as boxes, the arm, the drone box and its camera."""
+    camera = camera or Camera()
     geoms = []
     for p in scene.planes:
         size = f"{p.size[0] / 2} {p.size[1] / 2} {p.thickness / 2}"
@@ -43,14 +46,14 @@ def world_xml(scene: Scene, arm: Arm, drone_half_size) -> str:
     hs = " ".join(str(h) for h in drone_half_size)
     return f"""<mujoco model="jaxview-world">
   <include file={quoteattr(str(arm.path))}/>
-  <visual><global offwidth="1280" offheight="720"/></visual>
+  <visual><global offwidth="{camera.width}" offheight="{camera.height}"/></visual>
   <worldbody>
     {chr(10).join('    ' + g for g in geoms)}
     <body name="drone" pos="0 0 -5">
       <freejoint/>
       <geom name="drone_box" type="box" size="{hs}" group="{DRONE_GROUP}" contype="1" conaffinity="1"
             rgba="0.2 0.4 0.9 1"/>
-      <camera name="drone_cam" pos="0.05 0 0" xyaxes="0 -1 0 0 0 1" fovy="{2 * math.degrees(math.atan(360 / 1000))}"/>
+      {camera.mjcf("drone_cam")}
     </body>
   </worldbody>
 </mujoco>"""
@@ -62,7 +65,9 @@ class GroundTruthWorld:
     def __init__(self, scene: Scene, arm: Arm | None = None, config: Config | None = None):
         self.config = config or Config()
         self.arm = arm or Arm(scene.arm_model)
-        self.model = mujoco.MjModel.from_xml_string(world_xml(scene, self.arm, self.config.drone_half_size))
+        self.camera_model = self.config.cost.camera
+        self.model = mujoco.MjModel.from_xml_string(
+            world_xml(scene, self.arm, self.config.cost.drone_half_size, self.camera_model))
         self.data = mujoco.MjData(self.model)
         m = self.model
         self.drone_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "drone")
@@ -72,8 +77,7 @@ class GroundTruthWorld:
         self.obstacles = [g for g in range(m.ngeom) if g != self.drone_geom]
         self.ee_site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "ee")
         self.ray_groups = np.array([1 if g not in (HAND_GROUP, DRONE_GROUP) else 0 for g in range(6)], np.uint8)
-        self.half_fov_h = math.atan(self.config.image_width / 2 / self.config.fx)
-        self.half_fov_v = math.atan(self.config.image_height / 2 / self.config.fy)
+        self.half_fov_h, self.half_fov_v = self.camera_model.half_fov()
 
     def set_state(self, q: np.ndarray, drone: np.ndarray) -> None:
         d = self.data
@@ -88,16 +92,15 @@ class GroundTruthWorld:
         return self.data.site_xpos[self.ee_site].copy()
 
     def camera(self, drone: np.ndarray) -> np.ndarray:
-        return np.asarray(drone[:3]) + self.config.camera_offset * np.array([math.cos(drone[3]), math.sin(drone[3]), 0])
+        """Camera centre (3,) (m) of the drone at ``drone``."""
+        return camera_position(np.asarray(drone, float), self.camera_model.offset)
 
     def in_fov(self, drone: np.ndarray) -> bool:
-        rel = self.ee - self.camera(drone)
-        c, s = math.cos(drone[3]), math.sin(drone[3])
-        forward = c * rel[0] + s * rel[1]
-        left = -s * rel[0] + c * rel[1]
+        """The EE lies in front of the camera and inside its field of view."""
+        forward, left, up = camera_coordinates(np.asarray(drone, float), self.ee, self.camera_model.offset)
         if forward <= 0:
             return False
-        return abs(math.atan2(left, forward)) <= self.half_fov_h and abs(math.atan2(rel[2], forward)) <= self.half_fov_v
+        return abs(math.atan2(left, forward)) <= self.half_fov_h and abs(math.atan2(up, forward)) <= self.half_fov_v
 
     def ray_clear(self, drone: np.ndarray) -> bool:
         cam = self.camera(drone)

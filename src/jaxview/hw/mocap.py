@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import time
 
-from hw.udp import LatestDatagram, parse_floats
+from jaxview.hw.udp import LatestDatagram, parse_floats
 
 
 def parse_pose(data: bytes) -> list[float] | None:

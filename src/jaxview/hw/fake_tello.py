@@ -6,7 +6,7 @@ Listens on UDP 8889 for commands, answers ``ok`` (``battery?`` -> ``87``), takes
 answering and sending state after S seconds, like a drone that drops out.
 Run it where the drone's address lives (a network namespace in the tests):
 
-    python -m hw.fake_tello --log tello.jsonl [--silent-after 5]
+    python -m jaxview.hw.fake_tello --log tello.jsonl [--silent-after 5]
 """
 
 from __future__ import annotations

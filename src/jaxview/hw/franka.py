@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from hw.udp import LatestDatagram, parse_floats
+from jaxview.hw.udp import LatestDatagram, parse_floats
 
 
 def parse_state(data: bytes) -> np.ndarray | None:

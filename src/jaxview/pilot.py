@@ -1,0 +1,145 @@
+"""`Pilot`: the run-loop core shared by the simulator and the hardware script.
+
+One object owns the planner, the IK, the alternate bank and the transition
+to a selected alternate, and offers the loop's verbs; the shells around it
+(`jaxview.sim.loop`, `jaxview.hw.run`) only read sensors, write actuators
+and keep time:
+
+    pilot = Pilot(scene, config)
+    pilot.warm_up(pose, q)                    # compile before the loop starts
+    every 1/local_hz:                         # 100 Hz
+        if not pilot.moving:
+            q_target = pilot.follow(q, p_goal, R_goal)   # IK: the arm's next joints
+        result = pilot.tick(pose, q)          # local step, or the transition's waypoint
+    every 1/global_hz:                        # 5 Hz, may run on another thread
+        pilot.refresh(pose, q)                # global search -> bank (merge, re-score)
+    on the operator's word:
+        pilot.toggle(+1); pilot.select(pose)  # highlight, then fly to an alternate
+
+While moving to an alternate the arm is frozen (as in the paper): `follow`
+is not called and `tick` returns the transition's waypoints with
+`Status.MOVING`. The bank is guarded by a lock, so `refresh` may run on a
+search thread while `tick`, `toggle` and `select` run on the control thread.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+
+import jax
+import numpy as np
+
+from jaxview.alternates import AlternateBank, Transition
+from jaxview.arm import Arm
+from jaxview.config import Config
+from jaxview.ik import IK
+from jaxview.planner import ViewpointPlanner
+from jaxview.scene import Scene
+from jaxview.types import Alternates, Status, StepResult
+
+
+class Pilot:
+    """The planner, IK, alternate bank and transition for one scene.
+
+    ``config``: defaults to `Config.for_scene(scene)`. ``planner_config``: what
+    the optimizer uses, if different (e.g. Delta-p = 0 for an ablation while the
+    bank and rates follow ``config``). ``seed``: the global search's PRNG seed.
+    ``clock``: the bank's clock (s); the simulator passes simulated time.
+    ``search_device``: an XLA device for the global search (None: the default).
+    """
+
+    def __init__(self, scene: Scene, config: Config | None = None, *, planner_config: Config | None = None,
+                 arm: Arm | None = None, seed: int = 0, clock: Callable[[], float] = time.monotonic,
+                 search_device=None):
+        self.scene = scene
+        self.config = config or Config.for_scene(scene)
+        self.arm = arm or Arm(scene.arm_model)
+        self.planner = ViewpointPlanner(scene, planner_config or self.config, arm=self.arm)
+        self.ik = IK(self.arm, rate_hz=self.config.rates.local_hz)
+        self.bank = AlternateBank(self.config, clock=clock)
+        self.key = jax.random.PRNGKey(seed)
+        self.search_device = search_device
+        self.command: np.ndarray | None = None
+        self.transition: Transition | None = None
+        self.lock = threading.Lock()
+
+    # ------------------------------------------------------------------ set-up
+    def warm_up(self, pose, q) -> float:
+        """Compile the step, the search and the cost on this pose (nothing is
+        stored, the PRNG key is not advanced). Returns the seconds it took."""
+        t0 = time.perf_counter()
+        pose = np.asarray(pose, float)
+        self.planner.step(pose, pose, q)
+        self._search(self.key, pose, q)
+        self.planner.cost(pose, q)
+        return time.perf_counter() - t0
+
+    # ------------------------------------------------------------------ the 100 Hz tick
+    @property
+    def moving(self) -> bool:
+        """True while flying the transition to a selected alternate (the arm is frozen)."""
+        return self.transition is not None
+
+    def follow(self, q, p_goal, R_goal) -> np.ndarray:
+        """The arm's next joint angles (rad) towards the EE goal (m, rotation matrix), one IK tick."""
+        return self.ik.solve(q, p_goal, R_goal)
+
+    def tick(self, pose, q) -> StepResult:
+        """The drone command for this tick, from the measured ``pose`` and the arm's
+        joint angles ``q``: the local step warm-started on the last command, or,
+        while moving, the transition's current waypoint."""
+        pose = np.asarray(pose, float)
+        if self.command is None:
+            self.command = pose.copy()
+        if self.transition is not None:
+            command = self.transition.advance(pose)
+            if self.transition.done:
+                self.transition = None
+            result = StepResult(command, Status.MOVING)
+        else:
+            result = self.planner.step_result(pose, self.command, q)
+        self.command = result.command
+        return result
+
+    # ------------------------------------------------------------------ the 5 Hz refresh
+    def _search(self, key, pose, q) -> Alternates:
+        if self.search_device is None:
+            return self.planner.search(key, pose, q)
+        with jax.default_device(self.search_device):
+            return self.planner.search(key, pose, q)
+
+    def refresh(self, pose, q) -> Alternates:
+        """Global search from ``pose`` with the arm at ``q``; merge the results into
+        the bank and re-score every stored alternate against this arm state."""
+        self.key, sub = jax.random.split(self.key)
+        alts = self._search(sub, pose, q)
+        poses, costs = np.asarray(alts.poses), np.asarray(alts.costs)
+        with self.lock:
+            self.bank.update(poses, costs)
+            self.bank.rescore(lambda p: self.planner.cost(p, q)[0])
+        return alts
+
+    # ------------------------------------------------------------------ the operator's choices
+    def toggle(self, step: int = 1):
+        """Highlight the next (+1) or previous (-1) alternate; returns its entry or None."""
+        with self.lock:
+            return self.bank.toggle(step)
+
+    def select(self, pose, index: int | None = None) -> Transition | None:
+        """Fly to the highlighted alternate (or the one at ``index``, 0 = best):
+        starts the transition and returns it, or None if the bank is empty or a
+        transition is already under way."""
+        if self.transition is not None:
+            return None
+        with self.lock:
+            if index is not None and len(self.bank):
+                self.bank.cursor = int(index) % len(self.bank)
+            self.transition = self.bank.select(np.asarray(pose, float))
+        return self.transition
+
+    def best_alternate_cost(self) -> float:
+        """Cost of the best stored alternate (+inf when the bank is empty)."""
+        with self.lock:
+            return self.bank.entries[0].cost if len(self.bank) else float("inf")
