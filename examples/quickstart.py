@@ -1,14 +1,13 @@
 """The library in a few lines: load the bundled scene, track for a second, search
 alternates, print the cost breakdown. Run: python examples/quickstart.py"""
 
-from pathlib import Path
 
 import jax
 import numpy as np
 
 import jaxview as jv
 
-scene = jv.load_scene(Path(__file__).parent / "scenes" / "panel_workspace.yaml")
+scene = jv.load_scene("panel_workspace")  # bundled; or a path to your own scene YAML
 planner = jv.ViewpointPlanner(scene, jv.Config(global_restarts=256))
 q = np.array(scene.q0)
 command = np.array(scene.drone_start)

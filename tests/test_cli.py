@@ -6,6 +6,7 @@ import subprocess
 
 import numpy as np
 import pytest
+from helpers import ROOT
 
 from jaxview.cli import main
 
@@ -60,8 +61,6 @@ def test_cost_command_and_bad_inputs(tmp_path, capsys):
 
 def test_quickstart_example_runs(capsys):
     import runpy
-
-    from conftest import ROOT
 
     runpy.run_path(str(ROOT / "examples" / "quickstart.py"), run_name="__main__")
     out = capsys.readouterr().out

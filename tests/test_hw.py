@@ -4,6 +4,7 @@ address inside a network namespace made for the test."""
 
 import json
 import os
+import shutil
 import socket
 import subprocess
 import sys
@@ -13,13 +14,9 @@ import time
 import numpy as np
 import pytest
 
-from conftest import ROOT
-
-sys.path.insert(0, str(ROOT))
-
-from hw.franka import FrankaBridge  # noqa: E402
-from hw.mocap import UdpPoseReceiver, parse_pose  # noqa: E402
-from hw.safety import Action, Supervisor  # noqa: E402
+from jaxview.hw.franka import FrankaBridge
+from jaxview.hw.mocap import UdpPoseReceiver, parse_pose
+from jaxview.hw.safety import Action, Supervisor
 
 
 def test_supervisor_fails_safe():
@@ -90,9 +87,21 @@ def _ip(*args, ns=None):
     subprocess.run(cmd, check=True, capture_output=True)
 
 
+def _can_make_namespaces() -> str | None:
+    """Why network-namespace tests cannot run here, or None when they can."""
+    if os.geteuid() != 0:
+        return "network namespaces need root"
+    if shutil.which("ip") is None:
+        return "iproute2's ip is not installed"
+    return None
+
+
 @pytest.fixture
 def tello_netns(tmp_path):
     """A network namespace holding the Tello's address, with a veth link to this one."""
+    why = _can_make_namespaces()
+    if why:
+        pytest.skip(why)
     tag = str(os.getpid() % 100000)
     ns, host_if, ns_if = f"jvtello{tag}", f"jvh{tag}", f"jvt{tag}"
     _ip("netns", "add", ns)
@@ -108,10 +117,13 @@ def tello_netns(tmp_path):
 
         def start(*extra):
             logfile = tmp_path / f"tello{len(procs)}.jsonl"
-            p = subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, "-m", "hw.fake_tello", "--log",
-                                  str(logfile), "--lifetime", "60", *extra], cwd=ROOT)
+            p = subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, "-m", "jaxview.hw.fake_tello",
+                                  "--log", str(logfile), "--lifetime", "60", *extra])
             procs.append(p)
-            time.sleep(1.0)
+            deadline = time.monotonic() + 15.0  # the stand-in opens its log once its socket is bound
+            while not logfile.exists() and time.monotonic() < deadline and p.poll() is None:
+                time.sleep(0.05)
+            assert logfile.exists(), "the stand-in Tello did not start"
             return logfile
 
         yield start
@@ -153,8 +165,8 @@ class MocapSender:
 
 def _hardware_run(panel_scene, mocap_stop_after=None, duration=4.0, log=None):
     """Run the hardware loop; with mocap_stop_after, the mocap falls silent that long after takeoff."""
-    from hw.run import HardwareRun
-    from hw.tello import TelloDriver
+    from jaxview.hw.run import HardwareRun
+    from jaxview.hw.tello import TelloDriver
 
     mocap = UdpPoseReceiver(0)
     sender = MocapSender(mocap.port, list(panel_scene.drone_start))
@@ -201,7 +213,7 @@ def test_stale_mocap_hovers_then_lands(tello_netns, panel_scene):
 
 
 def test_drone_that_stops_answering_is_landed_without_a_crash(tello_netns, panel_scene):
-    from hw.tello import TelloDriver
+    from jaxview.hw.tello import TelloDriver
 
     log = tello_netns("--silent-after", "2.0")
     drone = TelloDriver(TELLO_IP, response_timeout_s=0.5)

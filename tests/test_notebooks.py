@@ -1,18 +1,13 @@
 """The notebooks run top to bottom (executed with nbclient, a real kernel)."""
 
-import os
-from pathlib import Path
-
 import nbformat
+from helpers import ROOT
 from nbclient import NotebookClient
 
-ROOT = Path(__file__).resolve().parents[1]
 
-
-def test_cost_map_notebook_executes(tmp_path):
+def test_cost_map_notebook_executes(tmp_path, monkeypatch):
     nb = nbformat.read(ROOT / "notebooks" / "cost_maps.ipynb", as_version=4)
-    os.environ["JAXVIEW_ROOT"] = str(ROOT)
-    os.environ["JAXVIEW_NOTEBOOK_RES"] = "60"
+    monkeypatch.setenv("JAXVIEW_NOTEBOOK_RES", "60")  # the kernel inherits the environment
     NotebookClient(nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}).execute()
     outputs = [o for cell in nb.cells if cell.cell_type == "code" for o in cell.get("outputs", [])]
     assert not [o for o in outputs if o.get("output_type") == "error"]

@@ -5,13 +5,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import ARM_POINTS
+from helpers import ARM_POINTS
 
 import jaxview as jv
 from jaxview import objectives as ob
 from jaxview.scene import Planes
 
-CFG = jv.Config()
+CFG = jv.Config().cost
 
 
 def context(scene, dtype=jnp.float64, arm=ARM_POINTS, current=(0.2, -0.6, 0.8, 0.5)):
@@ -61,7 +61,7 @@ def degenerate_contexts(scene):
 
 def test_no_nan_at_degenerate_states(panel_scene):
     for name, (x, ctx) in degenerate_contexts(panel_scene).items():
-        for cfg in (CFG, CFG.replace(dp=(0.0, 0.0, 0.0))):
+        for cfg in (CFG, jv.Config(dp=(0.0, 0.0, 0.0)).cost):
             for term in ob.TERMS:
                 fn = lambda x: ob.TERM_FUNCTIONS[term](x, ctx, cfg)
                 v, g = jax.value_and_grad(fn)(x)

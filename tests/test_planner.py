@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 
 import jaxview as jv
-from jaxview.planner import ViewpointPlanner, distinct_best, wrap_angle
+from jaxview.alternates import distinct_best
+from jaxview.frames import wrap_angle
+from jaxview.planner import ViewpointPlanner
 from jaxview.solvers import minimize_box
 
 
@@ -17,7 +19,7 @@ def planner(panel_scene):
 
 def test_local_step_stays_in_box_and_never_increases_cost(planner, panel_scene, rng):
     q = np.asarray(panel_scene.q0)
-    cfg = planner.config
+    cfg = planner.config.search
     for _ in range(25):
         last = rng.uniform([-1.5, -1.5, 0.2, -np.pi], [1.5, 1.5, 2.0, np.pi])
         last[2] = rng.choice([0.2, 2.0, rng.uniform(0.2, 2.0)])  # sometimes on the workspace boundary
@@ -57,7 +59,7 @@ def test_converges_to_analytic_viewpoint_in_the_open():
         cmd = planner.step(cmd, cmd, arm)
     d = np.linalg.norm(cmd[:3] - arm[-1])
     yaw_to_ee = np.arctan2(-cmd[1], -cmd[0])
-    assert d == pytest.approx(cfg.d_min, abs=2e-3)
+    assert d == pytest.approx(cfg.cost.d_min, abs=2e-3)
     assert float(wrap_angle(jnp.asarray(cmd[3] - yaw_to_ee))) == pytest.approx(0.0, abs=1e-2)
 
 
@@ -76,11 +78,11 @@ def test_global_search_finds_both_sides_of_a_panel():
 def test_search_candidates_match_their_costs(planner, panel_scene):
     q = np.asarray(panel_scene.q0)
     poses, costs = planner.search_candidates(jax.random.PRNGKey(3), panel_scene.drone_start, q, n=128)
-    m = 128 // planner.config.global_screen  # the screened starts that were optimised
+    m = 128 // planner.config.search.global_screen  # the screened starts that were optimised
     assert poses.shape == (m, 4) and costs.shape == (m,)
     for i in range(0, m, 8):
         np.testing.assert_allclose(planner.cost(poses[i], q)[0], costs[i], rtol=1e-4, atol=1e-5)
-    assert np.all(np.asarray(poses[:, 2]) >= planner.config.workspace_min[2] - 1e-6)
+    assert np.all(np.asarray(poses[:, 2]) >= planner.config.search.workspace_min[2] - 1e-6)
 
 
 def test_screening_keeps_the_cheapest_starts(panel_scene):

@@ -4,6 +4,7 @@ Tello, task files and their errors, drone characterisation."""
 import numpy as np
 import pytest
 import yaml
+from helpers import PANEL_SCENE, ROOT
 
 import jaxview as jv
 from jaxview.ik import IK
@@ -93,12 +94,13 @@ def test_tello_reaches_a_goal_within_speed_limits():
 
 
 def test_tasks_load_and_plan(panel_scene):
-    from conftest import ROOT
-
     for name in ("task1", "task2", "task3"):
-        task = load_task(ROOT / "examples" / "tasks" / f"{name}.yaml")
+        task = load_task(name)  # bundled, by name
         assert task.steps and task.duration > 10
-    task = load_task(ROOT / "examples" / "tasks" / "task1.yaml")
+        linked = load_task(ROOT / "examples" / "tasks" / f"{name}.yaml")  # the repository's examples link
+        assert [s.name for s in linked.steps] == [s.name for s in task.steps]
+        np.testing.assert_array_equal([s.position for s in linked.steps], [s.position for s in task.steps])
+    task = load_task("task1")
     p, R, idx = plan_goals(task, np.array([0.3, 0, 0.5]), np.eye(3), 100.0)
     assert len(p) == int(task.duration * 100) and np.allclose(p[-1], task.steps[-1].position)
     R0 = pointing_into(np.array([-1.0, 0, 0]))
@@ -107,8 +109,6 @@ def test_tasks_load_and_plan(panel_scene):
 
 
 def _task(tmp_path, steps, scene="panel"):
-    from conftest import PANEL_SCENE
-
     path = tmp_path / "t.yaml"
     path.write_text(yaml.safe_dump({"scene": str(PANEL_SCENE) if scene == "panel" else scene, "steps": steps}))
     return path
@@ -143,7 +143,7 @@ def test_characterize_recovers_the_disturbance_bound(tmp_path):
     for axis, b in zip("xyz", bound):
         assert 0.4 * b <= dev[axis] <= 1.3 * b + 0.005
     cfg = jv.Config.load_yaml(tmp_path / "cfg.yaml")
-    assert cfg.dp == pytest.approx((dev["x"], dev["y"], dev["z"]))
+    assert cfg.cost.dp == pytest.approx((dev["x"], dev["y"], dev["z"]))
     with pytest.raises(ValueError, match="non-finite"):
         deviations(np.full((3, 4), np.nan), np.zeros((3, 4)))
 

@@ -38,9 +38,11 @@ class Camera:
     offset: float = 0.05
 
     def half_fov(self):
-        """Half fields of view (rad): (horizontal, vertical)."""
-        xp = _xp(self.fx, self.fy)
-        return xp.arctan(self.width / 2 / self.fx), xp.arctan(self.height / 2 / self.fy)
+        """Half fields of view (rad): (horizontal, vertical). Python floats for
+        Python-float focal lengths (weakly typed under JAX, so float32 stays float32)."""
+        if _xp(self.fx, self.fy) is jnp:
+            return jnp.arctan(self.width / 2 / self.fx), jnp.arctan(self.height / 2 / self.fy)
+        return math.atan(self.width / 2 / float(self.fx)), math.atan(self.height / 2 / float(self.fy))
 
     def fovy_degrees(self) -> float:
         """Full vertical field of view (deg), as MJCF's ``<camera fovy>`` wants it."""

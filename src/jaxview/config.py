@@ -156,24 +156,51 @@ SECTIONS: dict[str, type] = {"cost": CostParams, "search": SearchParams, "pd": P
                              "rates": Rates}
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, init=False)
 class Config:
     """All of jaxview's constants, by section (see the module docstring).
 
     >>> cfg = Config()                                  # the paper's values
+    >>> cfg = Config(search=SearchParams(global_restarts=256))
+    >>> cfg = Config(global_restarts=256, w7=200)       # a section's field names route to it
     >>> cfg = Config.for_scene(scene)                   # the scene's workspace
-    >>> cfg = cfg.replace(global_restarts=256, w7=200)  # field names route to their section
+    >>> cfg = cfg.replace(dp=(0, 0, 0))                 # a changed copy, same routing
+
+    Reading a section's field from the top (``cfg.w1``) still works, with a
+    `DeprecationWarning`: write ``cfg.cost.w1``.
     """
 
-    cost: CostParams = CostParams()
-    search: SearchParams = SearchParams()
-    pd: PDGains = PDGains()
-    bank: BankParams = BankParams()
-    rates: Rates = Rates()
-    cost_map_resolution: int = 500  # cells per side of `ViewpointPlanner.cost_map`
+    cost: CostParams
+    search: SearchParams
+    pd: PDGains
+    bank: BankParams
+    rates: Rates
+    cost_map_resolution: int  # cells per side of `ViewpointPlanner.cost_map` (default 500)
 
-    def __post_init__(self) -> None:
+    def __init__(self, cost: CostParams | None = None, search: SearchParams | None = None, pd: PDGains | None = None,
+                 bank: BankParams | None = None, rates: Rates | None = None, cost_map_resolution: int = 500,
+                 **fields: Any) -> None:
+        sections = {"cost": cost or CostParams(), "search": search or SearchParams(), "pd": pd or PDGains(),
+                    "bank": bank or BankParams(), "rates": rates or Rates()}
+        by_section: dict[str, dict[str, Any]] = {}
+        for key, value in fields.items():
+            section = FIELD_SECTION.get(key)
+            if section is None:
+                raise ValueError(f"config: unknown field {key!r}")
+            by_section.setdefault(section, {})[key] = value
+        for section, changes in by_section.items():
+            sections[section] = dataclasses.replace(sections[section], **changes)
+        for name, value in sections.items():
+            object.__setattr__(self, name, value)
+        object.__setattr__(self, "cost_map_resolution", cost_map_resolution)
         _validate(self)
+
+    def __getattr__(self, name: str) -> Any:
+        section = FIELD_SECTION.get(name)
+        if section is None or name.startswith("__"):
+            raise AttributeError(f"{type(self).__name__!s} has no attribute {name!r}")
+        warnings.warn(f"Config.{name} is deprecated: read Config.{section}.{name}", DeprecationWarning, stacklevel=2)
+        return getattr(object.__getattribute__(self, section), name)
 
     @classmethod
     def for_scene(cls, scene, base: Config | None = None) -> Config:
@@ -185,20 +212,8 @@ class Config:
         """A copy with some fields changed (validated). Keys are section names
         (``cost=CostParams(...)``), top-level fields, or any section's field name
         (``w1=60``, ``global_restarts=256``), which goes to its section."""
-        top = {f.name for f in dataclasses.fields(self)}
-        direct = {k: v for k, v in changes.items() if k in top}
-        by_section: dict[str, dict[str, Any]] = {}
-        for key, value in changes.items():
-            if key in top:
-                continue
-            section = FIELD_SECTION.get(key)
-            if section is None:
-                raise ValueError(f"config: unknown field {key!r}")
-            by_section.setdefault(section, {})[key] = value
-        for section, fields in by_section.items():
-            base = direct.get(section, getattr(self, section))
-            direct[section] = dataclasses.replace(base, **fields)
-        return dataclasses.replace(self, **direct)
+        current = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        return Config(**{**current, **changes})
 
     # ---------------------------------------------------------------- YAML
     def to_dict(self) -> dict[str, Any]:
@@ -243,7 +258,7 @@ class Config:
         if flat:
             warnings.warn(f"{source}: flat config keys are deprecated; use nested sections: " + ", ".join(flat),
                           DeprecationWarning, stacklevel=2)
-        return cls().replace(**changes)
+        return cls(**changes)
 
     @classmethod
     def load_yaml(cls, path: str | Path) -> Config:
