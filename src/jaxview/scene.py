@@ -59,10 +59,11 @@ class Plane:
         return np.asarray(self.center) + a * np.asarray(self.u) + b * np.asarray(self.v)
 
     def contains(self, points, tolerance: float = 0.0) -> np.ndarray:
-        """(...,) bool: the points lie within ``tolerance`` (m) of the plane and over the rectangle."""
+        """(...,) bool: the points lie within ``tolerance`` (m) of the rectangle
+        (its mid-surface): off the plane by at most that, over it or its edges by at most that."""
         c = self.plane_coordinates(points)
-        return (np.abs(c[..., 2]) < tolerance) & (np.abs(c[..., 0]) <= self.size[0] / 2) \
-            & (np.abs(c[..., 1]) <= self.size[1] / 2)
+        return (np.abs(c[..., 2]) <= tolerance) & (np.abs(c[..., 0]) <= self.size[0] / 2 + tolerance) \
+            & (np.abs(c[..., 1]) <= self.size[1] / 2 + tolerance)
 
     def corners(self) -> np.ndarray:
         """(4, 3) rectangle corners (m), counter-clockwise about the normal."""

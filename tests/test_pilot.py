@@ -1,0 +1,105 @@
+"""The loop core shared by the simulator and the hardware script."""
+
+import threading
+
+import numpy as np
+import pytest
+
+import jaxview as jv
+from jaxview.alternates import Transition
+
+
+class FakeClock:
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self):
+        return self.t
+
+
+@pytest.fixture(scope="module")
+def pilot(panel_scene):
+    return jv.Pilot(panel_scene, jv.Config.for_scene(panel_scene, jv.Config(global_restarts=64)), clock=FakeClock())
+
+
+def test_tick_is_the_planners_local_step(pilot, panel_scene):
+    q = np.asarray(panel_scene.q0)
+    pose = np.asarray(panel_scene.drone_start)
+    pilot.command = None
+    res = pilot.tick(pose, q)
+    assert res.status is jv.Status.OK and res.ok and res.info is not None
+    np.testing.assert_array_equal(res.command, pilot.planner.step(pose, pose, q))  # warm-started on the pose
+    res2 = pilot.tick(pose, q)
+    np.testing.assert_array_equal(res2.command, pilot.planner.step(pose, res.command, q))  # then on its command
+
+
+def test_held_input_is_reported_not_flown(pilot, panel_scene):
+    q = np.asarray(panel_scene.q0)
+    pilot.command = np.asarray(panel_scene.drone_start, float)
+    res = pilot.tick([np.nan, 0, 0, 0], q)
+    assert res.status is jv.Status.HELD_INPUT and not res.ok
+    np.testing.assert_array_equal(res.command, panel_scene.drone_start)
+
+
+def test_follow_moves_the_arm_within_its_velocity_bound(pilot, panel_scene):
+    q = np.asarray(panel_scene.q0)
+    p, R = (np.asarray(a, float) for a in pilot.arm.ee_pose(q.astype(np.float32)))
+    q1 = pilot.follow(q, p + [0.0, 0.05, 0.0], R)
+    assert np.all(np.abs(q1 - q) <= pilot.arm.qd_max / pilot.config.rates.local_hz + 1e-6)
+    assert not np.allclose(q1, q)
+
+
+def test_refresh_select_and_transition(pilot, panel_scene):
+    q = np.asarray(panel_scene.q0)
+    pose = np.asarray(panel_scene.drone_start, float)
+    key_before = np.asarray(pilot.key).copy()
+    alts = pilot.refresh(pose, q)
+    assert len(alts) == pilot.config.bank.keep
+    assert not np.array_equal(np.asarray(pilot.key), key_before)  # each refresh draws new starts
+    assert len(pilot.bank) >= 1 and np.isfinite(pilot.best_alternate_cost())
+    # stored costs are re-scored against this arm state
+    for e in pilot.bank.entries:
+        assert e.cost == pytest.approx(pilot.planner.cost(e.pose, q)[0], rel=1e-5)
+    best = pilot.bank.entries[0].pose.copy()
+    pilot.toggle(+1)
+    transition = pilot.select(pose, index=0)  # index overrides the highlight
+    assert isinstance(transition, Transition) and pilot.moving
+    np.testing.assert_allclose(transition.waypoints[-1], best)
+    assert pilot.select(pose) is None  # one transition at a time
+    res = pilot.tick(pose, q)
+    assert res.status is jv.Status.MOVING and res.ok and res.info is None
+    for waypoint in transition.waypoints:  # the drone arrives at each waypoint in turn
+        res = pilot.tick(waypoint, q)
+    assert not pilot.moving
+    np.testing.assert_allclose(res.command, best)
+
+
+def test_refresh_may_run_on_another_thread(pilot, panel_scene):
+    q = np.asarray(panel_scene.q0)
+    pose = np.asarray(panel_scene.drone_start, float)
+    pilot.command = pose.copy()
+    errors = []
+
+    def search():
+        try:
+            for _ in range(3):
+                pilot.refresh(pose, q)
+        except Exception as exc:  # reported below: a failure here must fail the test
+            errors.append(exc)
+
+    t = threading.Thread(target=search)
+    t.start()
+    results = [pilot.tick(pose, q) for _ in range(50)]
+    for _ in range(20):
+        pilot.toggle(+1)
+    t.join(timeout=60)
+    assert not errors and not t.is_alive()
+    assert all(r.status is jv.Status.OK for r in results)
+
+
+def test_warm_up_stores_nothing(panel_scene):
+    pilot = jv.Pilot(panel_scene, jv.Config.for_scene(panel_scene, jv.Config(global_restarts=32)))
+    key = np.asarray(pilot.key).copy()
+    seconds = pilot.warm_up(panel_scene.drone_start, np.asarray(panel_scene.q0))
+    assert seconds > 0 and len(pilot.bank) == 0 and pilot.command is None
+    np.testing.assert_array_equal(np.asarray(pilot.key), key)
