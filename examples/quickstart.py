@@ -1,7 +1,6 @@
 """The library in a few lines: load the bundled scene, track for a second, search
 alternates, print the cost breakdown. Run: python examples/quickstart.py"""
 
-
 import jax
 import numpy as np
 
@@ -16,7 +15,7 @@ for _ in range(100):  # one second of 100 Hz local steps, the drone assumed on i
 cost, terms = planner.cost(command, q)
 alts = planner.search(jax.random.PRNGKey(0), command, q)
 print("command after 1 s:", np.round(command, 3))
-print("view + collision cost: %.4f" % cost, {k: round(v, 4) for k, v in terms.items()})
+print(f"view + collision cost: {cost:.4f}", {k: round(v, 4) for k, v in terms.items()})
 print("alternates (x, y, z, yaw; cost):")
-for pose, c in zip(np.asarray(alts.poses), np.asarray(alts.costs)):
+for pose, c in zip(np.asarray(alts.poses), np.asarray(alts.costs), strict=False):
     print("  ", np.round(pose, 2), round(float(c), 4))

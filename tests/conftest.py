@@ -17,9 +17,9 @@ jax.config.update("jax_enable_x64", True)
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
-from helpers import PANEL_SCENE  # noqa: E402
 
 import jaxview as jv  # noqa: E402
+from helpers import PANEL_SCENE  # noqa: E402
 
 
 @pytest.fixture(scope="session")

@@ -11,8 +11,9 @@ ROOT = Path(__file__).resolve().parents[1]
 PANEL_SCENE = bundled.path("scenes", "panel_workspace")
 
 # A hand-made arm polyline (base, j1, j3, j4, j6, j7, EE) reaching towards +x.
-ARM_POINTS = np.array([[0, 0, 0], [0, 0, 0.333], [0, 0, 0.333], [0.08, 0, 0.65],
-                       [0.45, 0, 0.70], [0.55, 0, 0.65], [0.65, 0, 0.6]])
+ARM_POINTS = np.array(
+    [[0, 0, 0], [0, 0, 0.333], [0, 0, 0.333], [0.08, 0, 0.65], [0.45, 0, 0.70], [0.55, 0, 0.65], [0.65, 0, 0.6]]
+)
 
 
 def random_plane(rng: np.random.Generator, name: str = "p", spread: float = 0.3) -> jv.Plane:
@@ -21,5 +22,11 @@ def random_plane(rng: np.random.Generator, name: str = "p", spread: float = 0.3)
     n /= np.linalg.norm(n)
     u = np.cross(n, rng.normal(size=3))
     u /= np.linalg.norm(u)
-    return jv.Plane(name, tuple(rng.uniform(-spread, spread, 3)), tuple(n), tuple(u),
-                    tuple(rng.uniform(0.05, 1.0, 2)), float(rng.uniform(0.005, 0.05)))
+    return jv.Plane(
+        name,
+        tuple(rng.uniform(-spread, spread, 3)),
+        tuple(n),
+        tuple(u),
+        tuple(rng.uniform(0.05, 1.0, 2)),
+        float(rng.uniform(0.005, 0.05)),
+    )

@@ -39,8 +39,11 @@ def test_published_panda_poses(arms):
     np.testing.assert_allclose(ready_ee, [0.307, 0.0, 0.590 - 0.1034], atol=3e-3)
     np.testing.assert_allclose(np.asarray(R)[:, 2], [0, 0, -1], atol=1e-9)  # gripper pointing down
     kp = np.asarray(analytic.keypoints(jnp.zeros(7, jnp.float64)))
-    np.testing.assert_allclose(kp[:6], [[0, 0, 0], [0, 0, 0.333], [0, 0, 0.649], [0.0825, 0, 0.649],
-                                        [0, 0, 1.033], [0.088, 0, 1.033]], atol=1e-9)
+    np.testing.assert_allclose(
+        kp[:6],
+        [[0, 0, 0], [0, 0, 0.333], [0, 0, 0.649], [0.0825, 0, 0.649], [0, 0, 1.033], [0.088, 0, 1.033]],
+        atol=1e-9,
+    )
 
 
 def test_vmapped_fk_matches_loop(arms, rng):

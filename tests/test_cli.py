@@ -6,8 +6,8 @@ import subprocess
 
 import numpy as np
 import pytest
-from helpers import ROOT
 
+from helpers import ROOT
 from jaxview.cli import main
 
 
@@ -23,8 +23,16 @@ def test_sim_outputs_exist_parse_and_agree(sim_run):
     a = np.load(sim_run / "trajectory.npz")
     n = len(a["t"])
     assert n == 300
-    for key, shape in (("drone", (n, 4)), ("command", (n, 4)), ("q", (n, 7)), ("ee", (n, 3)),
-                       ("arm_points", (n, 7, 3)), ("visible", (n,)), ("collision", (n,)), ("mode", (n,))):
+    for key, shape in (
+        ("drone", (n, 4)),
+        ("command", (n, 4)),
+        ("q", (n, 7)),
+        ("ee", (n, 3)),
+        ("arm_points", (n, 7, 3)),
+        ("visible", (n,)),
+        ("collision", (n,)),
+        ("mode", (n,)),
+    ):
         assert a[key].shape == shape, key
     assert a["visible"].dtype == bool and a["collision"].dtype == bool
     tracking = a["mode"] == 0
@@ -32,8 +40,14 @@ def test_sim_outputs_exist_parse_and_agree(sim_run):
     assert metrics["collisions"] == 0 and not a["collision"].any()  # the drone never collided
     assert metrics["min_clearance_m"] == pytest.approx(a["clearance"].min()) and metrics["min_clearance_m"] > 0
     assert metrics["duration_s"] == pytest.approx(3.0)
-    for key in ("occlusion_events", "mean_view_cost", "local_step_ms", "global_search_hz", "realtime_factor",
-                "alternates_selected"):
+    for key in (
+        "occlusion_events",
+        "mean_view_cost",
+        "local_step_ms",
+        "global_search_hz",
+        "realtime_factor",
+        "alternates_selected",
+    ):
         assert key in metrics
     np.testing.assert_allclose(a["ee"], a["arm_points"][:, -1], atol=1e-5)  # MuJoCo EE == planner FK
     assert np.all(np.isfinite(a["command"]))
@@ -41,8 +55,14 @@ def test_sim_outputs_exist_parse_and_agree(sim_run):
 
 def test_recording_reads_back_with_rerun(sim_run):
     rrd = sim_run / "run.rrd"
-    printed = subprocess.run(["rerun", "rrd", "print", str(rrd)], capture_output=True, text=True, timeout=120,
-                             env={**os.environ, "RERUN_ANALYTICS": "false"}, check=False)
+    printed = subprocess.run(
+        ["rerun", "rrd", "print", str(rrd)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "RERUN_ANALYTICS": "false"},
+        check=False,
+    )
     assert printed.returncode == 0, printed.stderr
     for entity in ("/world/planes", "/world/arm", "/world/drone", "/world/alternates", "/metrics/visible"):
         assert entity in printed.stdout

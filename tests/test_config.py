@@ -12,8 +12,17 @@ import jaxview as jv
 
 def test_defaults_match_the_paper_table():
     cost, search, bank, cam = jv.Config().cost, jv.Config().search, jv.Config().bank, jv.Config().cost.camera
-    assert (cost.w1, cost.w2, cost.w3, cost.w4, cost.w5, cost.w6, cost.w7, cost.w8, cost.w9) == \
-        (50, 50, 10, 10, 5, 5000, 100, 1000, 1)
+    assert (cost.w1, cost.w2, cost.w3, cost.w4, cost.w5, cost.w6, cost.w7, cost.w8, cost.w9) == (
+        50,
+        50,
+        10,
+        10,
+        5,
+        5000,
+        100,
+        1000,
+        1,
+    )
     assert cost.dp == (0.05, 0.05, 0.02) and cost.drone_half_size == (0.09, 0.09, 0.02)
     assert cost.robot_width == 0.1 and cost.f_fov == 2 and cost.d_min == 0.3 and cost.sigma == 0.1 and cost.P == 3
     assert math.isclose(cost.theta_ref, 2 * math.pi / 3) and cost.eps == 0.1
@@ -57,8 +66,9 @@ def test_yaml_roundtrip_is_nested(tmp_path):
 
 def test_old_flat_yaml_loads_with_a_deprecation_message(tmp_path):
     path = tmp_path / "old.yaml"
-    path.write_text("w1: 60\nglobal_restarts: 64\nfx: 900\nalternates_keep: 3\nlocal_rate_hz: 50\n"
-                    "plane_thickness: 0.02\n")
+    path.write_text(
+        "w1: 60\nglobal_restarts: 64\nfx: 900\nalternates_keep: 3\nlocal_rate_hz: 50\nplane_thickness: 0.02\n"
+    )
     with pytest.warns(DeprecationWarning, match="cost.w1"):
         c = jv.Config.load_yaml(path)
     assert c.cost.w1 == 60 and c.search.global_restarts == 64 and c.cost.camera.fx == 900

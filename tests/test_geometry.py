@@ -4,13 +4,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import random_plane
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.optimize import linprog, minimize
 from scipy.spatial.transform import Rotation
 
 import jaxview as jv
+from helpers import random_plane
 from jaxview import geometry as geo
 from jaxview.scene import Planes
 
@@ -46,8 +46,9 @@ def ref_segments_distance(p1, q1, p2, q2) -> float:
 
     best = np.inf
     for z0 in ([0.5, 0.5], [0, 0], [1, 1], [0, 1], [1, 0]):
-        res = minimize(f, z0, jac=True, method="L-BFGS-B", bounds=[(0, 1), (0, 1)],
-                       options={"ftol": 1e-15, "gtol": 1e-12})
+        res = minimize(
+            f, z0, jac=True, method="L-BFGS-B", bounds=[(0, 1), (0, 1)], options={"ftol": 1e-15, "gtol": 1e-12}
+        )
         best = min(best, res.fun)
     return float(np.sqrt(max(best, 0.0)))
 
@@ -65,6 +66,7 @@ def vertices_of_slab(plane: jv.Plane):
 def ref_penetration_depth(va: np.ndarray, vb: np.ndarray) -> float:
     """Minimum translation distance of two overlapping polytopes by brute force:
     the smallest projection overlap over 20k directions, refined by Nelder-Mead."""
+
     def overlap(d):
         d = d / np.linalg.norm(d)
         pa, pb = va @ d, vb @ d
@@ -87,8 +89,15 @@ def ref_hull_intersects_slab(cam, half, apex, plane: jv.Plane) -> bool:
     A = np.stack([u, v, n]) @ (pts - c).T  # local coordinates of each vertex (3, 9)
     A_ub = np.vstack([A, -A])
     b_ub = np.concatenate([hs, hs])
-    res = linprog(np.zeros(len(pts)), A_ub=A_ub, b_ub=b_ub, A_eq=np.ones((1, len(pts))), b_eq=[1.0],
-                  bounds=[(0, None)] * len(pts), method="highs")
+    res = linprog(
+        np.zeros(len(pts)),
+        A_ub=A_ub,
+        b_ub=b_ub,
+        A_eq=np.ones((1, len(pts))),
+        b_eq=[1.0],
+        bounds=[(0, None)] * len(pts),
+        method="highs",
+    )
     return res.status == 0
 
 
@@ -121,8 +130,9 @@ def test_segment_grazing_an_edge():
     p, q = jnp.array([0.53, 0.2, -1.0]), jnp.array([0.53, 0.2, 1.0])
     np.testing.assert_allclose(geo.segment_box_separation(p, q, jnp.zeros(3), jnp.full(3, 0.5)), 0.03, atol=1e-12)
     # two skew segments grazing at a known distance
-    d = geo.segments_distance(jnp.array([-1.0, 0, 0]), jnp.array([1.0, 0, 0]),
-                              jnp.array([0.0, -1, 0.07]), jnp.array([0.0, 1, 0.07]))
+    d = geo.segments_distance(
+        jnp.array([-1.0, 0, 0]), jnp.array([1.0, 0, 0]), jnp.array([0.0, -1, 0.07]), jnp.array([0.0, 1, 0.07])
+    )
     np.testing.assert_allclose(d, 0.07, atol=1e-12)
 
 
@@ -193,8 +203,11 @@ def test_hull_slab_sign_against_lp_and_rays_bound_exact(rng):
         P, slab = slab_of(plane)
         cam, apex = rng.uniform(-1, 1, 3), rng.uniform(-0.6, 0.6, 3)
         exact = float(geo.hull_slab_separation(jnp.asarray(cam), jnp.asarray(half), jnp.asarray(apex), *slab))
-        rays = float(geo.rays_planes_penetration(geo.viewing_ray_origins(jnp.asarray(cam), jnp.asarray(half)),
-                                                 jnp.asarray(apex), P)[0])
+        rays = float(
+            geo.rays_planes_penetration(
+                geo.viewing_ray_origins(jnp.asarray(cam), jnp.asarray(half)), jnp.asarray(apex), P
+            )[0]
+        )
         lp = ref_hull_intersects_slab(cam, half, apex, plane)
         if abs(exact) > 1e-7:
             assert (exact < 0) == lp
@@ -212,13 +225,19 @@ def test_segment_box_sign_and_bound(rng):
     for _ in range(300):
         p, q, c = rng.uniform(-0.6, 0.6, 3), rng.uniform(-0.6, 0.6, 3), rng.uniform(-0.3, 0.3, 3)
 
-        def f(z):
+        def f(z, p=p, q=q):
             d = (p + z[0] * (q - p)) - z[1:]
             return d @ d
 
         bounds = [(0, 1)] + [(c[i] - half[i], c[i] + half[i]) for i in range(3)]
-        exact = np.sqrt(max(minimize(f, np.r_[0.5, c], method="L-BFGS-B", bounds=bounds,
-                                     options={"ftol": 1e-15, "gtol": 1e-12}).fun, 0))
+        exact = np.sqrt(
+            max(
+                minimize(
+                    f, np.r_[0.5, c], method="L-BFGS-B", bounds=bounds, options={"ftol": 1e-15, "gtol": 1e-12}
+                ).fun,
+                0,
+            )
+        )
         sat = float(geo.segment_box_separation(jnp.asarray(p), jnp.asarray(q), jnp.asarray(c), jnp.asarray(half)))
         if exact > 1e-5:
             assert 0 < sat <= exact + 1e-7
@@ -261,8 +280,7 @@ def test_degenerate_inputs_have_finite_gradients():
         lambda p: geo.segment_box_separation(p, p, z, jnp.full(3, 0.1)),
         lambda p: geo.angle_between(p, z),
         lambda p: geo.safe_norm(p),
-        lambda p: geo.rays_planes_penetration(geo.viewing_ray_origins(p, jnp.zeros(3)), p,
-                                              Planes.empty(4, F64)).sum(),
+        lambda p: geo.rays_planes_penetration(geo.viewing_ray_origins(p, jnp.zeros(3)), p, Planes.empty(4, F64)).sum(),
     ]
     for f in fns:
         g = jax.grad(f)(z)

@@ -117,8 +117,22 @@ def tello_netns(tmp_path):
 
         def start(*extra):
             logfile = tmp_path / f"tello{len(procs)}.jsonl"
-            p = subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, "-m", "jaxview.hw.fake_tello",
-                                  "--log", str(logfile), "--lifetime", "60", *extra])
+            p = subprocess.Popen(
+                [
+                    "ip",
+                    "netns",
+                    "exec",
+                    ns,
+                    sys.executable,
+                    "-m",
+                    "jaxview.hw.fake_tello",
+                    "--log",
+                    str(logfile),
+                    "--lifetime",
+                    "60",
+                    *extra,
+                ]
+            )
             procs.append(p)
             deadline = time.monotonic() + 15.0  # the stand-in opens its log once its socket is bound
             while not logfile.exists() and time.monotonic() < deadline and p.poll() is None:
@@ -153,8 +167,9 @@ class MocapSender:
         t0 = time.monotonic()
         while not self.done.is_set():
             if self.stop_after is None or time.monotonic() - t0 < self.stop_after:  # set to 0.0: silent
-                self.sock.sendto(json.dumps({"t": time.monotonic(), "pose": self.pose}).encode(),
-                                 ("127.0.0.1", self.port))
+                self.sock.sendto(
+                    json.dumps({"t": time.monotonic(), "pose": self.pose}).encode(), ("127.0.0.1", self.port)
+                )
             time.sleep(0.01)
 
     def close(self):
@@ -171,6 +186,7 @@ def _hardware_run(panel_scene, mocap_stop_after=None, duration=4.0, log=None):
     mocap = UdpPoseReceiver(0)
     sender = MocapSender(mocap.port, list(panel_scene.drone_start))
     if mocap_stop_after is not None:
+
         def silence_after_takeoff():
             while not (log.exists() and "takeoff" in log.read_text()):
                 time.sleep(0.02)

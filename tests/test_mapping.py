@@ -13,8 +13,11 @@ ORIGINS = [[-0.3, 0, 1.2], [0.2, -0.3, 1.0], [0.2, 0.3, 1.0], [0.3, 0, 0.3], [0.
 
 def on_rectangle(p: jv.Plane, pts: np.ndarray, tol: float = 0.03) -> np.ndarray:
     rel = pts - np.asarray(p.center)
-    return (np.abs(rel @ np.asarray(p.normal)) < tol) & (np.abs(rel @ np.asarray(p.u)) <= p.size[0] / 2) & \
-        (np.abs(rel @ np.asarray(p.v)) <= p.size[1] / 2)
+    return (
+        (np.abs(rel @ np.asarray(p.normal)) < tol)
+        & (np.abs(rel @ np.asarray(p.u)) <= p.size[0] / 2)
+        & (np.abs(rel @ np.asarray(p.v)) <= p.size[1] / 2)
+    )
 
 
 @pytest.fixture(scope="module")
@@ -45,8 +48,11 @@ def test_no_spurious_planes(mapped):
         if p.area <= 0.05:
             continue
         # most of a found rectangle must lie on some true rectangle
-        samples = np.asarray(p.center) + rng.uniform(-0.5, 0.5, (400, 1)) * p.size[0] * np.asarray(p.u) + \
-            rng.uniform(-0.5, 0.5, (400, 1)) * p.size[1] * np.asarray(p.v)
+        samples = (
+            np.asarray(p.center)
+            + rng.uniform(-0.5, 0.5, (400, 1)) * p.size[0] * np.asarray(p.u)
+            + rng.uniform(-0.5, 0.5, (400, 1)) * p.size[1] * np.asarray(p.v)
+        )
         covered = np.zeros(len(samples), bool)
         for tp in truth:
             covered |= on_rectangle(tp, samples)
@@ -56,8 +62,14 @@ def test_no_spurious_planes(mapped):
 def test_l_panel_is_subdivided_with_good_coverage(mapped):
     _, lpan, larea, planes, _ = mapped
     rng = np.random.default_rng(1)
-    inside = np.concatenate([np.asarray(t.center) + rng.uniform(-0.5, 0.5, (4000, 1)) * t.size[0] * np.asarray(t.u)
-                             + rng.uniform(-0.5, 0.5, (4000, 1)) * t.size[1] * np.asarray(t.v) for t in lpan])
+    inside = np.concatenate(
+        [
+            np.asarray(t.center)
+            + rng.uniform(-0.5, 0.5, (4000, 1)) * t.size[0] * np.asarray(t.u)
+            + rng.uniform(-0.5, 0.5, (4000, 1)) * t.size[1] * np.asarray(t.v)
+            for t in lpan
+        ]
+    )
     mine = [p for p in planes if abs(p.center[1] + 1.2) < 0.03 and abs(p.normal[1]) > 0.99]
     assert len(mine) >= 2  # an L is not one rectangle
     covered = np.zeros(len(inside), bool)
@@ -67,8 +79,11 @@ def test_l_panel_is_subdivided_with_good_coverage(mapped):
     # overfill: found area outside the L, by sampling the found rectangles
     outside_area = 0.0
     for p in mine:
-        s = np.asarray(p.center) + rng.uniform(-0.5, 0.5, (4000, 1)) * p.size[0] * np.asarray(p.u) + \
-            rng.uniform(-0.5, 0.5, (4000, 1)) * p.size[1] * np.asarray(p.v)
+        s = (
+            np.asarray(p.center)
+            + rng.uniform(-0.5, 0.5, (4000, 1)) * p.size[0] * np.asarray(p.u)
+            + rng.uniform(-0.5, 0.5, (4000, 1)) * p.size[1] * np.asarray(p.v)
+        )
         out = ~(on_rectangle(lpan[0], s) | on_rectangle(lpan[1], s))
         outside_area += out.mean() * p.area
     assert outside_area <= 0.1 * larea
@@ -116,8 +131,10 @@ def test_planes_cli_writes_a_scene_and_recording(tmp_path, panel_scene, capsys):
     cloud = tmp_path / "scan.ply"
     o3d.io.write_point_cloud(str(cloud), o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts)))
     out = tmp_path / "mapped.yaml"
-    assert main(["planes", str(cloud), "-o", str(out), "--rrd", str(tmp_path / "planes.rrd"),
-                 "--sensor", "0.2", "0", "1"]) == 0
+    assert (
+        main(["planes", str(cloud), "-o", str(out), "--rrd", str(tmp_path / "planes.rrd"), "--sensor", "0.2", "0", "1"])
+        == 0
+    )
     scene = jv.load_scene(out)  # the output is a valid scene file
     assert len(scene.planes) >= 6
     assert (tmp_path / "planes.rrd").stat().st_size > 10_000

@@ -1,8 +1,9 @@
 """The notebooks run top to bottom (executed with nbclient, a real kernel)."""
 
 import nbformat
-from helpers import ROOT
 from nbclient import NotebookClient
+
+from helpers import ROOT
 
 
 def test_cost_map_notebook_executes(tmp_path, monkeypatch):

@@ -5,9 +5,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import ARM_POINTS
 
 import jaxview as jv
+from helpers import ARM_POINTS
 from jaxview import objectives as ob
 from jaxview.scene import Planes
 
@@ -52,8 +52,10 @@ def degenerate_contexts(scene):
     return {
         "drone at EE": (jnp.asarray([*ee, 0.0]), context(scene)),
         "zero-length arm segment": (jnp.asarray([0.3, -0.5, 0.7, 1.0]), context(scene, arm=arm_zero_seg)),
-        "no valid planes": (jnp.asarray([0.3, -0.5, 0.7, 1.0]),
-                            ob.make_context(Planes.empty(16, jnp.float64), ARM_POINTS, [0, 0, 1, 0])),
+        "no valid planes": (
+            jnp.asarray([0.3, -0.5, 0.7, 1.0]),
+            ob.make_context(Planes.empty(16, jnp.float64), ARM_POINTS, [0, 0, 1, 0]),
+        ),
         "EE on a plane": (jnp.asarray([0.3, -0.5, 0.7, 1.0]), context(scene, arm=on_plane_arm)),
         "drone at current": (jnp.asarray([0.2, -0.6, 0.8, 0.5]), context(scene)),
     }
@@ -63,7 +65,10 @@ def test_no_nan_at_degenerate_states(panel_scene):
     for name, (x, ctx) in degenerate_contexts(panel_scene).items():
         for cfg in (CFG, jv.Config(dp=(0.0, 0.0, 0.0)).cost):
             for term in ob.TERMS:
-                fn = lambda x: ob.TERM_FUNCTIONS[term](x, ctx, cfg)
+
+                def fn(x, term=term, ctx=ctx, cfg=cfg):
+                    return ob.TERM_FUNCTIONS[term](x, ctx, cfg)
+
                 v, g = jax.value_and_grad(fn)(x)
                 assert bool(jnp.isfinite(v)) and bool(jnp.all(jnp.isfinite(g))), (name, term, v, g)
 
@@ -103,8 +108,9 @@ def test_panel_scene_front_beats_behind_beats_inside():
     the panel c6 is large; inside the panel c1 is large (the paper's intent)."""
     panel = jv.Plane("panel", (1.0, 0.0, 1.0), (-1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (1.5, 1.5))
     scene = jv.Scene("one-panel", (panel,))
-    arm = np.array([[0, 0, 0.0], [0, 0, 0.333], [0, 0, 0.333], [0.1, 0, 0.7], [0.5, 0, 0.95], [0.6, 0, 1.0],
-                    [0.8, 0, 1.0]])
+    arm = np.array(
+        [[0, 0, 0.0], [0, 0, 0.333], [0, 0, 0.333], [0.1, 0, 0.7], [0.5, 0, 0.95], [0.6, 0, 1.0], [0.8, 0, 1.0]]
+    )
     ctx = ob.make_context(scene.to_planes(dtype=jnp.float64), arm, [0.5, 0.5, 1.0, 0.0])
     ee = arm[-1]
 
@@ -114,8 +120,10 @@ def test_panel_scene_front_beats_behind_beats_inside():
     front = look_at([0.6, 0.45, 1.0])  # ~0.5 m from the EE, at an angle to the panel
     behind = look_at([1.4, 0.3, 1.0])
     inside = look_at([1.0, 0.3, 1.0])
-    c = {k: ob.weighted_cost(x, ctx, CFG, ob.VIEW_COLLISION_TERMS) for k, x in
-         (("front", front), ("behind", behind), ("inside", inside))}
+    c = {
+        k: ob.weighted_cost(x, ctx, CFG, ob.VIEW_COLLISION_TERMS)
+        for k, x in (("front", front), ("behind", behind), ("inside", inside))
+    }
     assert c["front"][0] < c["behind"][0] and c["front"][0] < c["inside"][0]
     assert float(c["behind"][1]["c6"]) > 10 * max(float(c["front"][1]["c6"]), 1e-6)
     assert float(c["inside"][1]["c1"]) >= CFG.w1 * 0.99  # g(0) = 1 when intersecting
@@ -132,7 +140,7 @@ def test_analytic_values_of_simple_terms():
     x90 = x.at[3].set(np.pi / 2)
     assert float(ob.c3_visual_target(x90, ctx, CFG)) == pytest.approx((np.pi / 2) ** 2)
     d = np.linalg.norm(np.array(x[:3]) - [0, 0, 1])
-    assert float(ob.c8_motion(x, ctx, CFG)) == pytest.approx(d ** 6)
+    assert float(ob.c8_motion(x, ctx, CFG)) == pytest.approx(d**6)
     assert float(ob.c9_alternate(x, ctx, CFG)) == pytest.approx(1 / (0.1 + d))
     assert float(ob.higher_order_gaussian(jnp.asarray(0.0), 0.1, 3)) == 1.0
-    assert float(ob.higher_order_gaussian(jnp.asarray(0.1), 0.1, 3)) == pytest.approx(np.exp(-(0.5 ** 3)))
+    assert float(ob.higher_order_gaussian(jnp.asarray(0.1), 0.1, 3)) == pytest.approx(np.exp(-(0.5**3)))

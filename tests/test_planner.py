@@ -32,7 +32,10 @@ def test_local_step_stays_in_box_and_never_increases_cost(planner, panel_scene, 
         assert -np.pi - 1e-6 <= cmd[3] < np.pi + 1e-6
         before = planner.cost(last, q, current=drone)
         after = planner.cost(cmd, q, current=drone)
-        local = lambda br: sum(v for k, v in br.items() if k != "c9")
+
+        def local(br):
+            return sum(v for k, v in br.items() if k != "c9")
+
         assert local(after[1]) <= local(before[1]) * (1 + 1e-5) + 1e-6
         info = planner.last_info
         assert float(info.cost) <= float(info.start_cost) and 0 <= int(info.accepted) <= cfg.local_iters
@@ -50,8 +53,9 @@ def test_yaw_wraps_across_pi(planner, panel_scene):
 def test_converges_to_analytic_viewpoint_in_the_open():
     """No planes and an arm far away: c3 = 0 facing the EE and c4 = 0 at d_min."""
     scene = jv.Scene("open", ())
-    arm = np.array([[0, 0, 0], [0, 0, 0.01], [0, 0, 0.02], [0, 0, 0.03], [0, 0, 0.04], [0, 0, 0.05],
-                    [0, 0, 1.0]])  # a stub arm at the origin, EE 1 m up
+    arm = np.array(
+        [[0, 0, 0], [0, 0, 0.01], [0, 0, 0.02], [0, 0, 0.03], [0, 0, 0.04], [0, 0, 0.05], [0, 0, 1.0]]
+    )  # a stub arm at the origin, EE 1 m up
     cfg = jv.Config(w2=0.0, w7=0.0, w8=0.0)  # only the view terms remain
     planner = ViewpointPlanner(scene, cfg)
     cmd = np.array([0.9, 0.3, 1.0, 2.0])
@@ -67,8 +71,9 @@ def test_global_search_finds_both_sides_of_a_panel():
     """The paper's Figure 1: EE at the end of a free-standing panel seen from either side."""
     panel = jv.Plane("divider", (0.6, 0.0, 0.9), (0.0, 1.0, 0.0), (1.0, 0.0, 0.0), (0.8, 1.4))
     scene = jv.Scene("divider", (panel,))
-    arm = np.array([[0, 0, 0], [0, 0, 0.333], [0, 0, 0.333], [0.1, 0, 0.7], [0.5, 0, 0.95], [0.75, 0, 1.0],
-                    [1.05, 0.0, 0.9]])  # the EE just past the panel's free edge
+    arm = np.array(
+        [[0, 0, 0], [0, 0, 0.333], [0, 0, 0.333], [0.1, 0, 0.7], [0.5, 0, 0.95], [0.75, 0, 1.0], [1.05, 0.0, 0.9]]
+    )  # the EE just past the panel's free edge
     planner = ViewpointPlanner(scene, jv.Config(global_restarts=512))
     alts = planner.search(jax.random.PRNGKey(0), [1.6, 0.6, 0.9, -2.0], arm)
     good = np.asarray(alts.poses)[np.asarray(alts.costs) < 2.0]
@@ -132,7 +137,7 @@ def test_cost_map_matches_pointwise_cost(planner, panel_scene):
     assert grid.shape == (21, 21) and np.all(np.isfinite(grid))
     ee = planner.keypoints(q)[-1]
     xs = np.linspace(-2, 2, 21)
-    for (iy, ix) in ((3, 5), (10, 17), (20, 0)):
+    for iy, ix in ((3, 5), (10, 17), (20, 0)):
         x, y = xs[ix], xs[iy]
         pose = [x, y, ee[2], np.arctan2(ee[1] - y, ee[0] - x)]
         np.testing.assert_allclose(grid[iy, ix], planner.cost(pose, q)[0], rtol=1e-4, atol=1e-4)

@@ -41,8 +41,11 @@ def test_keypoints_are_an_explicit_argument(planner, panel_scene):
 def test_wrong_shapes_are_value_errors(planner, panel_scene, call):
     q, x = np.asarray(panel_scene.q0), np.asarray(panel_scene.drone_start)
     key = jax.random.PRNGKey(0)
-    run = {"step": lambda d, qq: planner.step(d, x, qq), "search": lambda d, qq: planner.search(key, d, qq),
-           "cost": lambda d, qq: planner.cost(d, qq)}[call]
+    run = {
+        "step": lambda d, qq: planner.step(d, x, qq),
+        "search": lambda d, qq: planner.search(key, d, qq),
+        "cost": lambda d, qq: planner.cost(d, qq),
+    }[call]
     with pytest.raises(ValueError, match="7 joint angles"):
         run(x, q[:3])
     with pytest.raises(ValueError, match=r"\[x, y, z, yaw\]"):

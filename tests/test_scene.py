@@ -14,8 +14,18 @@ from jaxview.scene import Planes
 
 def test_bundled_scene_has_the_papers_objects(panel_scene):
     names = {t.name for t in panel_scene.targets}
-    for required in ("e-stop", "stop-valve", "breaker-1", "breaker-2", "light-switch-1", "light-switch-2",
-                     "light-switch-3", "quiet-switch", "pressure-valve", "toggle-switch"):
+    for required in (
+        "e-stop",
+        "stop-valve",
+        "breaker-1",
+        "breaker-2",
+        "light-switch-1",
+        "light-switch-2",
+        "light-switch-3",
+        "quiet-switch",
+        "pressure-valve",
+        "toggle-switch",
+    ):
         assert required in names
     assert len(panel_scene.planes) == 16
     assert panel_scene.plane("table").normal == (0.0, 0.0, 1.0)
@@ -42,18 +52,21 @@ def _write(tmp_path, data):
 GOOD_PLANE = {"name": "wall", "center": [1, 0, 0.5], "normal": [-1, 0, 0], "u": [0, 1, 0], "size": [1, 1]}
 
 
-@pytest.mark.parametrize("change, field", [
-    ({"normal": [-2, 0, 0]}, "normal"),
-    ({"normal": [0, 0, 0]}, "normal"),
-    ({"u": [1, 0, 0]}, "'u'"),
-    ({"size": [-1, 1]}, "size"),
-    ({"center": [float("nan"), 0, 0]}, "center"),
-    ({"center": [float("inf"), 0, 0]}, "center"),
-    ({"colour": "red"}, "colour"),
-    ({"thickness": 0}, "thickness"),
-    ({"center": [1, 0]}, "center"),
-    ({"size": "big"}, "size"),
-])
+@pytest.mark.parametrize(
+    "change, field",
+    [
+        ({"normal": [-2, 0, 0]}, "normal"),
+        ({"normal": [0, 0, 0]}, "normal"),
+        ({"u": [1, 0, 0]}, "'u'"),
+        ({"size": [-1, 1]}, "size"),
+        ({"center": [float("nan"), 0, 0]}, "center"),
+        ({"center": [float("inf"), 0, 0]}, "center"),
+        ({"colour": "red"}, "colour"),
+        ({"thickness": 0}, "thickness"),
+        ({"center": [1, 0]}, "center"),
+        ({"size": "big"}, "size"),
+    ],
+)
 def test_bad_plane_is_named(tmp_path, change, field):
     plane = {**GOOD_PLANE, **change}
     path = _write(tmp_path, {"name": "s", "planes": [plane]})

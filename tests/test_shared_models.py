@@ -7,9 +7,9 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-from helpers import ROOT, random_plane
 
 import jaxview as jv
+from helpers import ROOT, random_plane
 from jaxview import bundled, geometry
 from jaxview.camera import Camera, camera_coordinates, camera_direction, camera_position
 from jaxview.frames import wrap_angle
@@ -22,8 +22,11 @@ def test_camera_numpy_and_jax_agree(rng):
         p = rng.uniform(-1, 1, 3)
         np.testing.assert_allclose(camera_position(jnp.asarray(x), 0.05), camera_position(x, 0.05), atol=1e-12)
         np.testing.assert_allclose(camera_direction(jnp.asarray(x[3])), camera_direction(x[3]), atol=1e-12)
-        np.testing.assert_allclose(np.array(camera_coordinates(jnp.asarray(x), jnp.asarray(p), 0.05)),
-                                   np.array(camera_coordinates(x, p, 0.05)), atol=1e-12)
+        np.testing.assert_allclose(
+            np.array(camera_coordinates(jnp.asarray(x), jnp.asarray(p), 0.05)),
+            np.array(camera_coordinates(x, p, 0.05)),
+            atol=1e-12,
+        )
     assert isinstance(camera_position(np.zeros(4), 0.05), np.ndarray)
 
 
@@ -60,8 +63,13 @@ def test_plane_helpers_match_the_jax_geometry(rng):
     for _ in range(20):
         plane = random_plane(rng)
         point = rng.uniform(-1, 1, 3)
-        cp = geometry.point_rectangle_closest(jnp.asarray(point), jnp.asarray(plane.center), jnp.asarray(plane.u),
-                                              jnp.asarray(plane.v), jnp.asarray(plane.size) / 2)
+        cp = geometry.point_rectangle_closest(
+            jnp.asarray(point),
+            jnp.asarray(plane.center),
+            jnp.asarray(plane.u),
+            jnp.asarray(plane.v),
+            jnp.asarray(plane.size) / 2,
+        )
         np.testing.assert_allclose(plane.closest_point(point), cp, atol=1e-9)
         assert plane.contains(plane.closest_point(point), 1e-9)
     wall = jv.Plane("w", (0, 0, 1), (1, 0, 0), (0, 1, 0), (2.0, 1.0))

@@ -4,12 +4,12 @@ Tello, task files and their errors, drone characterisation."""
 import numpy as np
 import pytest
 import yaml
-from helpers import PANEL_SCENE, ROOT
 
 import jaxview as jv
+from helpers import PANEL_SCENE, ROOT
+from jaxview.control import quantise_rc
 from jaxview.ik import IK
 from jaxview.sim.characterize import characterize_log, deviations, hover_log
-from jaxview.control import quantise_rc
 from jaxview.sim.drone import SimulatedTello, TelloParams
 from jaxview.sim.loop import check_reachable, rising_edges
 from jaxview.sim.tasks import TaskError, load_task, plan_goals, pointing_into
@@ -79,8 +79,10 @@ def test_tello_hover_error_is_bounded_by_the_disturbance():
     assert np.all(worst <= np.asarray(p.disturbance) * 1.3 + 0.005)
     assert np.all(worst >= np.asarray(p.disturbance) * 0.4)  # the bound is actually reached
     again = SimulatedTello([0.0, 0.0, 1.0, 0.0], p, seed=3)
-    np.testing.assert_array_equal(again.tick(np.array([0.0, 0, 1, 0])), SimulatedTello(
-        [0.0, 0.0, 1.0, 0.0], p, seed=3).tick(np.array([0.0, 0, 1, 0])))
+    np.testing.assert_array_equal(
+        again.tick(np.array([0.0, 0, 1, 0])),
+        SimulatedTello([0.0, 0.0, 1.0, 0.0], p, seed=3).tick(np.array([0.0, 0, 1, 0])),
+    )
 
 
 def test_tello_reaches_a_goal_within_speed_limits():
@@ -140,7 +142,7 @@ def test_characterize_recovers_the_disturbance_bound(tmp_path):
     np.savez(tmp_path / "log.npz", **log)
     dev = characterize_log(tmp_path / "log.npz", tmp_path / "cfg.yaml")
     bound = TelloParams().disturbance
-    for axis, b in zip("xyz", bound):
+    for axis, b in zip("xyz", bound, strict=False):
         assert 0.4 * b <= dev[axis] <= 1.3 * b + 0.005
     cfg = jv.Config.load_yaml(tmp_path / "cfg.yaml")
     assert cfg.cost.dp == pytest.approx((dev["x"], dev["y"], dev["z"]))

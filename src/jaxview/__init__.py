@@ -13,8 +13,7 @@ from jaxview.objectives import cost_terms, total_cost, weighted_cost
 from jaxview.pilot import Pilot
 from jaxview.planner import ViewpointPlanner
 from jaxview.scene import Plane, Scene, SceneError, Target, load_scene, scene_from_dict
-from jaxview.types import (Alternates, ArmState, Context, IKWeights, Planes, SolveInfo, Status, StepResult,
-                           make_context)
+from jaxview.types import Alternates, ArmState, Context, IKWeights, Planes, SolveInfo, Status, StepResult, make_context
 
 __all__ = [
     "AlternateBank",

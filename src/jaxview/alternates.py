@@ -89,8 +89,12 @@ def transition_path(start: np.ndarray, goal: np.ndarray, ceiling: float) -> np.n
 class AlternateBank:
     """Stored alternate viewpoints, best first."""
 
-    def __init__(self, params: BankParams | Config | None = None, clock: Callable[[], float] = time.monotonic,
-                 ceiling: float | None = None):
+    def __init__(
+        self,
+        params: BankParams | Config | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        ceiling: float | None = None,
+    ):
         """``params``: a `BankParams` (or a `Config`, whose bank section and workspace
         ceiling are used); ``ceiling`` (m): the height of the transition's traverse."""
         if isinstance(params, Config):
@@ -116,7 +120,7 @@ class AlternateBank:
     def update(self, poses, costs) -> None:
         """Merge new candidates (poses (K, 4), costs (K,)); non-finite ones are ignored."""
         now = self.clock()
-        for pose, cost in zip(np.asarray(poses, float), np.asarray(costs, float)):
+        for pose, cost in zip(np.asarray(poses, float), np.asarray(costs, float), strict=False):
             if not (np.all(np.isfinite(pose)) and np.isfinite(cost)):
                 continue
             self._merge(Entry(pose.copy(), float(cost), now))
@@ -135,7 +139,7 @@ class AlternateBank:
         highlighted = self.highlighted
         self.entries = [e for e in self.entries if now - e.stamp <= self.params.expire_s]
         self.entries.sort(key=lambda e: e.cost)
-        del self.entries[self.params.keep:]
+        del self.entries[self.params.keep :]
         self.cursor = self._index_of(highlighted)
 
     def _index_of(self, entry: Entry | None) -> int:

@@ -37,8 +37,13 @@ class Arm:
     `ViewpointPlanner(arm=...)` expects.
     """
 
-    def __init__(self, model: str | Path | None = None, keypoint_sites: tuple[str, ...] = KEYPOINT_SITES,
-                 backend: str | None = None, n_joints: int = 7):
+    def __init__(
+        self,
+        model: str | Path | None = None,
+        keypoint_sites: tuple[str, ...] = KEYPOINT_SITES,
+        backend: str | None = None,
+        n_joints: int = 7,
+    ):
         self.path = Path(model) if model not in (None, "panda") else PANDA_XML
         if not self.path.is_file():
             raise FileNotFoundError(f"arm model not found: {self.path}")

@@ -37,8 +37,12 @@ def _timed(fn, repeats: int) -> list[float]:
 
 def _pcts(samples_s: list[float]) -> dict:
     ms = np.asarray(samples_s) * 1e3
-    return {"p50_ms": float(np.percentile(ms, 50)), "p99_ms": float(np.percentile(ms, 99)),
-            "mean_ms": float(ms.mean()), "n": len(ms)}
+    return {
+        "p50_ms": float(np.percentile(ms, 50)),
+        "p99_ms": float(np.percentile(ms, 99)),
+        "mean_ms": float(ms.mean()),
+        "n": len(ms),
+    }
 
 
 def scipy_restarts(planner: ViewpointPlanner, drone, q, starts: np.ndarray, maxiter: int) -> tuple[float, float]:
@@ -65,8 +69,14 @@ def scipy_restarts(planner: ViewpointPlanner, drone, q, starts: np.ndarray, maxi
 
 def run_bench(scene: Scene, quick: bool = False) -> dict:
     cache = os.environ.get("JAX_COMPILATION_CACHE_DIR")
-    results: dict = {"machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "jax": jax.__version__,
-                                 "persistent_cache": cache}}
+    results: dict = {
+        "machine": {
+            "cpus": os.cpu_count(),
+            "platform": platform.platform(),
+            "jax": jax.__version__,
+            "persistent_cache": cache,
+        }
+    }
     cfg = Config.for_scene(scene)
     q = np.asarray(scene.q0)
     drone = np.asarray(scene.drone_start)
@@ -84,22 +94,28 @@ def run_bench(scene: Scene, quick: bool = False) -> dict:
         t = time.perf_counter()
         cmd = planner.step(cmd, cmd, q)
         samples.append(time.perf_counter() - t)
-    results["local_step"] = {**_pcts(samples), "iterations": cfg.search.local_iters,
-                             "projected_gradient": float(planner.last_info.projected_gradient)}
+    results["local_step"] = {
+        **_pcts(samples),
+        "iterations": cfg.search.local_iters,
+        "projected_gradient": float(planner.last_info.projected_gradient),
+    }
 
     # global search
     results["global_search"] = {}
-    for n in ((256, 1024) if quick else (256, 1024, 4096)):
+    for n in (256, 1024) if quick else (256, 1024, 4096):
         key = jax.random.PRNGKey(n)
         t = time.perf_counter()
         planner.search_candidates(key, drone, q, n=n)[1].block_until_ready()
         compile_s = time.perf_counter() - t
         reps = 3 if n >= 4096 else 5
-        times = _timed(lambda: planner.search_candidates(jax.random.PRNGKey(7), drone, q, n=n)[1], reps)
+        times = _timed(lambda n=n: planner.search_candidates(jax.random.PRNGKey(7), drone, q, n=n)[1], reps)
         _, costs = planner.search_candidates(jax.random.PRNGKey(7), drone, q, n=n)
-        results["global_search"][str(n)] = {**_pcts(times), "compile_s": compile_s,
-                                            "restarts_per_s": n / float(np.median(times)),
-                                            "best_cost": float(np.nanmin(np.asarray(costs)))}
+        results["global_search"][str(n)] = {
+            **_pcts(times),
+            "compile_s": compile_s,
+            "restarts_per_s": n / float(np.median(times)),
+            "best_cost": float(np.nanmin(np.asarray(costs))),
+        }
 
     # arm: forward kinematics (both backends) and the IK step
     from jaxview.arm import Arm
@@ -110,7 +126,7 @@ def run_bench(scene: Scene, quick: bool = False) -> dict:
         fk = jax.jit(Arm(backend=backend).keypoints)
         qq = jnp.asarray(q, jnp.float32)
         fk(qq).block_until_ready()
-        results["fk"][backend] = _pcts(_timed(lambda: fk(qq), 200 if not quick else 50))
+        results["fk"][backend] = _pcts(_timed(lambda fk=fk, qq=qq: fk(qq), 200 if not quick else 50))
     ik = IK()
     p0, R0 = (np.asarray(a, np.float64) for a in ik.arm.ee_pose(jnp.asarray(q, jnp.float32)))
     qi = q.copy()
@@ -128,8 +144,12 @@ def run_bench(scene: Scene, quick: bool = False) -> dict:
     from jaxview.scan import synthetic_scan
 
     area = sum(pl.area for pl in scene.planes)
-    pts, _ = synthetic_scan(list(scene.planes), [[-0.3, 0, 1.2], [0.2, 0.3, 1.0], [0.2, -0.3, 1.0]],
-                            density=200_000 / max(area, 1e-9) * 1.15, seed=0)
+    pts, _ = synthetic_scan(
+        list(scene.planes),
+        [[-0.3, 0, 1.2], [0.2, 0.3, 1.0], [0.2, -0.3, 1.0]],
+        density=200_000 / max(area, 1e-9) * 1.15,
+        seed=0,
+    )
     pts = pts[:200_000]
     t = time.perf_counter()
     found, _ = extract_planes(pts)
@@ -148,8 +168,14 @@ def run_bench(scene: Scene, quick: bool = False) -> dict:
     ours = _timed(lambda: planner.search_candidates(jax.random.PRNGKey(11), drone, q, n=n_cmp)[1], 3)
     our_best = float(np.nanmin(np.asarray(planner.search_candidates(jax.random.PRNGKey(11), drone, q, n=n_cmp)[1])))
     sp_rate = n_cmp / sp_time
-    results["scipy_baseline"] = {"restarts": n_cmp, "seconds": sp_time, "restarts_per_s": sp_rate, "best_cost": sp_best,
-                                 "ours_seconds": float(np.median(ours)), "ours_best_cost": our_best}
+    results["scipy_baseline"] = {
+        "restarts": n_cmp,
+        "seconds": sp_time,
+        "restarts_per_s": sp_rate,
+        "best_cost": sp_best,
+        "ours_seconds": float(np.median(ours)),
+        "ours_best_cost": our_best,
+    }
     results["ratios"] = {
         "restarts_per_s_vs_scipy_at_1024": results["global_search"]["1024"]["restarts_per_s"] / sp_rate,
         "restarts_per_s_vs_scipy_equal_n": (n_cmp / float(np.median(ours))) / sp_rate,

@@ -51,13 +51,14 @@ class Camera:
     def scaled(self, width: int) -> Camera:
         """The same field of view at another resolution (focal lengths scaled)."""
         s = width / self.width
-        return dataclasses.replace(self, width=width, height=round(self.height * s), fx=self.fx * s,
-                                   fy=self.fy * s)
+        return dataclasses.replace(self, width=width, height=round(self.height * s), fx=self.fx * s, fy=self.fy * s)
 
     def mjcf(self, name: str = "drone_cam") -> str:
         """The MJCF ``<camera>`` element of this camera, for a body at the drone centre
         whose x axis is the drone's heading (MuJoCo cameras look along their -z)."""
-        return f'<camera name="{name}" pos="{float(self.offset)} 0 0" xyaxes="0 -1 0 0 0 1" fovy="{self.fovy_degrees()}"/>'
+        return (
+            f'<camera name="{name}" pos="{float(self.offset)} 0 0" xyaxes="0 -1 0 0 0 1" fovy="{self.fovy_degrees()}"/>'
+        )
 
 
 jax.tree_util.register_dataclass(Camera)

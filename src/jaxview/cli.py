@@ -47,10 +47,18 @@ def cmd_sim(args) -> int:
 
     scene = _scene(args.scene) if args.scene else None
     task = load_task(args.task or DEFAULT_TASK, scene=scene)
-    metrics = run_sim(task, Path(args.out), seed=args.seed, uncertainty=not args.no_uncertainty,
-                      restarts=args.restarts, progress=not args.quiet, max_seconds=args.max_seconds)
-    Console().print(_metrics_table(f"jaxview sim {task.name} -> {args.out} (run.rrd, trajectory.npz, metrics.json)",
-                                   metrics))
+    metrics = run_sim(
+        task,
+        Path(args.out),
+        seed=args.seed,
+        uncertainty=not args.no_uncertainty,
+        restarts=args.restarts,
+        progress=not args.quiet,
+        max_seconds=args.max_seconds,
+    )
+    Console().print(
+        _metrics_table(f"jaxview sim {task.name} -> {args.out} (run.rrd, trajectory.npz, metrics.json)", metrics)
+    )
     return 0
 
 
@@ -67,12 +75,16 @@ def cmd_characterize(args) -> int:
 def cmd_evaluate(args) -> int:
     from rich.console import Console
 
+    from jaxview import bundled
     from jaxview.sim.evaluate import evaluate, markdown_table
 
-    from jaxview import bundled
-
-    summary = evaluate(Path(args.tasks) if args.tasks else bundled.data_dir("tasks"), Path(args.out), seeds=args.seeds,
-                       restarts=args.restarts, progress=not args.quiet)
+    summary = evaluate(
+        Path(args.tasks) if args.tasks else bundled.data_dir("tasks"),
+        Path(args.out),
+        seeds=args.seeds,
+        restarts=args.restarts,
+        progress=not args.quiet,
+    )
     Console().print(markdown_table(summary))
     print(f"wrote {args.out}/results.md, results.json, results.png")
     return 0
@@ -142,8 +154,13 @@ def cmd_planes(args) -> int:
         params = MappingParams(voxel=args.voxel, distance_threshold=args.threshold)
         with Progress(transient=True) as bar:
             job = bar.add_task("extracting planes", total=1.0)
-            scene, counts = scene_from_cloud(points, name=Path(args.cloud).stem, params=params,
-                                             sensor=args.sensor, progress=lambda f: bar.update(job, completed=f))
+            scene, counts = scene_from_cloud(
+                points,
+                name=Path(args.cloud).stem,
+                params=params,
+                sensor=args.sensor,
+                progress=lambda f: bar.update(job, completed=f),
+            )
     except CloudError as exc:
         print(f"jaxview planes: error: {exc}", file=sys.stderr)
         return 2
@@ -151,9 +168,14 @@ def cmd_planes(args) -> int:
     table = Table(title=f"{len(scene.planes)} planes from {len(points)} points -> {args.out}")
     for col in ("plane", "centre (m)", "normal", "size (m)", "inliers"):
         table.add_column(col)
-    for p, n in zip(scene.planes, counts):
-        table.add_row(p.name, "%.3f %.3f %.3f" % p.center, "%.2f %.2f %.2f" % p.normal, "%.3f x %.3f" % p.size,
-                      str(n))
+    for p, n in zip(scene.planes, counts, strict=False):
+        table.add_row(
+            p.name,
+            "{:.3f} {:.3f} {:.3f}".format(*p.center),
+            "{:.2f} {:.2f} {:.2f}".format(*p.normal),
+            "{:.3f} x {:.3f}".format(*p.size),
+            str(n),
+        )
     Console().print(table)
     if args.rrd:
         from jaxview import viz

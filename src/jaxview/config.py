@@ -152,8 +152,13 @@ class Rates:
     control_hz: float = 120.0
 
 
-SECTIONS: dict[str, type] = {"cost": CostParams, "search": SearchParams, "pd": PDGains, "bank": BankParams,
-                             "rates": Rates}
+SECTIONS: dict[str, type] = {
+    "cost": CostParams,
+    "search": SearchParams,
+    "pd": PDGains,
+    "bank": BankParams,
+    "rates": Rates,
+}
 
 
 @dataclasses.dataclass(frozen=True, init=False)
@@ -177,11 +182,23 @@ class Config:
     rates: Rates
     cost_map_resolution: int  # cells per side of `ViewpointPlanner.cost_map` (default 500)
 
-    def __init__(self, cost: CostParams | None = None, search: SearchParams | None = None, pd: PDGains | None = None,
-                 bank: BankParams | None = None, rates: Rates | None = None, cost_map_resolution: int = 500,
-                 **fields: Any) -> None:
-        sections = {"cost": cost or CostParams(), "search": search or SearchParams(), "pd": pd or PDGains(),
-                    "bank": bank or BankParams(), "rates": rates or Rates()}
+    def __init__(
+        self,
+        cost: CostParams | None = None,
+        search: SearchParams | None = None,
+        pd: PDGains | None = None,
+        bank: BankParams | None = None,
+        rates: Rates | None = None,
+        cost_map_resolution: int = 500,
+        **fields: Any,
+    ) -> None:
+        sections = {
+            "cost": cost or CostParams(),
+            "search": search or SearchParams(),
+            "pd": pd or PDGains(),
+            "bank": bank or BankParams(),
+            "rates": rates or Rates(),
+        }
         by_section: dict[str, dict[str, Any]] = {}
         for key, value in fields.items():
             section = FIELD_SECTION.get(key)
@@ -256,8 +273,11 @@ class Config:
         if camera:
             changes["camera"] = _coerce("cost", "camera", camera, source)
         if flat:
-            warnings.warn(f"{source}: flat config keys are deprecated; use nested sections: " + ", ".join(flat),
-                          DeprecationWarning, stacklevel=2)
+            warnings.warn(
+                f"{source}: flat config keys are deprecated; use nested sections: " + ", ".join(flat),
+                DeprecationWarning,
+                stacklevel=2,
+            )
         return cls(**changes)
 
     @classmethod
@@ -276,9 +296,11 @@ FIELD_SECTION: dict[str, str] = {name: sec for sec, cls in SECTIONS.items() for 
 # first-release flat keys -> (section, field); None: dropped
 FLAT_ALIASES: dict[str, tuple[str, str | None]] = {
     **{name: (sec, name) for name, sec in FIELD_SECTION.items() if name != "camera"},
-    "merge_radius": ("bank", "merge_radius"), "alternates_keep": ("bank", "keep"),
+    "merge_radius": ("bank", "merge_radius"),
+    "alternates_keep": ("bank", "keep"),
     "alternates_expire_s": ("bank", "expire_s"),
-    "local_rate_hz": ("rates", "local_hz"), "global_rate_hz": ("rates", "global_hz"),
+    "local_rate_hz": ("rates", "local_hz"),
+    "global_rate_hz": ("rates", "global_hz"),
     "control_rate_hz": ("rates", "control_hz"),
     "plane_thickness": ("cost", None),  # planes carry their own thickness (scene YAML)
 }
@@ -324,10 +346,16 @@ def _validate(cfg: Config) -> None:
     def concrete(v: Any) -> bool:
         return isinstance(v, (int, float))
 
-    checks = [("cost.sigma", cost.sigma), ("cost.eps", cost.eps), ("cost.robot_width", cost.robot_width),
-              ("cost.camera.fx", cost.camera.fx), ("cost.camera.fy", cost.camera.fy),
-              ("rates.local_hz", cfg.rates.local_hz), ("rates.global_hz", cfg.rates.global_hz),
-              ("rates.control_hz", cfg.rates.control_hz)]
+    checks = [
+        ("cost.sigma", cost.sigma),
+        ("cost.eps", cost.eps),
+        ("cost.robot_width", cost.robot_width),
+        ("cost.camera.fx", cost.camera.fx),
+        ("cost.camera.fy", cost.camera.fy),
+        ("rates.local_hz", cfg.rates.local_hz),
+        ("rates.global_hz", cfg.rates.global_hz),
+        ("rates.control_hz", cfg.rates.control_hz),
+    ]
     for name, v in checks:
         if concrete(v) and not (math.isfinite(v) and v > 0):
             raise ValueError(f"config: {name} must be a positive finite number, got {v}")
@@ -337,9 +365,14 @@ def _validate(cfg: Config) -> None:
     lo, hi = search.workspace_min, search.workspace_max
     if all(concrete(v) for v in lo + hi) and any(a >= b for a, b in zip(lo, hi, strict=True)):
         raise ValueError(f"config: workspace_min {lo} must be below workspace_max {hi}")
-    for name, v in (("cost.P", cost.P), ("search.local_iters", search.local_iters),
-                    ("search.global_restarts", search.global_restarts), ("search.global_iters", search.global_iters),
-                    ("search.global_screen", search.global_screen), ("bank.keep", cfg.bank.keep),
-                    ("cost_map_resolution", cfg.cost_map_resolution)):
+    for name, v in (
+        ("cost.P", cost.P),
+        ("search.local_iters", search.local_iters),
+        ("search.global_restarts", search.global_restarts),
+        ("search.global_iters", search.global_iters),
+        ("search.global_screen", search.global_screen),
+        ("bank.keep", cfg.bank.keep),
+        ("cost_map_resolution", cfg.cost_map_resolution),
+    ):
         if v < 1:
             raise ValueError(f"config: {name} must be >= 1, got {v}")

@@ -41,8 +41,14 @@ class TelloPD:
         body = np.array([c * err[0] + s * err[1], -s * err[0] + c * err[1], err[2], err[3]])
         d_err = np.zeros(4) if self.prev_error is None else body - self.prev_error
         self.prev_error = body
-        u = np.array([g.k_h * body[0] + g.d_h * d_err[0], g.k_h * body[1] + g.d_h * d_err[1],
-                      g.k_v * body[2] + g.d_v * d_err[2], g.k_yaw * body[3]])
+        u = np.array(
+            [
+                g.k_h * body[0] + g.d_h * d_err[0],
+                g.k_h * body[1] + g.d_h * d_err[1],
+                g.k_v * body[2] + g.d_v * d_err[2],
+                g.k_yaw * body[3],
+            ]
+        )
         h = np.linalg.norm(u[:2])
         if h > g.max_v_h:
             u[:2] *= g.max_v_h / h

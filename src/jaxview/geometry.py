@@ -92,9 +92,14 @@ def dot3(a: jax.Array, b: jax.Array) -> jax.Array:
 
 def cross3(a: jax.Array, b: jax.Array) -> jax.Array:
     """Cross product over the last axis, elementwise (broadcasting)."""
-    return jnp.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
-                      a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
-                      a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
+    return jnp.stack(
+        [
+            a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+            a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+            a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0],
+        ],
+        axis=-1,
+    )
 
 
 def normalize_axes(axes: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -121,8 +126,11 @@ def aabb_interval(center: jax.Array, half: jax.Array, axes: jax.Array) -> tuple[
 def slab_interval(center, u, v, n, half_size, half_thickness, axes):
     """Projection of a plane slab (oriented box) on each axis."""
     c = dot3(axes, center)
-    r = (jnp.abs(dot3(axes, u)) * half_size[0] + jnp.abs(dot3(axes, v)) * half_size[1]
-         + jnp.abs(dot3(axes, n)) * half_thickness)
+    r = (
+        jnp.abs(dot3(axes, u)) * half_size[0]
+        + jnp.abs(dot3(axes, v)) * half_size[1]
+        + jnp.abs(dot3(axes, n)) * half_thickness
+    )
     return c - r, c + r
 
 
@@ -156,7 +164,9 @@ def hull_face_normals(cam: jax.Array, half: jax.Array, apex: jax.Array) -> jax.A
     """Candidate face normals of the viewing hull: the cuboid's 3 and the 12
     triangles spanned by each cuboid edge and the apex (unnormalised)."""
     edge_points = cam + jnp.asarray(_EDGE_OFFSETS, cam.dtype) * half
-    return jnp.concatenate([jnp.asarray(_EYE, cam.dtype), cross3(jnp.asarray(_EDGE_DIRS, cam.dtype), edge_points - apex)])
+    return jnp.concatenate(
+        [jnp.asarray(_EYE, cam.dtype), cross3(jnp.asarray(_EDGE_DIRS, cam.dtype), edge_points - apex)]
+    )
 
 
 def hull_edge_directions(cam: jax.Array, half: jax.Array, apex: jax.Array) -> jax.Array:
@@ -175,11 +185,13 @@ def segment_box_separation(p, q, center, half) -> jax.Array:
 def hull_slab_separation(cam, half, apex, slab_center, u, v, n, half_size, half_thickness) -> jax.Array:
     """SAT separation (m) between the viewing hull and a plane slab (51 axes)."""
     slab_axes = jnp.stack([u, v, n])
-    raw = jnp.concatenate([hull_face_normals(cam, half, apex), slab_axes,
-                           _crosses(hull_edge_directions(cam, half, apex), slab_axes)])
+    raw = jnp.concatenate(
+        [hull_face_normals(cam, half, apex), slab_axes, _crosses(hull_edge_directions(cam, half, apex), slab_axes)]
+    )
     axes, ok = normalize_axes(raw)
-    return sat_separation(hull_interval(cam, half, apex, axes),
-                          slab_interval(slab_center, u, v, n, half_size, half_thickness, axes), ok)
+    return sat_separation(
+        hull_interval(cam, half, apex, axes), slab_interval(slab_center, u, v, n, half_size, half_thickness, axes), ok
+    )
 
 
 # --------------------------------------------------------------------------- viewing rays (hot path)
@@ -242,8 +254,11 @@ def segments_distance(p1, q1, p2, q2) -> jax.Array:
     denom = a * e - b * b
     s = jnp.clip(_safe_div(b * f - c * e, denom, 1e-9 * a * e + small), 0.0, 1.0)
     t_free = _safe_div(b * s + f, e, small)
-    s = jnp.where(t_free < 0.0, jnp.clip(_safe_div(-c, a, small), 0.0, 1.0),
-                  jnp.where(t_free > 1.0, jnp.clip(_safe_div(b - c, a, small), 0.0, 1.0), s))
+    s = jnp.where(
+        t_free < 0.0,
+        jnp.clip(_safe_div(-c, a, small), 0.0, 1.0),
+        jnp.where(t_free > 1.0, jnp.clip(_safe_div(b - c, a, small), 0.0, 1.0), s),
+    )
     s = jnp.where(e > small, s, jnp.clip(_safe_div(-c, a, small), 0.0, 1.0))
     t = jnp.clip(t_free, 0.0, 1.0)
     diff = (p1 + s[..., None] * d1) - (p2 + t[..., None] * d2)
@@ -290,15 +305,22 @@ def box_planes_separation(center: jax.Array, half: jax.Array, planes: Planes) ->
     # e_k x s: |w| = sqrt(1 - s_k^2); slab radius from (e_k x s).(u, v, n) = e_k.(s x (u, v, n))
     s_cross_delta = {"u": cross3(u, delta), "v": cross3(v, delta), "n": cross3(n, delta)}
     # radius of the slab on e_k x s, for s = u, v, n:  e_k x u -> |n_k| b + |v_k| t, etc.
-    slab_r_cross = {"u": abs_n * b[:, None] + abs_v * t[:, None],
-                    "v": abs_n * a[:, None] + abs_u * t[:, None],
-                    "n": abs_v * a[:, None] + abs_u * b[:, None]}
+    slab_r_cross = {
+        "u": abs_n * b[:, None] + abs_v * t[:, None],
+        "v": abs_n * a[:, None] + abs_u * t[:, None],
+        "n": abs_v * a[:, None] + abs_u * b[:, None],
+    }
     for key, s_axis in (("u", u), ("v", v), ("n", n)):
         abs_s = jnp.abs(s_axis)
         # box radius on e_k x s: sum over the other two components j, l of |s_l| h_j
-        box_r = jnp.stack([abs_s[:, 2] * half[1] + abs_s[:, 1] * half[2],
-                           abs_s[:, 2] * half[0] + abs_s[:, 0] * half[2],
-                           abs_s[:, 1] * half[0] + abs_s[:, 0] * half[1]], axis=-1)
+        box_r = jnp.stack(
+            [
+                abs_s[:, 2] * half[1] + abs_s[:, 1] * half[2],
+                abs_s[:, 2] * half[0] + abs_s[:, 0] * half[2],
+                abs_s[:, 1] * half[0] + abs_s[:, 0] * half[1],
+            ],
+            axis=-1,
+        )
         w_sq = 1.0 - s_axis * s_axis
         ok = w_sq > AXIS_EPS
         w_norm = jnp.sqrt(jnp.where(ok, w_sq, 1.0))
@@ -319,7 +341,8 @@ def closest_plane_point(point: jax.Array, planes: Planes) -> tuple[jax.Array, ja
     With no valid plane it returns the query point itself and distance 0.
     """
     cps = jax.vmap(lambda c, u, v, hs: point_rectangle_closest(point, c, u, v, hs))(
-        planes.center, planes.u, planes.v, planes.half_size)
+        planes.center, planes.u, planes.v, planes.half_size
+    )
     dists = safe_norm(cps - point)
     k = jnp.argmin(jnp.where(planes.mask, dists, jnp.inf))
     any_valid = jnp.any(planes.mask)

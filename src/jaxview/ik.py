@@ -44,8 +44,12 @@ def ik_cost(q, q_prev, p_goal, R_goal, lo, hi, weights: IKWeights, fk):
     pos = jnp.sum((p - p_goal) ** 2)
     rot = 0.5 * jnp.sum((R - R_goal) ** 2)
     motion = jnp.sum(((q - q_prev) / (hi - lo)) ** 2)
-    return (weights.position * pos + weights.rotation * rot + weights.motion * motion
-            + weights.barrier * joint_limit_barrier(q, lo, hi))
+    return (
+        weights.position * pos
+        + weights.rotation * rot
+        + weights.motion * motion
+        + weights.barrier * joint_limit_barrier(q, lo, hi)
+    )
 
 
 def ik_step(q_prev, p_goal, R_goal, lo, hi, step_max, weights: IKWeights, *, fk, iters: int):
@@ -65,8 +69,14 @@ def ik_step(q_prev, p_goal, R_goal, lo, hi, step_max, weights: IKWeights, *, fk,
 class IK:
     """Warm-started IK for an `Arm` at a fixed control rate (Hz)."""
 
-    def __init__(self, arm: Arm | None = None, rate_hz: float = 100.0, iters: int = 10,
-                 weights: IKWeights | None = None, dtype=jnp.float32):
+    def __init__(
+        self,
+        arm: Arm | None = None,
+        rate_hz: float = 100.0,
+        iters: int = 10,
+        weights: IKWeights | None = None,
+        dtype=jnp.float32,
+    ):
         self.arm = arm or Arm()
         self.dtype = dtype
         self.weights = weights or IKWeights()
@@ -83,8 +93,9 @@ class IK:
         args = [np.asarray(a, np.float64) for a in (q, p_goal, R_goal)]
         if not all(np.all(np.isfinite(a)) for a in args):
             raise ValueError("IK needs finite q and EE goal")
-        q_new, info = self._step(*(jnp.asarray(a, self.dtype) for a in args), self.lo, self.hi, self.step_max,
-                                 self.weights)
+        q_new, info = self._step(
+            *(jnp.asarray(a, self.dtype) for a in args), self.lo, self.hi, self.step_max, self.weights
+        )
         self.last_info = info
         return np.asarray(q_new, np.float64)
 

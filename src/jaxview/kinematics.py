@@ -18,16 +18,18 @@ import jax.numpy as jnp
 import numpy as np
 
 # (a, d, alpha) per joint 1..7, then the flange; metres and radians.
-PANDA_DH = np.array([
-    [0.0, 0.333, 0.0],
-    [0.0, 0.0, -math.pi / 2],
-    [0.0, 0.316, math.pi / 2],
-    [0.0825, 0.0, math.pi / 2],
-    [-0.0825, 0.384, -math.pi / 2],
-    [0.0, 0.0, math.pi / 2],
-    [0.088, 0.0, math.pi / 2],
-    [0.0, 0.107, 0.0],
-])
+PANDA_DH = np.array(
+    [
+        [0.0, 0.333, 0.0],
+        [0.0, 0.0, -math.pi / 2],
+        [0.0, 0.316, math.pi / 2],
+        [0.0825, 0.0, math.pi / 2],
+        [-0.0825, 0.384, -math.pi / 2],
+        [0.0, 0.0, math.pi / 2],
+        [0.088, 0.0, math.pi / 2],
+        [0.0, 0.107, 0.0],
+    ]
+)
 PANDA_TCP_OFFSET = 0.1034
 PANDA_Q_MIN = np.array([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])
 PANDA_Q_MAX = np.array([2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973])
@@ -39,12 +41,14 @@ def _dh(a: float, d: float, alpha: float, theta: jax.Array) -> jax.Array:
     ca, sa = math.cos(alpha), math.sin(alpha)
     ct, st = jnp.cos(theta), jnp.sin(theta)
     zero, one = jnp.zeros_like(theta), jnp.ones_like(theta)
-    return jnp.stack([
-        jnp.stack([ct, -st, zero, a * one]),
-        jnp.stack([st * ca, ct * ca, -sa * one, -d * sa * one]),
-        jnp.stack([st * sa, ct * sa, ca * one, d * ca * one]),
-        jnp.stack([zero, zero, zero, one]),
-    ])
+    return jnp.stack(
+        [
+            jnp.stack([ct, -st, zero, a * one]),
+            jnp.stack([st * ca, ct * ca, -sa * one, -d * sa * one]),
+            jnp.stack([st * sa, ct * sa, ca * one, d * ca * one]),
+            jnp.stack([zero, zero, zero, one]),
+        ]
+    )
 
 
 def panda_frames(q: jax.Array) -> jax.Array:

@@ -166,8 +166,11 @@ def rectangles(points: np.ndarray, frame: _Frame, params: MappingParams, name: s
         return []
     if fill >= params.fill_split or depth >= params.max_depth:
         u, sz = (a1, size) if size[0] >= size[1] else (a2, size[::-1])
-        return [Plane(name, _floats(center), _floats(frame.normal), _floats(u), (float(sz[0]), float(sz[1])),
-                      params.thickness)]
+        return [
+            Plane(
+                name, _floats(center), _floats(frame.normal), _floats(u), (float(sz[0]), float(sz[1])), params.thickness
+            )
+        ]
     out = []
     for qi, (su, sv) in enumerate(((-1, -1), (1, -1), (1, 1), (-1, 1))):
         sel = (np.sign(uv[:, 0] + 1e-12) == su) & (np.sign(uv[:, 1] + 1e-12) == sv)
@@ -176,8 +179,9 @@ def rectangles(points: np.ndarray, frame: _Frame, params: MappingParams, name: s
 
 
 # --------------------------------------------------------------------------- the pipeline
-def extract_planes(points: np.ndarray, params: MappingParams | None = None, sensor=(0.0, 0.0, 1.0),
-                   progress=None, seed: int = 0) -> tuple[list[Plane], list[int]]:
+def extract_planes(
+    points: np.ndarray, params: MappingParams | None = None, sensor=(0.0, 0.0, 1.0), progress=None, seed: int = 0
+) -> tuple[list[Plane], list[int]]:
     """Planes found in a cloud, and the number of inliers behind each.
 
     ``sensor`` (m) orients normals towards free space; ``progress`` is an
@@ -227,8 +231,13 @@ def extract_planes(points: np.ndarray, params: MappingParams | None = None, sens
             found = rectangles(piece, _plane_frame(piece, n_fit), params, f"plane-{len(planes)}")
             for p in found:
                 planes.append(p)
-                counts.append(int(np.sum(np.abs((piece - np.asarray(p.center)) @ np.asarray(p.normal))
-                                         < params.distance_threshold)))
+                counts.append(
+                    int(
+                        np.sum(
+                            np.abs((piece - np.asarray(p.center)) @ np.asarray(p.normal)) < params.distance_threshold
+                        )
+                    )
+                )
         if progress:
             progress(1.0 - len(remaining.points) / total)
     if not planes:
@@ -244,7 +253,8 @@ def check_not_collinear(points: np.ndarray, tol: float = 1e-3) -> None:
         raise CloudError("cloud: all points are collinear (or coincident): no plane can be fitted")
 
 
-def scene_from_cloud(points: np.ndarray, name: str = "mapped", params: MappingParams | None = None,
-                     sensor=(0.0, 0.0, 1.0), progress=None) -> tuple[Scene, list[int]]:
+def scene_from_cloud(
+    points: np.ndarray, name: str = "mapped", params: MappingParams | None = None, sensor=(0.0, 0.0, 1.0), progress=None
+) -> tuple[Scene, list[int]]:
     planes, counts = extract_planes(points, params, sensor, progress)
     return Scene(name, tuple(planes)), counts

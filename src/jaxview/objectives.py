@@ -57,8 +57,10 @@ def d_dr_pl(x, ctx: Context, cfg: CostParams) -> jax.Array:
 
 def d_dr_mc(x, ctx: Context, cfg: CostParams) -> jax.Array:
     """Distance drone collision hull -> manipulator collision hull (m)."""
-    return geo.polyline_box_separation(ctx.collision_polyline, x[:3], collision_half_extents(cfg, x.dtype)) \
+    return (
+        geo.polyline_box_separation(ctx.collision_polyline, x[:3], collision_half_extents(cfg, x.dtype))
         - cfg.robot_width
+    )
 
 
 def d_dr_ee(x, ctx: Context, cfg: CostParams) -> jax.Array:
@@ -89,8 +91,9 @@ def d_vh_mo(x, ctx: Context, cfg: CostParams) -> jax.Array:
     """Distance viewing hull -> manipulator occlusion hull (m): the rays' distance
     to the occlusion polyline minus the robot width."""
     cam, half, apex = viewing_hull(x, ctx, cfg)
-    return geo.rays_polyline_distance(geo.viewing_ray_origins(cam, half), apex, ctx.occlusion_polyline) \
-        - cfg.robot_width
+    return (
+        geo.rays_polyline_distance(geo.viewing_ray_origins(cam, half), apex, ctx.occlusion_polyline) - cfg.robot_width
+    )
 
 
 def d_c_new(x, ctx: Context, cfg: CostParams) -> jax.Array:
@@ -157,8 +160,10 @@ def fov_field_of_view(x, ctx: Context, cfg: CostParams) -> jax.Array:
     azimuth = jnp.abs(geo.safe_atan2(left, forward))
     elevation = jnp.abs(geo.safe_atan2(up, forward))
     half_h, half_v = cfg.camera.half_fov()
-    return jnp.maximum(azimuth - cfg.fov_margin * half_h, 0.0) ** 2 + \
-        jnp.maximum(elevation - cfg.fov_margin * half_v, 0.0) ** 2
+    return (
+        jnp.maximum(azimuth - cfg.fov_margin * half_h, 0.0) ** 2
+        + jnp.maximum(elevation - cfg.fov_margin * half_v, 0.0) ** 2
+    )
 
 
 TERM_FUNCTIONS = {

@@ -50,9 +50,17 @@ class Pilot:
     ``search_device``: an XLA device for the global search (None: the default).
     """
 
-    def __init__(self, scene: Scene, config: Config | None = None, *, planner_config: Config | None = None,
-                 arm: Arm | None = None, seed: int = 0, clock: Callable[[], float] = time.monotonic,
-                 search_device=None):
+    def __init__(
+        self,
+        scene: Scene,
+        config: Config | None = None,
+        *,
+        planner_config: Config | None = None,
+        arm: Arm | None = None,
+        seed: int = 0,
+        clock: Callable[[], float] = time.monotonic,
+        search_device=None,
+    ):
         self.scene = scene
         self.config = config or Config.for_scene(scene)
         self.arm = arm or Arm(scene.arm_model)

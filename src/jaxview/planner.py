@@ -44,8 +44,9 @@ def _workspace_bounds(search: SearchParams, dtype):
 
 
 # --------------------------------------------------------------------------- pure kernels
-def local_step(drone, last_command, arm_state: ArmState, planes: Planes, cost: CostParams, search: SearchParams,
-               arm: ArmFn):
+def local_step(
+    drone, last_command, arm_state: ArmState, planes: Planes, cost: CostParams, search: SearchParams, arm: ArmFn
+):
     """One warm-started local step (terms c1..c8, fov) in the box around the last command.
 
     Box: +-local_box_xyz per axis and +-local_box_yaw around ``last_command``,
@@ -66,8 +67,9 @@ def local_step(drone, last_command, arm_state: ArmState, planes: Planes, cost: C
     return x.at[3].set(wrap_angle(x[3])), info
 
 
-def global_candidates(key, drone, arm_state: ArmState, planes: Planes, cost: CostParams, search: SearchParams,
-                      arm: ArmFn, n: int):
+def global_candidates(
+    key, drone, arm_state: ArmState, planes: Planes, cost: CostParams, search: SearchParams, arm: ArmFn, n: int
+):
     """``n`` random starts over the workspace, screened, then optimised in one vmapped batch
     (terms c1..c7, fov and c9).
 
@@ -136,8 +138,14 @@ class ViewpointPlanner:
     as ``q`` is still read as keypoints (the first release's call form).
     """
 
-    def __init__(self, scene: Scene, config: Config | None = None, arm: ArmFn | None = None,
-                 capacity: int | None = None, dtype=jnp.float32):
+    def __init__(
+        self,
+        scene: Scene,
+        config: Config | None = None,
+        arm: ArmFn | None = None,
+        capacity: int | None = None,
+        dtype=jnp.float32,
+    ):
         self.scene = scene
         self.config = config or Config.for_scene(scene)
         self.arm = arm if arm is not None else Arm(scene.arm_model)
@@ -158,8 +166,7 @@ class ViewpointPlanner:
     # ------------------------------------------------------------ planes at run time
     def set_planes(self, planes: Planes | Scene) -> None:
         """Replace the planes without recompiling (same capacity and dtype)."""
-        new = planes.to_planes(capacity=self.planes.capacity, dtype=self.dtype) if isinstance(planes, Scene) \
-            else planes
+        new = planes.to_planes(capacity=self.planes.capacity, dtype=self.dtype) if isinstance(planes, Scene) else planes
         if new.capacity != self.planes.capacity:
             raise ValueError(f"plane capacity {new.capacity} differs from the planner's {self.planes.capacity}")
         self.planes = new
@@ -203,6 +210,7 @@ class ViewpointPlanner:
         """The cost and search sections with their float leaves on the device, converted
         once per config (passing Python floats on every call costs more than the solve)."""
         if self._params_src is not self.config:
+
             def put(section):
                 return jax.tree.map(lambda v: jnp.asarray(v, self.dtype), section)
 
@@ -243,8 +251,7 @@ class ViewpointPlanner:
     def last_info(self) -> SolveInfo | None:
         return None if self.last_result is None else self.last_result.info
 
-    def search(self, key, drone, q=None, n: int | None = None, k: int | None = None, *,
-               keypoints=None) -> Alternates:
+    def search(self, key, drone, q=None, n: int | None = None, k: int | None = None, *, keypoints=None) -> Alternates:
         """Global search: ``n`` restarts (default config.search.global_restarts), the
         ``k`` best distinct viewpoints (default config.bank.keep)."""
         k = self.config.bank.keep if k is None else _positive_int(k, "k")
@@ -278,8 +285,11 @@ class ViewpointPlanner:
 
     def cost_at(self, q, positions, *, keypoints=None) -> np.ndarray:
         """View + collision cost at positions (..., 3), yaw facing the EE."""
-        return np.asarray(self._points_cost(self.arm_state(q, keypoints), self.planes, self._params()[0],
-                                            jnp.asarray(positions, self.dtype)))
+        return np.asarray(
+            self._points_cost(
+                self.arm_state(q, keypoints), self.planes, self._params()[0], jnp.asarray(positions, self.dtype)
+            )
+        )
 
     def cost_map(self, q, resolution: int | None = None, z: float | None = None) -> np.ndarray:
         """(res, res) view + collision cost over the workspace's x, y range at EE

@@ -21,8 +21,9 @@ def sample_rectangle(p: Plane, density: float, rng: np.random.Generator) -> np.n
     return np.asarray(p.center) + a[:, None] * np.asarray(p.u) + b[:, None] * np.asarray(p.v)
 
 
-def occluded(origin: np.ndarray, points: np.ndarray, planes: list[Plane], own: np.ndarray,
-             eps: float = 1e-3) -> np.ndarray:
+def occluded(
+    origin: np.ndarray, points: np.ndarray, planes: list[Plane], own: np.ndarray, eps: float = 1e-3
+) -> np.ndarray:
     """(N,) True where the segment origin -> point crosses a rectangle other than the point's own."""
     hidden = np.zeros(len(points), bool)
     d = points - origin
@@ -38,8 +39,9 @@ def occluded(origin: np.ndarray, points: np.ndarray, planes: list[Plane], own: n
     return hidden
 
 
-def synthetic_scan(planes: list[Plane], origins, density: float = 3000.0, noise: float = 0.005,
-                   dropout: float = 0.0, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+def synthetic_scan(
+    planes: list[Plane], origins, density: float = 3000.0, noise: float = 0.005, dropout: float = 0.0, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
     """Points (N, 3) and the index of the rectangle each came from (N,)."""
     rng = np.random.default_rng(seed)
     pts, own = [], []
@@ -69,8 +71,9 @@ def box_faces(name: str, center, half) -> list[Plane]:
             u[i] = 1.0
             v = np.cross(n, u)
             size = (2 * h[i], 2 * h[int(np.argmax(np.abs(v)))])
-            faces.append(Plane(f"{name}-{'xyz'[k]}{'+' if s > 0 else '-'}", tuple(c + h[k] * n), tuple(n),
-                               tuple(u), size))
+            faces.append(
+                Plane(f"{name}-{'xyz'[k]}{'+' if s > 0 else '-'}", tuple(c + h[k] * n), tuple(n), tuple(u), size)
+            )
     return faces
 
 

@@ -62,8 +62,11 @@ class Plane:
         """(...,) bool: the points lie within ``tolerance`` (m) of the rectangle
         (its mid-surface): off the plane by at most that, over it or its edges by at most that."""
         c = self.plane_coordinates(points)
-        return (np.abs(c[..., 2]) <= tolerance) & (np.abs(c[..., 0]) <= self.size[0] / 2 + tolerance) \
+        return (
+            (np.abs(c[..., 2]) <= tolerance)
+            & (np.abs(c[..., 0]) <= self.size[0] / 2 + tolerance)
             & (np.abs(c[..., 1]) <= self.size[1] / 2 + tolerance)
+        )
 
     def corners(self) -> np.ndarray:
         """(4, 3) rectangle corners (m), counter-clockwise about the normal."""
@@ -113,8 +116,13 @@ class Scene:
     def to_dict(self) -> dict[str, Any]:
         planes = []
         for p in self.planes:
-            d = {"name": p.name, "center": _floats(p.center), "normal": _floats(p.normal), "u": _floats(p.u),
-                 "size": _floats(p.size)}
+            d = {
+                "name": p.name,
+                "center": _floats(p.center),
+                "normal": _floats(p.normal),
+                "u": _floats(p.u),
+                "size": _floats(p.size),
+            }
             if p.thickness != DEFAULT_THICKNESS:
                 d["thickness"] = p.thickness
             planes.append(d)
@@ -174,7 +182,7 @@ def scene_from_dict(data: Any, source: str = "<dict>") -> Scene:
     _no_unknown(ws, {"min", "max"}, f"{source}: workspace")
     ws_min = _vec(ws.get("min", [-2.0, -2.0, 0.2]), 3, f"{source}: workspace", "min")
     ws_max = _vec(ws.get("max", [2.0, 2.0, 2.0]), 3, f"{source}: workspace", "max")
-    if any(a >= b for a, b in zip(ws_min, ws_max)):
+    if any(a >= b for a, b in zip(ws_min, ws_max, strict=False)):
         raise SceneError(f"{source}: workspace: min {ws_min} must be below max {ws_max}")
     arm = data.get("arm", {}) or {}
     _no_unknown(arm, {"model", "q0"}, f"{source}: arm")
@@ -198,8 +206,9 @@ def scene_from_dict(data: Any, source: str = "<dict>") -> Scene:
             raise SceneError(f"{where}: must be a mapping")
         _no_unknown(t, _TARGET_KEYS, where)
         tname = _required(t, "name", where)
-        targets.append(Target(str(tname), _vec(_required(t, "position", where), 3, f"{source}: target {tname!r}",
-                                                 "position")))
+        targets.append(
+            Target(str(tname), _vec(_required(t, "position", where), 3, f"{source}: target {tname!r}", "position"))
+        )
     _unique([t.name for t in targets], f"{source}: targets")
     return Scene(name, planes, tuple(targets), ws_min, ws_max, model, q0, start, source)
 
@@ -221,7 +230,7 @@ def _plane(p: Any, index: int, source: str) -> Plane:
     u_norm = math.sqrt(sum(c * c for c in u))
     if abs(u_norm - 1.0) > _UNIT_TOL:
         raise SceneError(f"{where}: field 'u' must be a unit vector (norm {u_norm:.4g})")
-    if abs(sum(a * b for a, b in zip(normal, u))) > _ORTHO_TOL:
+    if abs(sum(a * b for a, b in zip(normal, u, strict=False))) > _ORTHO_TOL:
         raise SceneError(f"{where}: field 'u' must be orthogonal to 'normal'")
     if any(s <= 0 for s in size):
         raise SceneError(f"{where}: field 'size' must be positive, got {list(size)}")

@@ -25,8 +25,14 @@ def projected_gradient_norm(z: jax.Array, g: jax.Array, lo: jax.Array, hi: jax.A
     return jnp.linalg.norm(z - jnp.clip(z - g, lo, hi))
 
 
-def minimize_box(fun: Callable[[jax.Array], jax.Array], z0: jax.Array, lo: jax.Array, hi: jax.Array,
-                 iters: int, first_step: float = 0.5) -> tuple[jax.Array, SolveInfo]:
+def minimize_box(
+    fun: Callable[[jax.Array], jax.Array],
+    z0: jax.Array,
+    lo: jax.Array,
+    hi: jax.Array,
+    iters: int,
+    first_step: float = 0.5,
+) -> tuple[jax.Array, SolveInfo]:
     """Minimise ``fun`` over the box [lo, hi] from ``z0`` with ``iters`` evaluations.
 
     ``first_step`` is the largest coordinate change of the first trial step
@@ -47,7 +53,10 @@ def minimize_box(fun: Callable[[jax.Array], jax.Array], z0: jax.Array, lo: jax.A
         sy, ss = jnp.dot(s, y), jnp.dot(s, s)
         bb = jnp.where(sy > tiny * ss, ss / jnp.where(sy > tiny * ss, sy, 1.0), 2.0 * alpha)
         alpha_next = jnp.clip(jnp.where(better, bb, 0.25 * alpha), tiny, huge)
-        pick = lambda new, old: jnp.where(better, new, old)
+
+        def pick(new, old):
+            return jnp.where(better, new, old)
+
         return pick(z_try, z), pick(v_try, v), pick(g_try, g), alpha_next, accepted + better.astype(jnp.int32)
 
     z, v, g, _, accepted = jax.lax.fori_loop(0, iters, body, (z0, v0, g0, alpha0, jnp.zeros((), jnp.int32)))

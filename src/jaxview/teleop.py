@@ -17,8 +17,12 @@ from jaxview.frames import exp_so3, rot_z
 FRAMES = ("drone", "ee", "base", "viewer")
 
 
-def frame_rotation(frame: str, drone_yaw: float | None = None, ee_rotation: np.ndarray | None = None,
-                   viewer_rotation: np.ndarray | None = None) -> np.ndarray:
+def frame_rotation(
+    frame: str,
+    drone_yaw: float | None = None,
+    ee_rotation: np.ndarray | None = None,
+    viewer_rotation: np.ndarray | None = None,
+) -> np.ndarray:
     """World-from-frame rotation for a teleoperation frame."""
     if frame == "base":
         return np.eye(3)
@@ -46,7 +50,7 @@ class TeleopState:
     rotation: np.ndarray
     gripper_open: bool = True
 
-    def apply_twist(self, twist, dt: float, frame: str = "base", **frame_args) -> "TeleopState":
+    def apply_twist(self, twist, dt: float, frame: str = "base", **frame_args) -> TeleopState:
         """Integrate a twist (m/s, rad/s) given in ``frame`` over dt (s), in place."""
         twist = np.asarray(twist, float)
         if twist.shape != (6,) or not np.all(np.isfinite(twist)):

@@ -35,21 +35,48 @@ def log_scene(rec: rr.RecordingStream, scene: Scene) -> None:
     corners = [p.corners() for p in scene.planes]
     if corners:
         verts = np.concatenate(corners)
-        tris = np.array([[4 * i, 4 * i + 1, 4 * i + 2] for i in range(len(corners))]
-                        + [[4 * i, 4 * i + 2, 4 * i + 3] for i in range(len(corners))])
-        rec.log("world/planes", rr.Mesh3D(vertex_positions=verts, triangle_indices=tris,
-                                          vertex_colors=np.tile(PLANE_COLOR, (len(verts), 1))), static=True)
-        rec.log("world/plane_edges", rr.LineStrips3D([np.vstack([c, c[:1]]) for c in corners],
-                                                     labels=[p.name for p in scene.planes], colors=[90, 90, 110]),
-                static=True)
+        tris = np.array(
+            [[4 * i, 4 * i + 1, 4 * i + 2] for i in range(len(corners))]
+            + [[4 * i, 4 * i + 2, 4 * i + 3] for i in range(len(corners))]
+        )
+        rec.log(
+            "world/planes",
+            rr.Mesh3D(
+                vertex_positions=verts, triangle_indices=tris, vertex_colors=np.tile(PLANE_COLOR, (len(verts), 1))
+            ),
+            static=True,
+        )
+        rec.log(
+            "world/plane_edges",
+            rr.LineStrips3D(
+                [np.vstack([c, c[:1]]) for c in corners], labels=[p.name for p in scene.planes], colors=[90, 90, 110]
+            ),
+            static=True,
+        )
     if scene.targets:
-        rec.log("world/targets", rr.Points3D([t.position for t in scene.targets], labels=[t.name for t in scene.targets],
-                                             radii=0.015, colors=[30, 170, 60]), static=True)
+        rec.log(
+            "world/targets",
+            rr.Points3D(
+                [t.position for t in scene.targets],
+                labels=[t.name for t in scene.targets],
+                radii=0.015,
+                colors=[30, 170, 60],
+            ),
+            static=True,
+        )
 
 
-def log_tick(rec: rr.RecordingStream, t: float, drone: np.ndarray, command: np.ndarray, arm_points: np.ndarray,
-             drone_half_size=(0.09, 0.09, 0.02), terms: dict[str, float] | None = None,
-             alternates: np.ndarray | None = None, highlighted: int | None = None) -> None:
+def log_tick(
+    rec: rr.RecordingStream,
+    t: float,
+    drone: np.ndarray,
+    command: np.ndarray,
+    arm_points: np.ndarray,
+    drone_half_size=(0.09, 0.09, 0.02),
+    terms: dict[str, float] | None = None,
+    alternates: np.ndarray | None = None,
+    highlighted: int | None = None,
+) -> None:
     """One control tick at time ``t`` (s)."""
     rec.set_time("sim_time", duration=float(t))
     rec.log("world/arm", rr.LineStrips3D([arm_points], colors=ARM_COLOR, radii=0.02))
@@ -62,8 +89,12 @@ def log_tick(rec: rr.RecordingStream, t: float, drone: np.ndarray, command: np.n
         colors = np.tile(ALT_COLOR, (len(alternates), 1))
         if highlighted is not None:
             colors[highlighted] = (255, 210, 0)
-        rec.log("world/alternates", rr.Points3D(alternates[:, :3], colors=colors, radii=0.03,
-                                                labels=[f"#{i + 1}" for i in range(len(alternates))]))
+        rec.log(
+            "world/alternates",
+            rr.Points3D(
+                alternates[:, :3], colors=colors, radii=0.03, labels=[f"#{i + 1}" for i in range(len(alternates))]
+            ),
+        )
     if terms:
         for name, value in terms.items():
             rec.log(f"cost/{name}", rr.Scalars(float(value)))
@@ -88,6 +119,10 @@ def log_planes_cloud(rec: rr.RecordingStream, points: np.ndarray, planes, tolera
         colors[p.contains(points, tolerance)] = palette[k]
     rec.log("map/cloud", rr.Points3D(points, colors=colors, radii=0.004), static=True)
     corners = [p.corners() for p in planes]
-    rec.log("map/rectangles", rr.LineStrips3D([np.vstack([c, c[:1]]) for c in corners],
-                                              labels=[p.name for p in planes], colors=palette[: len(planes)]),
-            static=True)
+    rec.log(
+        "map/rectangles",
+        rr.LineStrips3D(
+            [np.vstack([c, c[:1]]) for c in corners], labels=[p.name for p in planes], colors=palette[: len(planes)]
+        ),
+        static=True,
+    )

@@ -17,8 +17,10 @@ import socket
 import threading
 import time
 
-STATE = ("mid:-1;x:0;y:0;z:0;mpry:0,0,0;pitch:0;roll:0;yaw:0;vgx:0;vgy:0;vgz:0;templ:60;temph:62;tof:10;h:0;"
-         "bat:87;baro:0.00;time:0;agx:0.00;agy:0.00;agz:-1000.00;\r\n")
+STATE = (
+    "mid:-1;x:0;y:0;z:0;mpry:0,0,0;pitch:0;roll:0;yaw:0;vgx:0;vgy:0;vgz:0;templ:60;temph:62;tof:10;h:0;"
+    "bat:87;baro:0.00;time:0;agx:0.00;agy:0.00;agz:-1000.00;\r\n"
+)
 
 
 def main(argv=None) -> int:
@@ -51,7 +53,7 @@ def main(argv=None) -> int:
         while time.monotonic() - t0 < args.lifetime:
             try:
                 data, addr = sock.recvfrom(1024)
-            except socket.timeout:
+            except TimeoutError:
                 continue
             cmd = data.decode(errors="replace").strip()
             client["addr"] = addr

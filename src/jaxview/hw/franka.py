@@ -24,8 +24,7 @@ def parse_state(data: bytes) -> np.ndarray | None:
 
 
 class FrankaBridge:
-    def __init__(self, bridge: tuple[str, int], listen_port: int = 0, q_min=None, q_max=None,
-                 clock=time.monotonic):
+    def __init__(self, bridge: tuple[str, int], listen_port: int = 0, q_min=None, q_max=None, clock=time.monotonic):
         self.bridge = bridge
         self.q_min = None if q_min is None else np.asarray(q_min, float)
         self.q_max = None if q_max is None else np.asarray(q_max, float)

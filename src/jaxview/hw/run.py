@@ -32,8 +32,17 @@ class HardwareRun:
     targets out, three threads. The loop logic (IK, local step, transition,
     search, bank) is the pilot's, the same code the simulator runs."""
 
-    def __init__(self, scene, tello, mocap, franka=None, teleop_port: int | None = None, config=None,
-                 takeoff: bool = True, restarts: int = 128):
+    def __init__(
+        self,
+        scene,
+        tello,
+        mocap,
+        franka=None,
+        teleop_port: int | None = None,
+        config=None,
+        takeoff: bool = True,
+        restarts: int = 128,
+    ):
         import jax
 
         import jaxview as jv
@@ -114,8 +123,12 @@ class HardwareRun:
                 msg = json.loads(data.decode())
                 frame = msg.get("frame", "base")
                 if "twist" in msg and not self.pilot.moving:
-                    self.teleop.apply_twist(msg["twist"], 1.0 / self.cfg.rates.local_hz, frame,
-                                            **({"drone_yaw": pose[3]} if frame == "drone" else {}))
+                    self.teleop.apply_twist(
+                        msg["twist"],
+                        1.0 / self.cfg.rates.local_hz,
+                        frame,
+                        **({"drone_yaw": pose[3]} if frame == "drone" else {}),
+                    )
                 if "toggle" in msg:
                     self.pilot.toggle(int(msg["toggle"]))
                 if msg.get("select"):
@@ -159,8 +172,10 @@ class HardwareRun:
         try:
             if self.takeoff:
                 self.tello.takeoff()
-            threads = [threading.Thread(target=self.control_loop, daemon=True),
-                       threading.Thread(target=self.search_loop, daemon=True)]
+            threads = [
+                threading.Thread(target=self.control_loop, daemon=True),
+                threading.Thread(target=self.search_loop, daemon=True),
+            ]
             for t in threads:
                 t.start()
             period = 1.0 / self.cfg.rates.local_hz
@@ -184,8 +199,9 @@ class HardwareRun:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m jaxview.hw.run", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="python -m jaxview.hw.run", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--scene", default="panel_workspace", help="scene YAML or bundled scene name")
     ap.add_argument("--tello", default="192.168.10.1")
     ap.add_argument("--mocap-port", type=int, default=5005)
@@ -202,7 +218,6 @@ def main(argv=None) -> int:
 
     xla_flags.configure()
     import jaxview as jv
-
     from jaxview.hw.franka import FrankaBridge
     from jaxview.hw.mocap import UdpPoseReceiver
     from jaxview.hw.tello import TelloDriver
@@ -214,8 +229,15 @@ def main(argv=None) -> int:
         host, port = args.franka.rsplit(":", 1)
         arm = jv.Arm(scene.arm_model)
         franka = FrankaBridge((host, int(port)), args.franka_listen, arm.q_min, arm.q_max)
-    run = HardwareRun(scene, TelloDriver(args.tello), mocap, franka, args.teleop_port, restarts=args.restarts,
-                      takeoff=not args.no_takeoff)
+    run = HardwareRun(
+        scene,
+        TelloDriver(args.tello),
+        mocap,
+        franka,
+        args.teleop_port,
+        restarts=args.restarts,
+        takeoff=not args.no_takeoff,
+    )
     result = run.run(args.duration)
     print(json.dumps(result))
     mocap.close()

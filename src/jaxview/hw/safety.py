@@ -27,7 +27,9 @@ class Supervisor:
     landed: bool = False
     reason: str = ""
 
-    def decide(self, pose_age_s: float | None, command_ok: bool, drone_ok: bool, land_requested: bool = False) -> Action:
+    def decide(
+        self, pose_age_s: float | None, command_ok: bool, drone_ok: bool, land_requested: bool = False
+    ) -> Action:
         """The action for this tick; ``pose_age_s`` None means no pose ever arrived."""
         if self.landed:
             return Action.LAND

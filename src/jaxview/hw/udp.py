@@ -27,8 +27,13 @@ def parse_floats(data: bytes, key: str, n: int) -> list[float] | None:
 
 
 class LatestDatagram:
-    def __init__(self, parse: Callable[[bytes], Any | None], port: int = 0, host: str = "127.0.0.1",
-                 clock: Callable[[], float] = time.monotonic):
+    def __init__(
+        self,
+        parse: Callable[[bytes], Any | None],
+        port: int = 0,
+        host: str = "127.0.0.1",
+        clock: Callable[[], float] = time.monotonic,
+    ):
         self.parse, self.clock = parse, clock
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind((host, port))
@@ -45,7 +50,7 @@ class LatestDatagram:
         while not self._stop.is_set():
             try:
                 data, _ = self.sock.recvfrom(4096)
-            except (socket.timeout, OSError):
+            except (TimeoutError, OSError):
                 continue
             value = self.parse(data)
             if value is None:

@@ -29,8 +29,9 @@ def deviations(commanded: np.ndarray, actual: np.ndarray, settle: int = 0) -> di
     return {"x": float(m[0]), "y": float(m[1]), "z": float(m[2]), "yaw": float(m[3])}
 
 
-def characterize_log(path: str | Path, out: str | Path | None = None, settle_s: float = 2.0,
-                     base: Config | None = None) -> dict[str, float]:
+def characterize_log(
+    path: str | Path, out: str | Path | None = None, settle_s: float = 2.0, base: Config | None = None
+) -> dict[str, float]:
     """Read an npz with ``command`` and ``drone`` (N, 4) and ``t`` (N,) (the simulator's
     trajectory.npz, or a hardware log in the same layout); write dp into a config YAML."""
     data = np.load(path)
@@ -55,6 +56,6 @@ def hover_log(seconds: float = 30.0, seed: int = 0, rate_hz: float = 120.0) -> d
     t = np.arange(n) / rate_hz
     cmd = np.zeros((n, 4))
     cmd[:, 2] = 1.0
-    cmd[n // 2:, 0] = 0.02 * np.sin(0.5 * t[n // 2:])  # slow tracking in the second half
+    cmd[n // 2 :, 0] = 0.02 * np.sin(0.5 * t[n // 2 :])  # slow tracking in the second half
     actual = np.array([drone.tick(c) for c in cmd])
     return {"t": t, "command": cmd, "drone": actual}

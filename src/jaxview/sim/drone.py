@@ -31,7 +31,7 @@ class TelloParams:
     wobble_time_s: float = 0.7  # correlation time of the wobble
 
     @staticmethod
-    def from_config(cfg: Config) -> "TelloParams":
+    def from_config(cfg: Config) -> TelloParams:
         """The config's PD gains and control rate; the wobble bounded by its Delta-p."""
         return TelloParams(cfg.pd, cfg.rates.control_hz, disturbance=tuple(cfg.cost.dp))
 

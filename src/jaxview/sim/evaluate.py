@@ -25,8 +25,15 @@ def evaluate(task_dir: Path, out: Path, seeds: int = 10, restarts: int = 128, pr
         for uncertainty in (True, False):
             for seed in range(seeds):
                 run_dir = out / f"{name}-{'dp' if uncertainty else 'nodp'}-{seed}"
-                m = run_sim(task, run_dir, seed=seed, uncertainty=uncertainty, restarts=restarts,
-                            progress=progress, record=(seed == 0))
+                m = run_sim(
+                    task,
+                    run_dir,
+                    seed=seed,
+                    uncertainty=uncertainty,
+                    restarts=restarts,
+                    progress=progress,
+                    record=(seed == 0),
+                )
                 rows.append(m)
     summary = summarise_rows(rows)
     (out / "results.json").write_text(json.dumps({"runs": rows, "summary": summary}, indent=2))
@@ -42,24 +49,40 @@ def summarise_rows(rows: list[dict]) -> list[dict]:
             sel = [r for r in rows if r["task"] == name and r["uncertainty"] == unc]
             if not sel:
                 continue
-            out.append({
-                "task": name, "uncertainty": unc, "runs": len(sel),
-                "duration_s": float(np.mean([r["duration_s"] for r in sel])),
-                "occluded_pct": float(100 * np.mean([r["occluded_s"] / r["duration_s"] for r in sel])),
-                "occlusion_events": float(np.mean([r["occlusion_events"] for r in sel])),
-                "collisions": int(np.sum([r["collisions"] for r in sel])),
-                "runs_with_collision": int(np.sum([r["collisions"] > 0 for r in sel])),
-                "min_clearance_m": float(np.min([r["min_clearance_m"] for r in sel])),
-                "mean_view_cost": float(np.mean([r["mean_view_cost"] for r in sel])),
-                "alternates_selected": float(np.mean([r["alternates_selected"] for r in sel])),
-                "realtime_factor": float(np.mean([r["realtime_factor"] for r in sel])),
-            })
+            out.append(
+                {
+                    "task": name,
+                    "uncertainty": unc,
+                    "runs": len(sel),
+                    "duration_s": float(np.mean([r["duration_s"] for r in sel])),
+                    "occluded_pct": float(100 * np.mean([r["occluded_s"] / r["duration_s"] for r in sel])),
+                    "occlusion_events": float(np.mean([r["occlusion_events"] for r in sel])),
+                    "collisions": int(np.sum([r["collisions"] for r in sel])),
+                    "runs_with_collision": int(np.sum([r["collisions"] > 0 for r in sel])),
+                    "min_clearance_m": float(np.min([r["min_clearance_m"] for r in sel])),
+                    "mean_view_cost": float(np.mean([r["mean_view_cost"] for r in sel])),
+                    "alternates_selected": float(np.mean([r["alternates_selected"] for r in sel])),
+                    "realtime_factor": float(np.mean([r["realtime_factor"] for r in sel])),
+                }
+            )
     return out
 
 
 def markdown_table(summary: list[dict]) -> str:
-    cols = ["task", "uncertainty", "runs", "duration_s", "occluded_pct", "occlusion_events", "collisions",
-            "runs_with_collision", "min_clearance_m", "mean_view_cost", "alternates_selected", "realtime_factor"]
+    cols = [
+        "task",
+        "uncertainty",
+        "runs",
+        "duration_s",
+        "occluded_pct",
+        "occlusion_events",
+        "collisions",
+        "runs_with_collision",
+        "min_clearance_m",
+        "mean_view_cost",
+        "alternates_selected",
+        "realtime_factor",
+    ]
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for r in summary:
         lines.append("| " + " | ".join(f"{r[c]:.3g}" if isinstance(r[c], float) else str(r[c]) for c in cols) + " |")

@@ -50,13 +50,24 @@ def check_reachable(task: Task, ik: IK, q0: np.ndarray) -> None:
             q = fast.solve(q, step.position, step.rotation)
         pos_err, rot_err = fast.errors(q, step.position, step.rotation)
         if pos_err > 0.01 or rot_err > np.radians(5):
-            raise TaskError(f"{task.source}: step #{k + 1} ({step.name}) is not reachable: closest EE pose is "
-                            f"{pos_err * 100:.1f} cm and {np.degrees(rot_err):.1f} deg away")
+            raise TaskError(
+                f"{task.source}: step #{k + 1} ({step.name}) is not reachable: closest EE pose is "
+                f"{pos_err * 100:.1f} cm and {np.degrees(rot_err):.1f} deg away"
+            )
 
 
-def run_sim(task: Task, out: Path | None, seed: int = 0, uncertainty: bool = True, restarts: int = 128,
-            progress: bool = True, config: Config | None = None, policy: OperatorPolicy | None = None,
-            record: bool = True, max_seconds: float | None = None) -> dict:
+def run_sim(
+    task: Task,
+    out: Path | None,
+    seed: int = 0,
+    uncertainty: bool = True,
+    restarts: int = 128,
+    progress: bool = True,
+    config: Config | None = None,
+    policy: OperatorPolicy | None = None,
+    record: bool = True,
+    max_seconds: float | None = None,
+) -> dict:
     """Run a task; writes trajectory.npz, metrics.json and run.rrd to ``out``. Returns the metrics.
 
     ``uncertainty=False`` sets Delta-p = 0 in the optimizer only (the simulated
@@ -67,8 +78,14 @@ def run_sim(task: Task, out: Path | None, seed: int = 0, uncertainty: bool = Tru
     arm = Arm(scene.arm_model)
     q = np.asarray(scene.q0, float)
     clock = SimClock()
-    pilot = Pilot(scene, cfg, planner_config=cfg if uncertainty else cfg.replace(dp=(0.0, 0.0, 0.0)), arm=arm,
-                  seed=seed, clock=clock)
+    pilot = Pilot(
+        scene,
+        cfg,
+        planner_config=cfg if uncertainty else cfg.replace(dp=(0.0, 0.0, 0.0)),
+        arm=arm,
+        seed=seed,
+        clock=clock,
+    )
     check_reachable(task, pilot.ik, q)
     world = GroundTruthWorld(scene, arm, cfg)
     drone = SimulatedTello(scene.drone_start, TelloParams.from_config(cfg), seed=seed)
@@ -89,8 +106,19 @@ def run_sim(task: Task, out: Path | None, seed: int = 0, uncertainty: bool = Tru
             viz.log_scene(rec, scene)
             viz.log_cost_map(rec, pilot.planner.cost_map(q, resolution=100), "cost_map_start")
 
-    fields = ("t", "drone", "command", "q", "ee", "arm_points", "visible", "collision", "mode", "view_cost",
-              "clearance")
+    fields = (
+        "t",
+        "drone",
+        "command",
+        "q",
+        "ee",
+        "arm_points",
+        "visible",
+        "collision",
+        "mode",
+        "view_cost",
+        "clearance",
+    )
     log = {k: [] for k in fields}
     step_ms, search_s = [], []
     goal_i = 0
@@ -136,23 +164,47 @@ def run_sim(task: Task, out: Path | None, seed: int = 0, uncertainty: bool = Tru
         occluded_for = 0.0 if visible else occluded_for + dt
         high_for = high_for + dt if view_cost > policy.high_cost else 0.0
         best = pilot.best_alternate_cost()
-        unhappy = (occluded_for >= policy.occluded_s or high_for >= policy.high_cost_s) and \
-            best < policy.improvement * view_cost
-        if not pilot.moving and sim_t - last_switch > policy.cooldown_s and np.isfinite(best) and \
-                (unhappy or occluded_for >= policy.give_up_s):
+        unhappy = (
+            occluded_for >= policy.occluded_s or high_for >= policy.high_cost_s
+        ) and best < policy.improvement * view_cost
+        if (
+            not pilot.moving
+            and sim_t - last_switch > policy.cooldown_s
+            and np.isfinite(best)
+            and (unhappy or occluded_for >= policy.give_up_s)
+        ):
             pilot.select(measured, index=0)
             selected += 1
             occluded_for = high_for = 0.0
 
         pts = pilot.planner.keypoints(q)
-        for k, v in (("t", sim_t), ("drone", true_pose), ("command", command.copy()), ("q", q.copy()),
-                     ("ee", world.ee), ("arm_points", pts), ("visible", visible), ("collision", collision),
-                     ("mode", 1 if moving else 0), ("view_cost", view_cost), ("clearance", world.clearance())):
+        for k, v in (
+            ("t", sim_t),
+            ("drone", true_pose),
+            ("command", command.copy()),
+            ("q", q.copy()),
+            ("ee", world.ee),
+            ("arm_points", pts),
+            ("visible", visible),
+            ("collision", collision),
+            ("mode", 1 if moving else 0),
+            ("view_cost", view_cost),
+            ("clearance", world.clearance()),
+        ):
             log[k].append(v)
         if rec is not None and i % 5 == 0:
             bank = pilot.bank
-            viz.log_tick(rec, sim_t, true_pose, command, pts, cfg.cost.drone_half_size, None, bank.poses,
-                         bank.cursor if len(bank) else None)
+            viz.log_tick(
+                rec,
+                sim_t,
+                true_pose,
+                command,
+                pts,
+                cfg.cost.drone_half_size,
+                None,
+                bank.poses,
+                bank.cursor if len(bank) else None,
+            )
             rec.log("metrics/view_cost", viz.rr.Scalars(float(view_cost)))
             rec.log("metrics/visible", viz.rr.Scalars(float(visible)))
     wall = time.perf_counter() - wall0
@@ -162,8 +214,15 @@ def run_sim(task: Task, out: Path | None, seed: int = 0, uncertainty: bool = Tru
     arrays["collision"] = arrays["collision"].astype(bool)
     arrays["mode"] = arrays["mode"].astype(np.int8)
     metrics = summarise(arrays, dt, step_ms, search_s, wall, selected)
-    metrics.update({"task": task.name, "seed": seed, "uncertainty": uncertainty, "global_restarts": restarts,
-                    "compile_s": compile_s})
+    metrics.update(
+        {
+            "task": task.name,
+            "seed": seed,
+            "uncertainty": uncertainty,
+            "global_restarts": restarts,
+            "compile_s": compile_s,
+        }
+    )
     if out is not None:
         np.savez_compressed(out / "trajectory.npz", **arrays)
         (out / "metrics.json").write_text(json.dumps(metrics, indent=2))

@@ -105,8 +105,11 @@ def load_task(path: str | Path, scene: Scene | None = None) -> Task:
         else:
             pos = _numbers(s["position"], 3, where, "position")
             name = str(s.get("name", f"step-{i + 1}"))
-        rot = rpy_matrix(_numbers(s["rpy"], 3, where, "rpy")) if "rpy" in s else \
-            pointing_into(nearest_plane_normal(scene, pos))
+        rot = (
+            rpy_matrix(_numbers(s["rpy"], 3, where, "rpy"))
+            if "rpy" in s
+            else pointing_into(nearest_plane_normal(scene, pos))
+        )
         duration = _numbers([s.get("duration", 5.0)], 1, where, "duration")[0]
         dwell = _numbers([s.get("dwell", 2.0)], 1, where, "dwell")[0]
         if duration <= 0 or dwell < 0:
@@ -116,8 +119,11 @@ def load_task(path: str | Path, scene: Scene | None = None) -> Task:
 
 
 def _numbers(v, n, where, field) -> np.ndarray:
-    if not isinstance(v, (list, tuple)) or len(v) != n or not all(
-            isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v):
+    if (
+        not isinstance(v, (list, tuple))
+        or len(v) != n
+        or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v)
+    ):
         raise TaskError(f"{where}: field {field!r} must be {n} finite numbers, got {v!r}")
     return np.asarray(v, float)
 

@@ -41,14 +41,16 @@ def world_xml(scene: Scene, arm: Arm, drone_half_size, camera: Camera | None = N
         size = f"{p.size[0] / 2} {p.size[1] / 2} {p.thickness / 2}"
         q = " ".join(f"{c:.9g}" for c in plane_quat(p))
         pos = " ".join(f"{c:.9g}" for c in p.center)
-        geoms.append(f'<geom name={quoteattr("plane:" + p.name)} type="box" size="{size}" pos="{pos}" quat="{q}" '
-                     f'group="0" contype="1" conaffinity="1" rgba="0.6 0.65 0.7 0.6"/>')
+        geoms.append(
+            f'<geom name={quoteattr("plane:" + p.name)} type="box" size="{size}" pos="{pos}" quat="{q}" '
+            f'group="0" contype="1" conaffinity="1" rgba="0.6 0.65 0.7 0.6"/>'
+        )
     hs = " ".join(str(h) for h in drone_half_size)
     return f"""<mujoco model="jaxview-world">
   <include file={quoteattr(str(arm.path))}/>
   <visual><global offwidth="{camera.width}" offheight="{camera.height}"/></visual>
   <worldbody>
-    {chr(10).join('    ' + g for g in geoms)}
+    {chr(10).join("    " + g for g in geoms)}
     <body name="drone" pos="0 0 -5">
       <freejoint/>
       <geom name="drone_box" type="box" size="{hs}" group="{DRONE_GROUP}" contype="1" conaffinity="1"
@@ -67,7 +69,8 @@ class GroundTruthWorld:
         self.arm = arm or Arm(scene.arm_model)
         self.camera_model = self.config.cost.camera
         self.model = mujoco.MjModel.from_xml_string(
-            world_xml(scene, self.arm, self.config.cost.drone_half_size, self.camera_model))
+            world_xml(scene, self.arm, self.config.cost.drone_half_size, self.camera_model)
+        )
         self.data = mujoco.MjData(self.model)
         m = self.model
         self.drone_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "drone")
@@ -82,8 +85,8 @@ class GroundTruthWorld:
     def set_state(self, q: np.ndarray, drone: np.ndarray) -> None:
         d = self.data
         d.qpos[: self.arm.n_joints] = q
-        d.qpos[self.drone_qpos: self.drone_qpos + 3] = drone[:3]
-        d.qpos[self.drone_qpos + 3: self.drone_qpos + 7] = [math.cos(drone[3] / 2), 0, 0, math.sin(drone[3] / 2)]
+        d.qpos[self.drone_qpos : self.drone_qpos + 3] = drone[:3]
+        d.qpos[self.drone_qpos + 3 : self.drone_qpos + 7] = [math.cos(drone[3] / 2), 0, 0, math.sin(drone[3] / 2)]
         mujoco.mj_kinematics(self.model, d)
         mujoco.mj_collision(self.model, d)
 
