@@ -1,6 +1,6 @@
 """`jaxview bench`: speed of the kernels as ratios to a scipy baseline, same run.
 
-Baseline (DESIGN.md): the same cost driven by scipy.optimize.minimize
+Baseline: the same cost driven by scipy.optimize.minimize
 (L-BFGS-B, bounds = workspace), one restart at a time, with our jitted
 value-and-gradient. Compile times are reported apart from steady state; the
 best cost found for equal restart counts is reported beside the speed, so a

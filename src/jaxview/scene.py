@@ -16,6 +16,7 @@ import numpy as np
 import yaml
 
 from jaxview import bundled
+from jaxview.config import SearchParams
 from jaxview.errors import SceneError
 from jaxview.types import Planes
 
@@ -88,8 +89,8 @@ class Scene:
     name: str
     planes: tuple[Plane, ...]
     targets: tuple[Target, ...] = ()
-    workspace_min: tuple[float, float, float] = (-2.0, -2.0, 0.2)
-    workspace_max: tuple[float, float, float] = (2.0, 2.0, 2.0)
+    workspace_min: tuple[float, float, float] = SearchParams.workspace_min
+    workspace_max: tuple[float, float, float] = SearchParams.workspace_max
     arm_model: str = "panda"
     q0: tuple[float, ...] = (0.0, -0.34, 0.0, -1.66, 0.0, 1.32, 0.8)
     drone_start: tuple[float, float, float, float] = (1.0, 0.0, 0.5, math.pi)
@@ -180,8 +181,8 @@ def scene_from_dict(data: Any, source: str = "<dict>") -> Scene:
     name = str(data.get("name", Path(source).stem))
     ws = data.get("workspace", {}) or {}
     _no_unknown(ws, {"min", "max"}, f"{source}: workspace")
-    ws_min = _vec(ws.get("min", [-2.0, -2.0, 0.2]), 3, f"{source}: workspace", "min")
-    ws_max = _vec(ws.get("max", [2.0, 2.0, 2.0]), 3, f"{source}: workspace", "max")
+    ws_min = _vec(ws.get("min", list(Scene.workspace_min)), 3, f"{source}: workspace", "min")
+    ws_max = _vec(ws.get("max", list(Scene.workspace_max)), 3, f"{source}: workspace", "max")
     if any(a >= b for a, b in zip(ws_min, ws_max, strict=False)):
         raise SceneError(f"{source}: workspace: min {ws_min} must be below max {ws_max}")
     arm = data.get("arm", {}) or {}

@@ -15,7 +15,7 @@ import dataclasses
 
 import numpy as np
 
-from jaxview.config import Config, Rates
+from jaxview.config import Config, CostParams, Rates
 from jaxview.control import PDGains, TelloPD
 from jaxview.frames import wrap_angle
 
@@ -27,7 +27,7 @@ class TelloParams:
     gains: PDGains = PDGains()
     rate_hz: float = Rates.control_hz
     lag_s: float = 0.25  # first-order velocity response
-    disturbance: tuple[float, float, float] = (0.05, 0.05, 0.02)  # m, bound of the wobble per axis
+    disturbance: tuple[float, float, float] = CostParams.dp  # m, bound of the wobble per axis (Delta-p)
     wobble_time_s: float = 0.7  # correlation time of the wobble
 
     @staticmethod

@@ -245,7 +245,7 @@ def rising_edges(flags: np.ndarray) -> int:
 
 
 def summarise(a: dict, dt: float, step_ms, search_s, wall: float, selected: int) -> dict:
-    """The metrics of DESIGN.md from a trajectory."""
+    """The run's metrics (README, "File formats": metrics.json) from a trajectory."""
     tracking = a["mode"] == 0
     occluded = ~a["visible"] & tracking
     duration = len(a["t"]) * dt

@@ -1,4 +1,4 @@
-"""Task files: a scene and a list of EE steps (format: DESIGN.md).
+"""Task files: a scene and a list of EE steps (format: README, "File formats").
 
 Each step has ``target`` (a scene target name) or ``position`` [x, y, z],
 optional ``rpy`` (rad, EE orientation), ``duration`` (s to get there) and
