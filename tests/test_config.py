@@ -109,3 +109,26 @@ def test_float_fields_are_leaves_static_fields_are_not():
     assert len(traces) == 2  # a new order P did (it is static)
     search = jv.Config().search
     assert jax.tree_util.tree_structure(search).num_leaves == 8  # box (2) + workspace (6); budgets are static
+
+
+def test_first_release_names_still_work_with_a_warning():
+    with pytest.warns(DeprecationWarning, match="rates.local_hz"):
+        c = jv.Config(local_rate_hz=50.0, alternates_keep=3)
+    assert c.rates.local_hz == 50.0 and c.bank.keep == 3
+    with pytest.warns(DeprecationWarning, match="cost.camera.fx"):
+        assert jv.Config(fx=900.0).fx == 900.0
+    with pytest.warns(DeprecationWarning):
+        d = jv.Config.from_dict({"cost": {"camera": {"offset": 0.1}}, "fx": 900, "search": None})
+    assert d.cost.camera.offset == 0.1 and d.cost.camera.fx == 900  # flat keys refine the nested camera
+    assert jv.PDGains.from_config(c) is c.pd
+
+
+def test_objectives_accept_a_whole_config(panel_scene):
+    import jax.numpy as jnp
+
+    from helpers import ARM_POINTS
+    from jaxview import objectives as ob
+
+    ctx = ob.make_context(panel_scene.to_planes(dtype=jnp.float64), ARM_POINTS, [0.5, 0.5, 1.0, 0.0])
+    x = jnp.asarray([0.2, -0.6, 0.8, 0.9])
+    assert float(ob.total_cost(x, ctx, jv.Config())) == float(ob.total_cost(x, ctx, jv.Config().cost))

@@ -71,10 +71,12 @@ def test_plane_helpers_match_the_jax_geometry(rng):
             jnp.asarray(plane.size) / 2,
         )
         np.testing.assert_allclose(plane.closest_point(point), cp, atol=1e-9)
-        assert plane.contains(plane.closest_point(point), 1e-9)
+        inner = 0.999 * (plane.closest_point(point) - np.asarray(plane.center)) + np.asarray(plane.center)
+        assert plane.contains(inner, 1e-9)
     wall = jv.Plane("w", (0, 0, 1), (1, 0, 0), (0, 1, 0), (2.0, 1.0))
     pts = np.array([[0.0, 0.9, 1.4], [0.005, 0, 1], [0.1, 0, 1], [0, 1.1, 1]])
     np.testing.assert_array_equal(wall.contains(pts, 0.01), [True, True, False, False])
+    assert not wall.contains([0.0, 1.0001, 1.0], 0.01)  # the tolerance is off the plane, not past the edges
 
 
 def test_bundled_files_resolve_by_name_or_path(tmp_path):

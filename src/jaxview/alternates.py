@@ -153,8 +153,15 @@ class AlternateBank:
 
     def rescore(self, cost_fn: Callable[[np.ndarray], float]) -> None:
         """Recompute every stored cost (e.g. against the arm's new state) and re-rank."""
-        for e in self.entries:
-            e.cost = float(cost_fn(e.pose))
+        entries = list(self.entries)
+        self.set_costs(entries, [cost_fn(e.pose) for e in entries])
+
+    def set_costs(self, entries: list[Entry], costs) -> None:
+        """New costs for entries scored elsewhere (entries no longer stored are
+        skipped), then re-rank."""
+        for e, c in zip(entries, costs, strict=True):
+            if any(e is s for s in self.entries):
+                e.cost = float(c)
         self._expire_and_rank(self.clock())
 
     @property

@@ -127,6 +127,11 @@ class PDGains:
     max_v_v: float = 0.3  # m/s, vertical
     max_yaw_rate: float = 2.0  # rad/s
 
+    @staticmethod
+    def from_config(cfg: Config) -> PDGains:
+        """The config's PD section (the first release's constructor)."""
+        return cfg.pd
+
     @property
     def limits(self) -> np.ndarray:
         """[max_v_h, max_v_h, max_v_v, max_yaw_rate] as a numpy array."""
@@ -200,11 +205,21 @@ class Config:
             "rates": rates or Rates(),
         }
         by_section: dict[str, dict[str, Any]] = {}
+        camera: dict[str, Any] = {}
         for key, value in fields.items():
-            section = FIELD_SECTION.get(key)
-            if section is None:
-                raise ValueError(f"config: unknown field {key!r}")
-            by_section.setdefault(section, {})[key] = value
+            if key not in FIELD_SECTION:
+                if key not in FLAT_ALIASES and key not in _CAMERA_FLAT:
+                    raise ValueError(f"config: unknown field {key!r}")
+                new = _renamed(key)
+                warnings.warn(f"Config({key}=...) is deprecated: use {new}", DeprecationWarning, stacklevel=2)
+                if key in _CAMERA_FLAT:
+                    camera[_CAMERA_FLAT[key]] = value
+                    continue
+                key = FLAT_ALIASES[key][1]
+            by_section.setdefault(FIELD_SECTION[key], {})[key] = value
+        if camera:
+            cost_fields = by_section.setdefault("cost", {})
+            cost_fields["camera"] = dataclasses.replace(cost_fields.get("camera", sections["cost"].camera), **camera)
         for section, changes in by_section.items():
             sections[section] = dataclasses.replace(sections[section], **changes)
         for name, value in sections.items():
@@ -213,11 +228,14 @@ class Config:
         _validate(self)
 
     def __getattr__(self, name: str) -> Any:
-        section = FIELD_SECTION.get(name)
-        if section is None or name.startswith("__"):
+        if name.startswith("__") or (name not in FIELD_SECTION and name not in FLAT_ALIASES | _CAMERA_FLAT):
             raise AttributeError(f"{type(self).__name__!s} has no attribute {name!r}")
-        warnings.warn(f"Config.{name} is deprecated: read Config.{section}.{name}", DeprecationWarning, stacklevel=2)
-        return getattr(object.__getattribute__(self, section), name)
+        new = _renamed(name)
+        warnings.warn(f"Config.{name} is deprecated: read Config.{new}", DeprecationWarning, stacklevel=2)
+        value: Any = self
+        for part in new.split("."):
+            value = object.__getattribute__(value, part)
+        return value
 
     @classmethod
     def for_scene(cls, scene, base: Config | None = None) -> Config:
@@ -250,6 +268,7 @@ class Config:
         flat = []
         for key, value in data.items():
             if key in SECTIONS:
+                value = {} if value is None else value  # an empty section in YAML
                 if not isinstance(value, dict):
                     raise ValueError(f"{source}: config section {key!r} must be a mapping")
                 for name, v in value.items():
@@ -270,8 +289,10 @@ class Config:
                 changes[name] = _coerce(section, name, value, source)
             else:
                 raise ValueError(f"{source}: unknown config key(s) [{key!r}]")
-        if camera:
-            changes["camera"] = _coerce("cost", "camera", camera, source)
+        if camera:  # flat camera keys refine a nested camera, if any
+            flat_camera = _coerce("cost", "camera", camera, source)
+            base = changes.get("camera", Camera())
+            changes["camera"] = dataclasses.replace(base, **{k: getattr(flat_camera, k) for k in camera})
         if flat:
             warnings.warn(
                 f"{source}: flat config keys are deprecated; use nested sections: " + ", ".join(flat),
@@ -305,6 +326,16 @@ FLAT_ALIASES: dict[str, tuple[str, str | None]] = {
     "plane_thickness": ("cost", None),  # planes carry their own thickness (scene YAML)
 }
 _CAMERA_FLAT = {"camera_offset": "offset", "image_width": "width", "image_height": "height", "fx": "fx", "fy": "fy"}
+
+
+def _renamed(name: str) -> str:
+    """The dotted place (``cost.camera.fx``) of a first-release flat field name."""
+    if name in _CAMERA_FLAT:
+        return f"cost.camera.{_CAMERA_FLAT[name]}"
+    section, field = FLAT_ALIASES[name]
+    if field is None:
+        raise ValueError(f"config: {name!r} is no longer used (planes carry their own thickness)")
+    return f"{section}.{field}"
 
 
 def _coerce(section: str | None, name: str, value: Any, source: str) -> Any:

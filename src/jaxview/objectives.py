@@ -28,7 +28,7 @@ import jax.numpy as jnp
 
 from jaxview import geometry as geo
 from jaxview.camera import camera_coordinates, camera_direction, camera_position
-from jaxview.config import CostParams
+from jaxview.config import Config, CostParams
 from jaxview.types import Context, make_context
 
 __all__ = ["Context", "make_context", "TERMS", "TERM_FUNCTIONS", "cost_terms", "weighted_cost", "total_cost"]
@@ -180,13 +180,15 @@ TERM_FUNCTIONS = {
 }
 
 
-def cost_terms(x, ctx: Context, cfg: CostParams, terms: tuple[str, ...] = TERMS) -> dict[str, jax.Array]:
-    """Unweighted values of the requested terms."""
+def cost_terms(x, ctx: Context, cfg: CostParams | Config, terms: tuple[str, ...] = TERMS) -> dict[str, jax.Array]:
+    """Unweighted values of the requested terms (``cfg``: the `CostParams`, or a whole `Config`)."""
+    cfg = cfg.cost if isinstance(cfg, Config) else cfg
     return {name: TERM_FUNCTIONS[name](x, ctx, cfg) for name in terms}
 
 
-def weighted_cost(x, ctx: Context, cfg: CostParams, terms: tuple[str, ...] = LOCAL_TERMS):
+def weighted_cost(x, ctx: Context, cfg: CostParams | Config, terms: tuple[str, ...] = LOCAL_TERMS):
     """Total sum_i w_i c_i over ``terms`` and the per-term weighted breakdown."""
+    cfg = cfg.cost if isinstance(cfg, Config) else cfg
     raw = cost_terms(x, ctx, cfg, terms)
     weights = cfg.weights()
     breakdown = {name: weights[name] * value for name, value in raw.items()}
@@ -194,6 +196,6 @@ def weighted_cost(x, ctx: Context, cfg: CostParams, terms: tuple[str, ...] = LOC
     return total, breakdown
 
 
-def total_cost(x, ctx: Context, cfg: CostParams, terms: tuple[str, ...] = LOCAL_TERMS) -> jax.Array:
+def total_cost(x, ctx: Context, cfg: CostParams | Config, terms: tuple[str, ...] = LOCAL_TERMS) -> jax.Array:
     """The weighted sum alone (what the solvers minimise)."""
     return weighted_cost(x, ctx, cfg, terms)[0]

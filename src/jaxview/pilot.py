@@ -112,21 +112,28 @@ class Pilot:
         return result
 
     # ------------------------------------------------------------------ the 5 Hz refresh
-    def _search(self, key, pose, q) -> Alternates:
+    def _on_search_device(self, fn, *args):
         if self.search_device is None:
-            return self.planner.search(key, pose, q)
+            return fn(*args)
         with jax.default_device(self.search_device):
-            return self.planner.search(key, pose, q)
+            return fn(*args)
+
+    def _search(self, key, pose, q) -> Alternates:
+        return self._on_search_device(self.planner.search, key, pose, q)
 
     def refresh(self, pose, q) -> Alternates:
         """Global search from ``pose`` with the arm at ``q``; merge the results into
-        the bank and re-score every stored alternate against this arm state."""
+        the bank and re-score every stored alternate against this arm state. The
+        search and the scoring run on the search device, outside the bank's lock."""
         self.key, sub = jax.random.split(self.key)
         alts = self._search(sub, pose, q)
         poses, costs = np.asarray(alts.poses), np.asarray(alts.costs)
         with self.lock:
             self.bank.update(poses, costs)
-            self.bank.rescore(lambda p: self.planner.cost(p, q)[0])
+            entries = list(self.bank.entries)
+        scores = [self._on_search_device(self.planner.cost, e.pose, q)[0] for e in entries]
+        with self.lock:
+            self.bank.set_costs(entries, scores)
         return alts
 
     # ------------------------------------------------------------------ the operator's choices

@@ -28,13 +28,13 @@ def occluded(
     hidden = np.zeros(len(points), bool)
     d = points - origin
     for k, p in enumerate(planes):
-        c, n, u, v = (np.asarray(x) for x in (p.center, p.normal, p.u, p.v))
+        c, n = np.asarray(p.center), np.asarray(p.normal)
         h0 = (origin - c) @ n
         h1 = (points - c) @ n
         cross = (h0 * h1 < 0) & (own != k)
         t = np.where(cross, h0 / np.where(cross, h0 - h1, 1.0), 0.0)
-        hit = origin + t[:, None] * d - c
-        inside = (np.abs(hit @ u) <= p.size[0] / 2) & (np.abs(hit @ v) <= p.size[1] / 2)
+        hit = origin + t[:, None] * d
+        inside = p.contains(hit, np.inf)  # over the rectangle (the hit lies on the plane)
         hidden |= cross & inside & (t > eps) & (t < 1 - eps)
     return hidden
 

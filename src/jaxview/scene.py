@@ -60,13 +60,12 @@ class Plane:
         return np.asarray(self.center) + a * np.asarray(self.u) + b * np.asarray(self.v)
 
     def contains(self, points, tolerance: float = 0.0) -> np.ndarray:
-        """(...,) bool: the points lie within ``tolerance`` (m) of the rectangle
-        (its mid-surface): off the plane by at most that, over it or its edges by at most that."""
+        """(...,) bool: the points lie less than ``tolerance`` (m) off the plane and over the rectangle."""
         c = self.plane_coordinates(points)
         return (
-            (np.abs(c[..., 2]) <= tolerance)
-            & (np.abs(c[..., 0]) <= self.size[0] / 2 + tolerance)
-            & (np.abs(c[..., 1]) <= self.size[1] / 2 + tolerance)
+            (np.abs(c[..., 2]) < tolerance)
+            & (np.abs(c[..., 0]) <= self.size[0] / 2)
+            & (np.abs(c[..., 1]) <= self.size[1] / 2)
         )
 
     def corners(self) -> np.ndarray:

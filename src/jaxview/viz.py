@@ -11,6 +11,8 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
+from jaxview.camera import camera_direction
+from jaxview.config import CostParams
 from jaxview.scene import Scene
 
 PLANE_COLOR = (150, 160, 175, 140)
@@ -72,7 +74,7 @@ def log_tick(
     drone: np.ndarray,
     command: np.ndarray,
     arm_points: np.ndarray,
-    drone_half_size=(0.09, 0.09, 0.02),
+    drone_half_size=CostParams.drone_half_size,
     terms: dict[str, float] | None = None,
     alternates: np.ndarray | None = None,
     highlighted: int | None = None,
@@ -82,7 +84,7 @@ def log_tick(
     rec.log("world/arm", rr.LineStrips3D([arm_points], colors=ARM_COLOR, radii=0.02))
     rec.log("world/ee", rr.Points3D([arm_points[-1]], colors=ARM_COLOR, radii=0.025))
     rec.log("world/drone", rr.Boxes3D(centers=[drone[:3]], half_sizes=[drone_half_size], colors=DRONE_COLOR))
-    view = np.array([np.cos(drone[3]), np.sin(drone[3]), 0.0]) * 0.25
+    view = camera_direction(float(drone[3])) * 0.25
     rec.log("world/drone_view", rr.Arrows3D(origins=[drone[:3]], vectors=[view], colors=DRONE_COLOR))
     rec.log("world/command", rr.Points3D([command[:3]], colors=[120, 200, 255], radii=0.012))
     if alternates is not None and len(alternates):

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxview.config import Config
+from jaxview.frames import wrap_angle
 
 
 def deviations(commanded: np.ndarray, actual: np.ndarray, settle: int = 0) -> dict[str, float]:
@@ -24,7 +25,7 @@ def deviations(commanded: np.ndarray, actual: np.ndarray, settle: int = 0) -> di
     err = actual[settle:] - commanded[settle:]
     if len(err) == 0:
         raise ValueError("no samples left after settling")
-    err[:, 3] = (err[:, 3] + np.pi) % (2 * np.pi) - np.pi
+    err[:, 3] = wrap_angle(err[:, 3])
     m = np.abs(err).max(axis=0)
     return {"x": float(m[0]), "y": float(m[1]), "z": float(m[2]), "yaw": float(m[3])}
 
