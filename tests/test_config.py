@@ -113,7 +113,9 @@ def test_float_fields_are_leaves_static_fields_are_not():
 
 def test_first_release_names_still_work_with_a_warning():
     with pytest.warns(DeprecationWarning, match="rates.local_hz"):
-        c = jv.Config(local_rate_hz=50.0, alternates_keep=3)
+        c = jv.Config(local_rate_hz=50.0)
+    with pytest.warns(DeprecationWarning, match="bank.keep"):
+        c = c.replace(alternates_keep=3)
     assert c.rates.local_hz == 50.0 and c.bank.keep == 3
     with pytest.warns(DeprecationWarning, match="cost.camera.fx"):
         assert jv.Config(fx=900.0).fx == 900.0
