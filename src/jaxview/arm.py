@@ -68,6 +68,21 @@ class Arm:
         self.qd_max = PANDA_QD_MAX[:n_joints] if is_panda else np.full(n_joints, 2.0)
         self._mjx = None
 
+    def check_joints(self, q, where: str, field: str = "q0") -> None:
+        """A SceneError unless ``q`` holds this arm's joint count of angles within its limits (rad)."""
+        from jaxview.errors import SceneError
+
+        q = np.asarray(q, float)
+        if q.shape != (self.n_joints,):
+            raise SceneError(f"{where}: field {field!r} must have {self.n_joints} joint angles, got {q.size}")
+        out = np.flatnonzero((q < self.q_min - 1e-9) | (q > self.q_max + 1e-9))
+        if out.size:
+            i = int(out[0])
+            raise SceneError(
+                f"{where}: field {field!r}: joint {i + 1} at {q[i]:.4g} rad is outside its limits "
+                f"[{self.q_min[i]:.4g}, {self.q_max[i]:.4g}]"
+            )
+
     # ------------------------------------------------------------------ FK
     def _mjx_model(self):
         if self._mjx is None:

@@ -1,4 +1,10 @@
-"""Command line: `jaxview sim | evaluate | characterize | planes | cost | costmap | bench`."""
+"""Command line: `jaxview sim | evaluate | characterize | planes | cost | costmap | bench`.
+
+Every argument is range-checked by argparse before any work starts (exit 2 with a
+message); every result is written atomically and never over existing results
+without ``--force`` (`jaxview.outputs`); bad input files exit 2 with a message
+naming the file and the field, never a traceback.
+"""
 
 from __future__ import annotations
 
@@ -42,20 +48,23 @@ def _metrics_table(title: str, metrics: dict):
 def cmd_sim(args) -> int:
     from rich.console import Console
 
+    from jaxview.outputs import atomic_dir, check_new
     from jaxview.sim.loop import run_sim
     from jaxview.sim.tasks import load_task
 
+    check_new(args.out, args.force)
     scene = _scene(args.scene) if args.scene else None
     task = load_task(args.task or DEFAULT_TASK, scene=scene)
-    metrics = run_sim(
-        task,
-        Path(args.out),
-        seed=args.seed,
-        uncertainty=not args.no_uncertainty,
-        restarts=args.restarts,
-        progress=not args.quiet,
-        max_seconds=args.max_seconds,
-    )
+    with atomic_dir(args.out, args.force) as tmp:
+        metrics = run_sim(
+            task,
+            tmp,
+            seed=args.seed,
+            uncertainty=not args.no_uncertainty,
+            restarts=args.restarts,
+            progress=not args.quiet,
+            max_seconds=args.max_seconds,
+        )
     Console().print(
         _metrics_table(f"jaxview sim {task.name} -> {args.out} (run.rrd, trajectory.npz, metrics.json)", metrics)
     )
@@ -63,9 +72,14 @@ def cmd_sim(args) -> int:
 
 
 def cmd_characterize(args) -> int:
+    from jaxview.outputs import atomic_file
     from jaxview.sim.characterize import characterize_log
 
-    dev = characterize_log(args.log, args.out, settle_s=args.settle)
+    if args.out:
+        with atomic_file(args.out, args.force) as tmp:
+            dev = characterize_log(args.log, tmp, settle_s=args.settle)
+    else:
+        dev = characterize_log(args.log, None, settle_s=args.settle)
     print("max deviation per axis: " + ", ".join(f"{k} {v:.4f}" for k, v in dev.items()))
     if args.out:
         print(f"wrote Delta-p = ({dev['x']:.4f}, {dev['y']:.4f}, {dev['z']:.4f}) m into {args.out}")
@@ -76,15 +90,13 @@ def cmd_evaluate(args) -> int:
     from rich.console import Console
 
     from jaxview import bundled
+    from jaxview.outputs import atomic_dir, check_new
     from jaxview.sim.evaluate import evaluate, markdown_table
 
-    summary = evaluate(
-        Path(args.tasks) if args.tasks else bundled.data_dir("tasks"),
-        Path(args.out),
-        seeds=args.seeds,
-        restarts=args.restarts,
-        progress=not args.quiet,
-    )
+    check_new(args.out, args.force)
+    tasks = Path(args.tasks) if args.tasks else bundled.data_dir("tasks")
+    with atomic_dir(args.out, args.force) as tmp:
+        summary = evaluate(tasks, tmp, seeds=args.seeds, restarts=args.restarts, progress=not args.quiet)
     Console().print(markdown_table(summary))
     print(f"wrote {args.out}/results.md, results.json, results.png")
     return 0
@@ -119,8 +131,10 @@ def cmd_costmap(args) -> int:
     import numpy as np
     from matplotlib.colors import LogNorm
 
+    from jaxview.outputs import atomic_file, check_new
     from jaxview.planner import ViewpointPlanner
 
+    check_new(args.out, args.force)
     scene = _scene(args.scene)
     planner = ViewpointPlanner(scene)
     q = np.asarray(scene.q0)
@@ -137,7 +151,8 @@ def cmd_costmap(args) -> int:
     ax.set(xlabel="x (m)", ylabel="y (m)", title="view + collision cost at EE height (log)")
     ax.legend(loc="lower left")
     fig.colorbar(im, ax=ax)
-    fig.savefig(args.out, dpi=120, bbox_inches="tight")
+    with atomic_file(args.out, args.force) as tmp:
+        fig.savefig(tmp, dpi=120, bbox_inches="tight")
     print(f"wrote {args.out}")
     return 0
 
@@ -147,25 +162,27 @@ def cmd_planes(args) -> int:
     from rich.progress import Progress
     from rich.table import Table
 
-    from jaxview.mapping import CloudError, MappingParams, load_cloud, scene_from_cloud
+    from jaxview.mapping import MappingParams, load_cloud, scene_from_cloud
+    from jaxview.outputs import atomic_file, check_new
 
-    try:
-        points = load_cloud(args.cloud)
-        params = MappingParams(voxel=args.voxel, distance_threshold=args.threshold)
-        with Progress(transient=True) as bar:
-            job = bar.add_task("extracting planes", total=1.0)
-            scene, counts = scene_from_cloud(
-                points,
-                name=Path(args.cloud).stem,
-                params=params,
-                sensor=args.sensor,
-                progress=lambda f: bar.update(job, completed=f),
-            )
-    except CloudError as exc:
-        print(f"jaxview planes: error: {exc}", file=sys.stderr)
-        return 2
-    scene.save(args.out)
-    table = Table(title=f"{len(scene.planes)} planes from {len(points)} points -> {args.out}")
+    out = Path(args.out) if args.out else Path(args.cloud).with_suffix(".scene.yaml")
+    check_new(out, args.force)
+    if args.rrd:
+        check_new(args.rrd, args.force)
+    params = MappingParams(voxel=args.voxel, distance_threshold=args.threshold)
+    points = load_cloud(args.cloud)
+    with Progress(transient=True) as bar:
+        job = bar.add_task("extracting planes", total=1.0)
+        scene, counts = scene_from_cloud(
+            points,
+            name=Path(args.cloud).stem,
+            params=params,
+            sensor=args.sensor,
+            progress=lambda f: bar.update(job, completed=f),
+        )
+    with atomic_file(out, args.force) as tmp:
+        scene.save(tmp)
+    table = Table(title=f"{len(scene.planes)} planes from {len(points)} points -> {out}")
     for col in ("plane", "centre (m)", "normal", "size (m)", "inliers"):
         table.add_column(col)
     for p, n in zip(scene.planes, counts, strict=False):
@@ -180,65 +197,116 @@ def cmd_planes(args) -> int:
     if args.rrd:
         from jaxview import viz
 
-        rec = viz.recording(args.rrd)
-        viz.log_planes_cloud(rec, points, scene.planes)
+        with atomic_file(args.rrd, args.force) as tmp:
+            rec = viz.recording(tmp)
+            viz.log_planes_cloud(rec, points, scene.planes)
+            rec.flush()
+            rec.disconnect()
         print(f"wrote {args.rrd}")
     return 0
 
 
 def cmd_bench(args) -> int:
     from jaxview.bench import run_bench, write
+    from jaxview.outputs import atomic_file, check_new
 
-    print(write(run_bench(_scene(args.scene), quick=args.quick), args.out))
+    if not args.out:
+        print(write(run_bench(_scene(args.scene), quick=args.quick), None))
+        return 0
+    check_new(args.out, args.force)
+    results = run_bench(_scene(args.scene), quick=args.quick)
+    with atomic_file(args.out, args.force) as tmp:
+        print(write(results, tmp))
     return 0
+
+
+# --------------------------------------------------------------------------- argument ranges
+def _bounded(kind: type, lo: float | None = None, hi: float | None = None, lo_open: bool = False):
+    """An argparse type: a ``kind`` number in [lo, hi] (``lo_open``: lo excluded), finite."""
+    from jaxview.validate import number
+
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {'an integer' if kind is int else 'a number'}") from None
+        try:
+            return number(value, "argument", text, lo=lo, hi=hi, lo_open=lo_open, integer=kind is int)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError("must be " + str(exc).split("must be ", 1)[-1]) from None
+
+    parse.__name__ = kind.__name__  # argparse names the type in its messages
+    return parse
+
+
+MAX_RESTARTS = 1 << 16
+MAX_SIM_S = 24 * 3600.0
+MAX_MAP_RESOLUTION = 4096  # 4096^2 positions: 200 MB as float32 (x, y, z)
+
+
+def _force(p) -> None:
+    p.add_argument("--force", action="store_true", help="replace existing results")
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="jaxview", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
+    restarts = _bounded(int, 1, MAX_RESTARTS)
     p = sub.add_parser("sim", help="simulate a task (default: Task 1); writes run.rrd, trajectory.npz, metrics.json")
     p.add_argument("--scene", help="scene YAML (default: the task's scene)")
     p.add_argument("--task", help=f"task YAML or bundled task name (default {DEFAULT_TASK})")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=_bounded(int, 0, 2**31 - 1), default=0)
     p.add_argument("--out", default="out/sim")
     p.add_argument("--no-uncertainty", action="store_true", help="Delta-p = 0 in the optimizer (not the drone)")
-    p.add_argument("--restarts", type=int, default=128, help="global-search restarts per 5 Hz call")
-    p.add_argument("--max-seconds", type=float, help="stop after this much simulated time")
+    p.add_argument("--restarts", type=restarts, default=128, help="global-search restarts per 5 Hz call")
+    p.add_argument(
+        "--max-seconds", type=_bounded(float, 0.0, MAX_SIM_S, lo_open=True), help="stop after this much simulated time"
+    )
     p.add_argument("--quiet", action="store_true")
+    _force(p)
     p.set_defaults(fn=cmd_sim)
     p = sub.add_parser("characterize", help="Delta-p from a log of commanded vs actual poses")
     p.add_argument("log", help="npz with t, command, drone (e.g. a sim trajectory.npz)")
     p.add_argument("-o", "--out", help="config YAML to write with the measured dp")
-    p.add_argument("--settle", type=float, default=2.0, help="seconds to skip at the start")
+    p.add_argument("--settle", type=_bounded(float, 0.0, MAX_SIM_S), default=2.0, help="seconds to skip at the start")
+    _force(p)
     p.set_defaults(fn=cmd_characterize)
     p = sub.add_parser("evaluate", help="three tasks x seeds, with and without uncertainty")
     p.add_argument("--tasks")
-    p.add_argument("--seeds", type=int, default=10)
-    p.add_argument("--restarts", type=int, default=128)
+    p.add_argument("--seeds", type=_bounded(int, 1, 1000), default=10)
+    p.add_argument("--restarts", type=restarts, default=128)
     p.add_argument("--out", default="out/evaluate")
     p.add_argument("--quiet", action="store_true")
+    _force(p)
     p.set_defaults(fn=cmd_evaluate)
     p = sub.add_parser("cost", help="cost breakdown of a drone pose")
     p.add_argument("--scene")
-    p.add_argument("--drone", type=float, nargs=4)
+    p.add_argument("--drone", type=_bounded(float, -1000.0, 1000.0), nargs=4, metavar=("X", "Y", "Z", "YAW"))
     p.set_defaults(fn=cmd_cost)
     p = sub.add_parser("costmap", help="plot the cost map at EE height to a PNG")
     p.add_argument("--scene")
-    p.add_argument("--resolution", type=int, default=500)
+    p.add_argument("--resolution", type=_bounded(int, 2, MAX_MAP_RESOLUTION), default=500)
     p.add_argument("--out", default="costmap.png")
+    _force(p)
     p.set_defaults(fn=cmd_costmap)
     p = sub.add_parser("planes", help="point cloud -> planes (scene YAML), open3d")
     p.add_argument("cloud", help=".ply .pcd .xyz .pts .npz .npy")
-    p.add_argument("-o", "--out", default="scene.yaml")
+    p.add_argument("-o", "--out", help="scene YAML to write (default: CLOUD.scene.yaml beside the cloud)")
     p.add_argument("--rrd", help="also write a rerun recording of the cloud coloured by plane")
-    p.add_argument("--voxel", type=float, default=0.01)
-    p.add_argument("--threshold", type=float, default=0.015, help="RANSAC inlier distance (m)")
-    p.add_argument("--sensor", type=float, nargs=3, default=(0.0, 0.0, 1.0), help="scan origin (m)")
+    p.add_argument("--voxel", type=_bounded(float, 0.0, 10.0, lo_open=True), default=0.01)
+    p.add_argument(
+        "--threshold", type=_bounded(float, 0.0, 10.0, lo_open=True), default=0.015, help="RANSAC inlier distance (m)"
+    )
+    p.add_argument(
+        "--sensor", type=_bounded(float, -1000.0, 1000.0), nargs=3, default=(0.0, 0.0, 1.0), help="scan origin (m)"
+    )
+    _force(p)
     p.set_defaults(fn=cmd_planes)
     p = sub.add_parser("bench", help="benchmark kernels against scipy (JSON)")
     p.add_argument("--scene")
     p.add_argument("--out")
     p.add_argument("--quick", action="store_true")
+    _force(p)
     p.set_defaults(fn=cmd_bench)
     args = parser.parse_args(argv)
     from jaxview import xla_flags
@@ -247,8 +315,8 @@ def main(argv: list[str] | None = None) -> int:
     _enable_cache()
     try:
         return args.fn(args)
-    except (ValueError, OSError) as exc:
-        print(f"jaxview: error: {exc}", file=sys.stderr)
+    except (ValueError, OSError, MemoryError) as exc:  # SceneError, TaskError, CloudError, OutputError ...
+        print(f"jaxview {args.command}: error: {exc}", file=sys.stderr)
         return 2
 
 

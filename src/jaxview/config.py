@@ -39,6 +39,7 @@ import yaml
 
 from jaxview.camera import Camera
 from jaxview.types import pytree, static
+from jaxview.validate import MAX_COORD, number, numbers, read_yaml
 
 Vec3 = tuple[float, float, float]
 
@@ -299,11 +300,15 @@ class Config:
                 DeprecationWarning,
                 stacklevel=2,
             )
-        return cls(**changes)
+        try:
+            return cls(**changes)
+        except ValueError as exc:
+            raise ValueError(f"{source}: {exc}") from exc
 
     @classmethod
     def load_yaml(cls, path: str | Path) -> Config:
-        data = yaml.safe_load(Path(path).read_text()) or {}
+        """A config file (bounded YAML, see `jaxview.validate`); errors name the file and the field."""
+        data = read_yaml(Path(path), "config", ValueError) or {}
         return cls.from_dict(data, source=str(path))
 
 
@@ -344,20 +349,19 @@ def _coerce(section: str | None, name: str, value: Any, source: str) -> Any:
         default = getattr(Config(), name)
     else:
         default = getattr(SECTIONS[section](), name)
+    where = source if section is None else f"{source}: {section}"
     if isinstance(default, Camera):
         if not isinstance(value, dict):
-            raise ValueError(f"{source}: config key 'camera' must be a mapping")
+            raise ValueError(f"{where}: config key 'camera' must be a mapping")
         unknown = set(value) - set(_CAMERA_FLAT.values())
         if unknown:
-            raise ValueError(f"{source}: unknown camera key(s) {sorted(unknown)}")
-        return Camera(**{k: int(v) if k in ("width", "height") else float(v) for k, v in value.items()})
+            raise ValueError(f"{where}: unknown camera key(s) {sorted(unknown)}")
+        return Camera(
+            **{k: number(v, f"{where}.camera", k, integer=k in ("width", "height")) for k, v in value.items()}
+        )
     if isinstance(default, tuple):
-        if not isinstance(value, (list, tuple)) or len(value) != len(default):
-            raise ValueError(f"{source}: config key {name!r} needs {len(default)} numbers")
-        return tuple(float(v) for v in value)
-    if isinstance(default, int) and not isinstance(default, bool):
-        return int(value)
-    return float(value)
+        return numbers(value, len(default), where, name)
+    return number(value, where, name, integer=isinstance(default, int) and not isinstance(default, bool))
 
 
 def _plain(value: Any) -> Any:
@@ -368,42 +372,81 @@ def _plain(value: Any) -> Any:
     return value
 
 
+_WEIGHT = {"lo": 0.0, "hi": 1e9}
+_GAIN = {"lo": 0.0, "hi": 100.0}
+_RATE = {"lo": 0.0, "lo_open": True, "hi": 1000.0}
+
+
+def _positive(hi: float) -> dict[str, Any]:
+    return {"lo": 0.0, "lo_open": True, "hi": hi}
+
+
+def _count(lo: int, hi: int) -> dict[str, Any]:
+    return {"lo": lo, "hi": hi, "integer": True}
+
+
+# The allowed range of every field (dotted path -> bounds of `validate.number`; tuples element-wise).
+BOUNDS: dict[str, dict[str, Any]] = {
+    "cost.dp": {"lo": 0.0, "hi": 1.0},
+    "cost.drone_half_size": {"lo": 0.0, "hi": 1.0},
+    "cost.robot_width": _positive(1.0),
+    **{f"cost.w{i}": _WEIGHT for i in range(1, 10)},
+    "cost.w_fov": _WEIGHT,
+    "cost.fov_margin": _positive(1.0),
+    "cost.f_fov": {"lo": 0.0, "hi": 100.0},
+    "cost.d_min": {"lo": 0.0, "hi": 10.0},
+    "cost.sigma": _positive(10.0),
+    "cost.theta_ref": {"lo": 0.0, "hi": math.pi},
+    "cost.eps": _positive(10.0),
+    "cost.P": _count(1, 10),
+    "cost.camera.width": _count(16, 8192),
+    "cost.camera.height": _count(16, 8192),
+    "cost.camera.fx": _positive(1e5),
+    "cost.camera.fy": _positive(1e5),
+    "cost.camera.offset": {"lo": 0.0, "hi": 1.0},
+    "search.local_box_xyz": _positive(1.0),
+    "search.local_box_yaw": _positive(math.pi),
+    "search.workspace_min": {"lo": -MAX_COORD, "hi": MAX_COORD},
+    "search.workspace_max": {"lo": -MAX_COORD, "hi": MAX_COORD},
+    "search.local_iters": _count(1, 1000),
+    "search.global_restarts": _count(1, 1 << 16),
+    "search.global_iters": _count(1, 1000),
+    "search.global_screen": _count(1, 1024),
+    **{f"pd.{k}": _GAIN for k in ("k_h", "d_h", "k_v", "d_v", "k_yaw")},
+    "pd.max_v_h": _positive(5.0),
+    "pd.max_v_v": _positive(5.0),
+    "pd.max_yaw_rate": _positive(10.0),
+    "bank.merge_radius": {"lo": 0.0, "hi": 10.0},
+    "bank.keep": _count(1, 100),
+    "bank.expire_s": _positive(3600.0),
+    "rates.local_hz": _RATE,
+    "rates.global_hz": _RATE,
+    "rates.control_hz": _RATE,
+    "cost_map_resolution": _count(1, 4096),
+}
+
+
+def _fields(obj: Any, prefix: str = ""):
+    """(dotted path, value) of every leaf field of a config (sections and the camera recursed)."""
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        if dataclasses.is_dataclass(value):
+            yield from _fields(value, f"{prefix}{f.name}.")
+        else:
+            yield f"{prefix}{f.name}", value
+
+
 def _validate(cfg: Config) -> None:
-    """Reject configurations that would silently produce garbage."""
-    cost, search = cfg.cost, cfg.search
-    if not isinstance(cost, CostParams) or not isinstance(search, SearchParams):
-        return  # a traced or device copy of a section: checked when it was built
-
-    def concrete(v: Any) -> bool:
-        return isinstance(v, (int, float))
-
-    checks = [
-        ("cost.sigma", cost.sigma),
-        ("cost.eps", cost.eps),
-        ("cost.robot_width", cost.robot_width),
-        ("cost.camera.fx", cost.camera.fx),
-        ("cost.camera.fy", cost.camera.fy),
-        ("rates.local_hz", cfg.rates.local_hz),
-        ("rates.global_hz", cfg.rates.global_hz),
-        ("rates.control_hz", cfg.rates.control_hz),
-    ]
-    for name, v in checks:
-        if concrete(v) and not (math.isfinite(v) and v > 0):
-            raise ValueError(f"config: {name} must be a positive finite number, got {v}")
-    for name, vals in (("cost.dp", cost.dp), ("cost.drone_half_size", cost.drone_half_size)):
-        if all(concrete(v) for v in vals) and any(not math.isfinite(v) or v < 0 for v in vals):
-            raise ValueError(f"config: {name} must be non-negative, got {vals}")
-    lo, hi = search.workspace_min, search.workspace_max
-    if all(concrete(v) for v in lo + hi) and any(a >= b for a, b in zip(lo, hi, strict=True)):
-        raise ValueError(f"config: workspace_min {lo} must be below workspace_max {hi}")
-    for name, v in (
-        ("cost.P", cost.P),
-        ("search.local_iters", search.local_iters),
-        ("search.global_restarts", search.global_restarts),
-        ("search.global_iters", search.global_iters),
-        ("search.global_screen", search.global_screen),
-        ("bank.keep", cfg.bank.keep),
-        ("cost_map_resolution", cfg.cost_map_resolution),
-    ):
-        if v < 1:
-            raise ValueError(f"config: {name} must be >= 1, got {v}")
+    """Reject configurations that would silently produce garbage: every field finite,
+    of its kind and within `BOUNDS`; the workspace non-empty; the screening within the restarts."""
+    for path, value in _fields(cfg):
+        for v in value if isinstance(value, tuple) else (value,):
+            number(v, "config", path, **BOUNDS[path])
+    lo, hi = cfg.search.workspace_min, cfg.search.workspace_max
+    if any(a >= b for a, b in zip(lo, hi, strict=True)):
+        raise ValueError(f"config: search.workspace_min {lo} must be below search.workspace_max {hi}")
+    if cfg.search.global_screen > cfg.search.global_restarts:
+        raise ValueError(
+            f"config: search.global_screen ({cfg.search.global_screen}) must not exceed "
+            f"search.global_restarts ({cfg.search.global_restarts})"
+        )

@@ -20,7 +20,10 @@ import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
 from jaxview.scene import Plane, Scene
+from jaxview.validate import number
 
+MAX_CLOUD_POINTS = 20_000_000  # 480 MB as float64 (N, 3)
+MAX_CLOUD_BYTES = 2 << 30
 TRIM = 0.003  # quantile trimmed at each end of a rectangle's extent (stray points)
 SUFFIXES = (".ply", ".pcd", ".xyz", ".pts", ".npz", ".npy")
 
@@ -48,6 +51,17 @@ class MappingParams:
     max_planes: int = 64
     thickness: float = 0.02
 
+    def __post_init__(self) -> None:
+        """Every parameter finite and in range (a zero voxel or threshold would hang or crash open3d)."""
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if f.type in ("int", int):
+                number(value, "mapping", f.name, CloudError, lo=1, hi=10**7, integer=True)
+            elif f.name in ("normal_agreement", "fill_split", "fill_drop"):
+                number(value, "mapping", f.name, CloudError, lo=0.0, hi=1.0)
+            else:
+                number(value, "mapping", f.name, CloudError, lo=0.0, lo_open=True, hi=100.0)
+
 
 # --------------------------------------------------------------------------- input
 def load_cloud(path: str | Path) -> np.ndarray:
@@ -58,25 +72,59 @@ def load_cloud(path: str | Path) -> np.ndarray:
     suffix = path.suffix.lower()
     if suffix not in SUFFIXES:
         raise CloudError(f"{path}: unsupported format {suffix!r} (use one of {', '.join(SUFFIXES)})")
+    size = path.stat().st_size
+    if size == 0:
+        raise CloudError(f"{path}: empty file")
+    if size > MAX_CLOUD_BYTES:
+        raise CloudError(f"{path}: {size} bytes is larger than the {MAX_CLOUD_BYTES} a cloud file may have")
     if suffix in (".npz", ".npy"):
-        try:
-            data = np.load(path)
-        except Exception as exc:  # numpy raises several types for a corrupt file
-            raise CloudError(f"{path}: unreadable: {exc}") from exc
-        if suffix == ".npz":
-            key = "points" if "points" in data else (data.files[0] if data.files else None)
-            if key is None:
-                raise CloudError(f"{path}: no arrays in the file")
-            data = data[key]
-        points = np.asarray(data, float)
+        points = _load_numpy_cloud(path, suffix)
     else:
         import open3d as o3d
 
-        if path.stat().st_size == 0:
-            raise CloudError(f"{path}: empty file")
+        if suffix == ".ply":
+            _check_ply_header(path, size)
         pcd = o3d.io.read_point_cloud(str(path))
         points = np.asarray(pcd.points, float)
     return validate_points(points, str(path))
+
+
+def _load_numpy_cloud(path: Path, suffix: str) -> np.ndarray:
+    """(N, 3) points from .npy, or .npz (array ``points`` or the first one); no pickles."""
+    try:
+        data = np.load(path, allow_pickle=False)
+        if suffix == ".npz":
+            with data:
+                key = "points" if "points" in data.files else (data.files[0] if data.files else None)
+                if key is None:
+                    raise CloudError(f"{path}: no arrays in the file")
+                data = data[key]
+        if data.size > 3 * MAX_CLOUD_POINTS:
+            raise CloudError(f"{path}: {data.size // 3} points, more than the {MAX_CLOUD_POINTS} a cloud may have")
+        return np.asarray(data, float)
+    except CloudError:
+        raise
+    except Exception as exc:  # numpy and zipfile raise several types for a corrupt file
+        raise CloudError(f"{path}: unreadable: {type(exc).__name__}: {exc}") from exc
+
+
+def _check_ply_header(path: Path, size: int) -> None:
+    """Refuse a PLY whose header claims more vertices than the file (or the cap) can hold."""
+    with open(path, "rb") as fh:
+        head = fh.read(4096)
+    for line in head.split(b"\n"):
+        parts = line.split()
+        if len(parts) == 3 and parts[:2] == [b"element", b"vertex"]:
+            try:
+                claimed = int(parts[2])
+            except ValueError:
+                raise CloudError(f"{path}: PLY header has a bad vertex count {parts[2]!r}") from None
+            if claimed > MAX_CLOUD_POINTS or claimed * 3 > size:  # >= 3 bytes per vertex in any PLY encoding
+                raise CloudError(
+                    f"{path}: PLY header claims {claimed} vertices, more than the file "
+                    f"({size} bytes) or the {MAX_CLOUD_POINTS}-point cap allow"
+                )
+            return
 
 
 def validate_points(points: np.ndarray, where: str = "cloud") -> np.ndarray:
@@ -85,6 +133,8 @@ def validate_points(points: np.ndarray, where: str = "cloud") -> np.ndarray:
         raise CloudError(f"{where}: points must be (N, 3), got {points.shape}")
     if len(points) == 0:
         raise CloudError(f"{where}: the cloud is empty")
+    if len(points) > MAX_CLOUD_POINTS:
+        raise CloudError(f"{where}: {len(points)} points, more than the {MAX_CLOUD_POINTS} a cloud may have")
     bad = ~np.all(np.isfinite(points), axis=1)
     if bad.any():
         raise CloudError(f"{where}: {int(bad.sum())} of {len(points)} points are NaN or infinite")

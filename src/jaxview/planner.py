@@ -149,6 +149,8 @@ class ViewpointPlanner:
         self.scene = scene
         self.config = config or Config.for_scene(scene)
         self.arm = arm if arm is not None else Arm(scene.arm_model)
+        if isinstance(self.arm, Arm):
+            self.arm.check_joints(scene.q0, f"{scene.source}: arm")
         self.dtype = dtype
         # capacity: the scene's plane count rounded up to a power of two (>= 16) unless
         # given; pass a larger one to leave room for planes added at run time

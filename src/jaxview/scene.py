@@ -19,6 +19,7 @@ from jaxview import bundled
 from jaxview.config import SearchParams
 from jaxview.errors import SceneError
 from jaxview.types import Planes
+from jaxview.validate import MAX_COORD, numbers, read_yaml
 
 __all__ = ["Plane", "Planes", "Scene", "SceneError", "Target", "load_scene", "scene_from_dict", "read_yaml"]
 
@@ -149,16 +150,6 @@ _PLANE_KEYS = {"name", "center", "normal", "u", "size", "thickness"}
 _TARGET_KEYS = {"name", "position"}
 
 
-def read_yaml(path: Path, kind: str, error: type[ValueError]) -> Any:
-    """Parse a YAML file; a missing file or bad YAML raises ``error`` naming the file."""
-    if not path.is_file():
-        raise error(f"{path}: {kind} file not found")
-    try:
-        return yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise error(f"{path}: not valid YAML: {exc}") from exc
-
-
 def load_scene(path: str | Path) -> Scene:
     """Read and validate a scene YAML file (format: README, "File formats").
 
@@ -187,10 +178,16 @@ def scene_from_dict(data: Any, source: str = "<dict>") -> Scene:
     arm = data.get("arm", {}) or {}
     _no_unknown(arm, {"model", "q0"}, f"{source}: arm")
     model = str(arm.get("model", "panda"))
-    q0 = _vec(arm.get("q0", Scene.q0), None, f"{source}: arm", "q0")
+    q0 = _vec(arm.get("q0", Scene.q0), None, f"{source}: arm", "q0", limit=4 * math.pi)
+    if not 1 <= len(q0) <= 64:
+        raise SceneError(f"{source}: arm: field 'q0' must have 1 to 64 joint angles, got {len(q0)}")
     drone = data.get("drone", {}) or {}
     _no_unknown(drone, {"start"}, f"{source}: drone")
     start = _vec(drone.get("start", Scene.drone_start), 4, f"{source}: drone", "start")
+    if any(not lo <= v <= hi for v, lo, hi in zip(start[:3], ws_min, ws_max, strict=True)):
+        raise SceneError(
+            f"{source}: drone: field 'start' {list(start[:3])} must lie in the workspace {list(ws_min)}..{list(ws_max)}"
+        )
     raw_planes = data.get("planes", []) or []
     if not isinstance(raw_planes, list):
         raise SceneError(f"{source}: planes must be a list")
@@ -220,8 +217,8 @@ def _plane(p: Any, index: int, source: str) -> Plane:
     where = f"{source}: plane {pname!r}"
     _no_unknown(p, _PLANE_KEYS, where)
     center = _vec(_required(p, "center", where), 3, where, "center")
-    normal = _vec(_required(p, "normal", where), 3, where, "normal")
-    u = _vec(_required(p, "u", where), 3, where, "u")
+    normal = _vec(_required(p, "normal", where), 3, where, "normal", limit=2.0)
+    u = _vec(_required(p, "u", where), 3, where, "u", limit=2.0)
     size = _vec(_required(p, "size", where), 2, where, "size")
     thickness = _vec([p.get("thickness", DEFAULT_THICKNESS)], 1, where, "thickness")[0]
     n_norm = math.sqrt(sum(c * c for c in normal))
@@ -242,19 +239,9 @@ def _plane(p: Any, index: int, source: str) -> Plane:
     return Plane(pname, center, normal, u, (size[0], size[1]), thickness)
 
 
-def _vec(value: Any, n: int | None, where: str, field: str) -> tuple[float, ...]:
-    if not isinstance(value, (list, tuple)):
-        raise SceneError(f"{where}: field {field!r} must be a list of numbers, got {value!r}")
-    if n is not None and len(value) != n:
-        raise SceneError(f"{where}: field {field!r} must have {n} numbers, got {len(value)}")
-    out = []
-    for v in value:
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise SceneError(f"{where}: field {field!r} must hold numbers, got {v!r}")
-        if not math.isfinite(v):
-            raise SceneError(f"{where}: field {field!r} holds a non-finite value ({v})")
-        out.append(float(v))
-    return tuple(out)
+def _vec(value: Any, n: int | None, where: str, field: str, limit: float = MAX_COORD) -> tuple[float, ...]:
+    """``n`` finite numbers within +-``limit`` (any count for n=None), or a SceneError naming the field."""
+    return numbers(value, n, where, field, SceneError, lo=-limit, hi=limit)
 
 
 def _required(d: dict, key: str, where: str) -> Any:

@@ -35,7 +35,11 @@ def characterize_log(
 ) -> dict[str, float]:
     """Read an npz with ``command`` and ``drone`` (N, 4) and ``t`` (N,) (the simulator's
     trajectory.npz, or a hardware log in the same layout); write dp into a config YAML."""
-    data = np.load(path)
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            data = {k: np.asarray(npz[k]) for k in ("command", "drone", "t") if k in npz.files}
+    except Exception as exc:  # numpy and zipfile raise several types for a corrupt or non-npz file
+        raise ValueError(f"{path}: not a readable npz log: {type(exc).__name__}: {exc}") from exc
     for k in ("command", "drone", "t"):
         if k not in data:
             raise ValueError(f"{path}: missing array {k!r}")

@@ -208,6 +208,9 @@ def run_sim(
             rec.log("metrics/view_cost", viz.rr.Scalars(float(view_cost)))
             rec.log("metrics/visible", viz.rr.Scalars(float(visible)))
     wall = time.perf_counter() - wall0
+    if rec is not None:  # the recording is complete on disk before the run directory is published
+        rec.flush()
+        rec.disconnect()
 
     arrays = {k: np.asarray(v) for k, v in log.items()}
     arrays["visible"] = arrays["visible"].astype(bool)

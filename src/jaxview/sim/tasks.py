@@ -17,8 +17,11 @@ import numpy as np
 
 from jaxview import bundled
 from jaxview.frames import exp_so3, rpy_matrix
-from jaxview.scene import Scene, SceneError, load_scene, read_yaml
+from jaxview.scene import Scene, SceneError, load_scene
+from jaxview.validate import MAX_COORD, number, numbers, read_yaml
 
+MAX_STEP_S = 3600.0  # s: a step's duration or dwell (the paper's tasks take minutes)
+MAX_STEPS = 1000
 _STEP_KEYS = {"target", "position", "rpy", "duration", "dwell", "name"}
 
 
@@ -86,6 +89,8 @@ def load_task(path: str | Path, scene: Scene | None = None) -> Task:
     steps_raw = data.get("steps")
     if not isinstance(steps_raw, list) or not steps_raw:
         raise TaskError(f"{path}: 'steps' must be a non-empty list")
+    if len(steps_raw) > MAX_STEPS:
+        raise TaskError(f"{path}: {len(steps_raw)} steps, more than the {MAX_STEPS} a task may have")
     steps = []
     for i, s in enumerate(steps_raw):
         where = f"{path}: step #{i + 1}"
@@ -103,29 +108,16 @@ def load_task(path: str | Path, scene: Scene | None = None) -> Task:
                 raise TaskError(f"{where}: {exc}") from exc
             name = str(s.get("name", s["target"]))
         else:
-            pos = _numbers(s["position"], 3, where, "position")
+            pos = np.asarray(numbers(s["position"], 3, where, "position", TaskError, lo=-MAX_COORD, hi=MAX_COORD))
             name = str(s.get("name", f"step-{i + 1}"))
-        rot = (
-            rpy_matrix(_numbers(s["rpy"], 3, where, "rpy"))
-            if "rpy" in s
-            else pointing_into(nearest_plane_normal(scene, pos))
-        )
-        duration = _numbers([s.get("duration", 5.0)], 1, where, "duration")[0]
-        dwell = _numbers([s.get("dwell", 2.0)], 1, where, "dwell")[0]
-        if duration <= 0 or dwell < 0:
-            raise TaskError(f"{where}: duration must be > 0 and dwell >= 0")
+        if "rpy" in s:
+            rot = rpy_matrix(numbers(s["rpy"], 3, where, "rpy", TaskError, lo=-4 * math.pi, hi=4 * math.pi))
+        else:
+            rot = pointing_into(nearest_plane_normal(scene, pos))
+        duration = number(s.get("duration", 5.0), where, "duration", TaskError, lo=0.0, lo_open=True, hi=MAX_STEP_S)
+        dwell = number(s.get("dwell", 2.0), where, "dwell", TaskError, lo=0.0, hi=MAX_STEP_S)
         steps.append(Step(name, pos, rot, float(duration), float(dwell)))
     return Task(str(data.get("name", path.stem)), scene, tuple(steps), str(path))
-
-
-def _numbers(v, n, where, field) -> np.ndarray:
-    if (
-        not isinstance(v, (list, tuple))
-        or len(v) != n
-        or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v)
-    ):
-        raise TaskError(f"{where}: field {field!r} must be {n} finite numbers, got {v!r}")
-    return np.asarray(v, float)
 
 
 def minimum_jerk(s: np.ndarray) -> np.ndarray:

@@ -1,0 +1,128 @@
+"""One validation layer for everything a user hands jaxview: bounded YAML, and
+typed, ranged numbers with messages that name the file, the field and the
+allowed range.
+
+Bounded YAML (`load_yaml`): a document over ``MAX_YAML_BYTES`` is refused before
+parsing; aliases (``*ref``, the "billion laughs" expansion) are refused; nesting
+deeper than ``MAX_DEPTH`` is refused before Python's recursion limit is reached;
+integers of more than ``MAX_INT_DIGITS`` digits are refused before conversion.
+
+Numbers (`number`, `numbers`): finite, of the right kind (a bool is not a
+number; an integer field takes only integral values), within ``[lo, hi]``
+(``lo_open``: ``lo`` itself excluded).
+"""
+
+from __future__ import annotations
+
+import math
+import numbers as _numbers
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+MAX_YAML_BYTES = 1 << 20  # 1 MiB: scenes with thousands of planes fit
+MAX_DEPTH = 32
+MAX_INT_DIGITS = 15
+MAX_COORD = 1000.0  # m: any position, size or workspace bound beyond this is a typo, not a room
+
+
+class _BoundedLoader(yaml.SafeLoader):
+    """PyYAML's safe loader without aliases, with a depth limit and bounded integers."""
+
+    def compose_node(self, parent, index):
+        if self.check_event(yaml.AliasEvent):
+            event = self.peek_event()
+            raise yaml.composer.ComposerError(None, None, "aliases (*name) are not allowed", event.start_mark)
+        self._depth = getattr(self, "_depth", 0) + 1
+        try:
+            if self._depth > MAX_DEPTH:
+                raise yaml.composer.ComposerError(
+                    None, None, f"nesting deeper than {MAX_DEPTH} levels", self.peek_event().start_mark
+                )
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+    def construct_yaml_int(self, node):
+        digits = sum(c.isdigit() for c in str(node.value))
+        if digits > MAX_INT_DIGITS:
+            raise yaml.constructor.ConstructorError(
+                None, None, f"an integer of {digits} digits (at most {MAX_INT_DIGITS})", node.start_mark
+            )
+        return super().construct_yaml_int(node)
+
+
+_BoundedLoader.add_constructor("tag:yaml.org,2002:int", _BoundedLoader.construct_yaml_int)
+
+
+def load_yaml(text: str | bytes, source: str, error: type[ValueError]) -> Any:
+    """Parse one bounded YAML document; any problem raises ``error`` naming ``source``."""
+    if len(text) > MAX_YAML_BYTES:
+        raise error(f"{source}: {len(text)} bytes is larger than the {MAX_YAML_BYTES} a YAML file may have")
+    try:
+        return yaml.load(text, Loader=_BoundedLoader)  # noqa: S506 (a SafeLoader subclass)
+    except yaml.YAMLError as exc:
+        raise error(f"{source}: not valid YAML: {exc}") from exc
+    except RecursionError as exc:  # a parser path not covered by the depth limit
+        raise error(f"{source}: nested too deeply") from exc
+
+
+def read_yaml(path: Path, kind: str, error: type[ValueError]) -> Any:
+    """Read and parse a YAML file; a missing, oversized or bad file raises ``error`` naming it."""
+    path = Path(path)
+    if not path.is_file():
+        raise error(f"{path}: {kind} file not found")
+    size = path.stat().st_size
+    if size > MAX_YAML_BYTES:
+        raise error(f"{path}: {size} bytes is larger than the {MAX_YAML_BYTES} a {kind} file may have")
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise error(f"{path}: unreadable {kind} file: {exc}") from exc
+    return load_yaml(text, str(path), error)
+
+
+def _range_text(lo, hi, lo_open: bool) -> str:
+    left = "(" if lo_open else "["
+    return f"{left}{'-inf' if lo is None else f'{lo:g}'}, {'inf' if hi is None else f'{hi:g}'}]"
+
+
+def number(
+    value: Any,
+    where: str,
+    field: str,
+    error: type[ValueError] = ValueError,
+    *,
+    lo: float | None = None,
+    hi: float | None = None,
+    lo_open: bool = False,
+    integer: bool = False,
+) -> float | int:
+    """``value`` as a finite float (or int) within [lo, hi], else ``error`` naming ``where`` and ``field``."""
+    kind = "an integer" if integer else "a number"
+    allowed = f"{kind} in {_range_text(lo, hi, lo_open)}"
+    if isinstance(value, bool) or not isinstance(value, _numbers.Real):  # numpy scalars are Real
+        raise error(f"{where}: field {field!r} must be {allowed}, got {value!r}"[:300])
+    try:
+        v = float(value)
+    except OverflowError:
+        v = math.inf
+    if not math.isfinite(v):
+        raise error(f"{where}: field {field!r} must be {allowed}, got a non-finite value ({value!r})")
+    if integer and v != int(v):
+        raise error(f"{where}: field {field!r} must be {allowed}, got {value!r}")
+    if (lo is not None and (v < lo or (lo_open and v == lo))) or (hi is not None and v > hi):
+        raise error(f"{where}: field {field!r} must be {allowed}, got {value!r}")
+    return int(v) if integer else v
+
+
+def numbers(
+    value: Any, n: int | None, where: str, field: str, error: type[ValueError] = ValueError, **bounds: Any
+) -> tuple[float, ...]:
+    """A list of ``n`` numbers (any length for None), each checked by `number`."""
+    if not isinstance(value, (list, tuple)):
+        raise error(f"{where}: field {field!r} must be a list of numbers, got {value!r}"[:300])
+    if n is not None and len(value) != n:
+        raise error(f"{where}: field {field!r} must have {n} numbers, got {len(value)}")
+    return tuple(number(v, where, field, error, **bounds) for v in value)
