@@ -344,24 +344,20 @@ def _renamed(name: str) -> str:
 
 
 def _coerce(section: str | None, name: str, value: Any, source: str) -> Any:
-    """A YAML value as the field's type (tuples of floats, ints, floats)."""
-    if section is None:
-        default = getattr(Config(), name)
-    else:
-        default = getattr(SECTIONS[section](), name)
-    where = source if section is None else f"{source}: {section}"
+    """A YAML value as the field's type and within its `BOUNDS`; errors name the file and
+    the dotted field (``cost.camera.fx``)."""
+    path = name if section is None else f"{section}.{name}"
+    default = getattr(Config() if section is None else SECTIONS[section](), name)
     if isinstance(default, Camera):
         if not isinstance(value, dict):
-            raise ValueError(f"{where}: config key 'camera' must be a mapping")
+            raise ValueError(f"{source}: config key {path!r} must be a mapping")
         unknown = set(value) - set(_CAMERA_FLAT.values())
         if unknown:
-            raise ValueError(f"{where}: unknown camera key(s) {sorted(unknown)}")
-        return Camera(
-            **{k: number(v, f"{where}.camera", k, integer=k in ("width", "height")) for k, v in value.items()}
-        )
+            raise ValueError(f"{source}: unknown camera key(s) {sorted(unknown)}")
+        return Camera(**{k: number(v, source, f"{path}.{k}", **BOUNDS[f"{path}.{k}"]) for k, v in value.items()})
     if isinstance(default, tuple):
-        return numbers(value, len(default), where, name)
-    return number(value, where, name, integer=isinstance(default, int) and not isinstance(default, bool))
+        return numbers(value, len(default), source, path, **BOUNDS[path])
+    return number(value, source, path, **BOUNDS[path])
 
 
 def _plain(value: Any) -> Any:

@@ -1,0 +1,362 @@
+"""Malformed input, table-driven: every case asserts the exact outcome (the
+exception type, or exit code 2) and a message naming the field at fault.
+
+Run `python3 -m pytest -q tests/test_bad_input.py --durations=5` to see the
+slowest case (none may take more than a second: a hang is a failure too)."""
+
+import dataclasses
+
+import jax
+import numpy as np
+import pytest
+import yaml
+
+import jaxview as jv
+from helpers import PANEL_SCENE
+from jaxview.cli import main
+from jaxview.mapping import CloudError, MappingParams, load_cloud
+from jaxview.sim.tasks import TaskError, load_task
+
+BASE_SCENE = yaml.safe_load(PANEL_SCENE.read_text())
+BILLION_LAUGHS = 'a: &a ["lol","lol","lol","lol","lol","lol","lol","lol","lol"]\n' + "".join(
+    f"{chr(98 + i)}: &{chr(98 + i)} [" + ",".join([f"*{chr(97 + i)}"] * 9) + "]\n" for i in range(8)
+)
+DEEP = "[" * 20000
+HUGE_INT = "x: " + "9" * 400 + "\n"
+
+
+def scene_with(**changes):
+    """The bundled scene's YAML with top-level or dotted (``planes.0.size``) changes."""
+    data = yaml.safe_load(PANEL_SCENE.read_text())
+    for key, value in changes.items():
+        parts = key.split(".")
+        node = data
+        for p in parts[:-1]:
+            node = node[int(p)] if isinstance(node, list) else node[p]
+        last = parts[-1]
+        if value is DELETE:
+            del node[int(last) if isinstance(node, list) else last]
+        elif isinstance(node, list):
+            node[int(last)] = value
+        else:
+            node[last] = value
+    return yaml.safe_dump(data)
+
+
+DELETE = object()
+
+# (case id, YAML text, message fragment)
+SCENES = [
+    ("billion-laughs", BILLION_LAUGHS, "aliases"),
+    ("deep-nesting", DEEP, "nesting deeper"),
+    ("400-digit-int", HUGE_INT, "digits"),
+    ("oversized", "name: x\n" + "# pad\n" * 200_000, "larger than"),
+    ("not-a-mapping", "[1, 2]\n", "must be a mapping"),
+    ("empty-file", "", "must be a mapping"),
+    ("bad-yaml", "a: [1, 2\n", "not valid YAML"),
+    ("unknown-top-key", scene_with(colour="red"), "unknown field"),
+    ("workspace-min-above-max", scene_with(**{"workspace.min": [0, 0, 3.0]}), "workspace"),
+    ("workspace-absurd", scene_with(**{"workspace.max": [1e9, 2, 2]}), "'max'"),
+    ("workspace-two-numbers", scene_with(**{"workspace.min": [0, 0]}), "'min'"),
+    ("arm-not-mapping", scene_with(arm=3), "arm"),
+    ("q0-not-a-list", scene_with(**{"arm.q0": 0.5}), "'q0'"),
+    ("q0-string", scene_with(**{"arm.q0": [0, "a", 0, 0, 0, 0, 0]}), "'q0'"),
+    ("q0-empty", scene_with(**{"arm.q0": []}), "'q0'"),
+    ("q0-100-joints", scene_with(**{"arm.q0": [0.0] * 100}), "'q0'"),
+    ("q0-nan", scene_with(**{"arm.q0": [0, float("nan"), 0, 0, 0, 0, 0]}), "'q0'"),
+    ("q0-huge", scene_with(**{"arm.q0": [1e308, 0, 0, 0, 0, 0, 0]}), "'q0'"),
+    ("start-three-numbers", scene_with(**{"drone.start": [0, 0, 1]}), "'start'"),
+    ("start-outside-workspace", scene_with(**{"drone.start": [5.0, 0, 1, 0]}), "'start'"),
+    ("start-yaw-inf", scene_with(**{"drone.start": [0, 0, 1, float("inf")]}), "'start'"),
+    ("planes-not-a-list", scene_with(planes={"a": 1}), "planes must be a list"),
+    ("plane-not-a-mapping", scene_with(**{"planes.0": 7}), "must be a mapping"),
+    ("plane-missing-center", scene_with(**{"planes.0.center": DELETE}), "'center'"),
+    ("plane-center-inf", scene_with(**{"planes.0.center": [float("inf"), 0, 0]}), "'center'"),
+    ("plane-center-1e308", scene_with(**{"planes.0.center": [1e308, 0, 0]}), "'center'"),
+    ("plane-center-bool", scene_with(**{"planes.0.center": [True, 0, 0]}), "'center'"),
+    ("plane-normal-not-unit", scene_with(**{"planes.0.normal": [0, 0, 1.5]}), "'normal'"),
+    ("plane-normal-string", scene_with(**{"planes.0.normal": ["x", 0, 1]}), "'normal'"),
+    ("plane-u-not-orthogonal", scene_with(**{"planes.0.u": [0, 0, 1]}), "'u'"),
+    ("plane-size-negative", scene_with(**{"planes.0.size": [-1, 1]}), "'size'"),
+    ("plane-size-zero", scene_with(**{"planes.0.size": [0, 1]}), "'size'"),
+    ("plane-size-huge", scene_with(**{"planes.0.size": [1e6, 1]}), "'size'"),
+    ("plane-thickness-zero", scene_with(**{"planes.0.thickness": 0}), "'thickness'"),
+    ("plane-thickness-huge", scene_with(**{"planes.0.thickness": 1e6}), "'thickness'"),
+    ("plane-unknown-field", scene_with(**{"planes.0.colour": 1}), "unknown field"),
+    ("duplicate-plane", scene_with(**{"planes.1.name": BASE_SCENE["planes"][0]["name"]}), "duplicate"),
+    ("target-missing-position", scene_with(**{"targets.0.position": DELETE}), "'position'"),
+    ("target-position-nan", scene_with(**{"targets.0.position": [0, float("nan"), 0]}), "'position'"),
+    ("duplicate-target", scene_with(**{"targets.1.name": BASE_SCENE["targets"][0]["name"]}), "duplicate"),
+    ("binary-garbage", "\x00\x01\x02\xff", "not valid YAML"),
+]
+
+
+@pytest.mark.parametrize("text,fragment", [c[1:] for c in SCENES], ids=[c[0] for c in SCENES])
+def test_bad_scene_files(tmp_path, text, fragment):
+    path = tmp_path / "scene.yaml"
+    path.write_text(text, errors="surrogateescape")
+    with pytest.raises(jv.SceneError) as err:
+        jv.load_scene(path)
+    assert fragment in str(err.value) and str(path) in str(err.value)
+
+
+ARM_CASES = [
+    ("q0-three-joints", (0.0, 0.0, 0.0), "must have 7 joint angles"),
+    ("q0-beyond-limits", (0, -0.34, 0, -1.66, 0, 1.32, 5.0), "joint 7 at 5 rad is outside its limits"),
+    ("q0-eight-joints", (0.0,) * 8, "must have 7 joint angles"),
+]
+
+
+@pytest.mark.parametrize("q0,fragment", [c[1:] for c in ARM_CASES], ids=[c[0] for c in ARM_CASES])
+def test_scene_arm_state_is_checked_against_the_arm(panel_scene, q0, fragment):
+    with pytest.raises(jv.SceneError, match="q0") as err:
+        jv.ViewpointPlanner(dataclasses.replace(panel_scene, q0=q0))
+    assert fragment in str(err.value)
+
+
+def test_missing_scene_file_and_arm_model(tmp_path):
+    with pytest.raises(jv.SceneError, match="not found"):
+        jv.load_scene(tmp_path / "none.yaml")
+    path = tmp_path / "scene.yaml"
+    path.write_text(scene_with(**{"arm.model": "missing_arm.xml"}))
+    with pytest.raises(FileNotFoundError, match="arm model not found"):
+        jv.ViewpointPlanner(jv.load_scene(path))
+
+
+def task_text(steps, scene=str(PANEL_SCENE), **top):
+    return yaml.safe_dump({"scene": scene, "steps": steps, **top})
+
+
+TASKS = [
+    ("duration-1e300", task_text([{"target": "e-stop", "duration": 1e300}]), "'duration'"),
+    ("duration-zero", task_text([{"target": "e-stop", "duration": 0}]), "'duration'"),
+    ("duration-negative", task_text([{"target": "e-stop", "duration": -1}]), "'duration'"),
+    ("duration-bool", task_text([{"target": "e-stop", "duration": True}]), "'duration'"),
+    ("duration-string", task_text([{"target": "e-stop", "duration": "5"}]), "'duration'"),
+    ("dwell-negative", task_text([{"target": "e-stop", "dwell": -1}]), "'dwell'"),
+    ("dwell-nan", task_text([{"target": "e-stop", "dwell": float("nan")}]), "'dwell'"),
+    ("rpy-1e308", task_text([{"target": "e-stop", "rpy": [1e308, 0, 0]}]), "'rpy'"),
+    ("rpy-two-numbers", task_text([{"target": "e-stop", "rpy": [0, 0]}]), "'rpy'"),
+    ("position-string", task_text([{"position": "here"}]), "'position'"),
+    ("position-1e9", task_text([{"position": [1e9, 0, 0]}]), "'position'"),
+    ("target-and-position", task_text([{"target": "e-stop", "position": [0, 0, 0]}]), "exactly one"),
+    ("neither", task_text([{"duration": 3}]), "exactly one"),
+    ("unknown-target", task_text([{"target": "nope"}]), "no target named 'nope'"),
+    ("no-steps", task_text([]), "non-empty"),
+    ("steps-not-list", task_text({"a": 1}), "non-empty"),
+    ("step-not-mapping", task_text([3]), "must be a mapping"),
+    ("unknown-step-key", task_text([{"target": "e-stop", "speed": 3}]), "unknown field"),
+    ("unknown-top-key", task_text([{"target": "e-stop"}], colour=1), "unknown field"),
+    ("missing-scene", yaml.safe_dump({"steps": [{"target": "e-stop"}]}), "missing field 'scene'"),
+    ("scene-not-found", task_text([{"target": "e-stop"}], scene="nowhere.yaml"), "scene file not found"),
+    ("2000-steps", task_text([{"target": "e-stop"} for _ in range(2000)]), "more than the 1000"),
+    ("billion-laughs", BILLION_LAUGHS, "aliases"),
+    ("deep-nesting", DEEP, "nesting deeper"),
+]
+
+
+@pytest.mark.parametrize("text,fragment", [c[1:] for c in TASKS], ids=[c[0] for c in TASKS])
+def test_bad_task_files(tmp_path, text, fragment):
+    path = tmp_path / "task.yaml"
+    path.write_text(text)
+    with pytest.raises(TaskError) as err:
+        load_task(path)
+    assert fragment in str(err.value)
+
+
+CONFIGS = [
+    ("w1-nan", "cost: {w1: .nan}\n", "cost.w1"),
+    ("max-v-h-zero", "pd: {max_v_h: 0}\n", "pd.max_v_h"),
+    ("control-rate-zero-flat", "control_rate_hz: 0\n", "rates.control_hz"),
+    ("global-screen-zero", "search: {global_screen: 0}\n", "search.global_screen"),
+    ("theta-ref-negative", "cost: {theta_ref: -1}\n", "cost.theta_ref"),
+    ("expiry-negative-flat", "alternates_expire_s: -1\n", "bank.expire_s"),
+    ("local-box-inf", "search: {local_box_xyz: .inf}\n", "search.local_box_xyz"),
+    ("restarts-1e9", "global_restarts: 1e9\n", "search.global_restarts"),
+    ("P-fractional", "cost: {P: 2.5}\n", "cost.P"),
+    ("sigma-zero", "cost: {sigma: 0}\n", "cost.sigma"),
+    ("unknown-key", "w42: 1\n", "unknown config key"),
+    ("key-in-wrong-section", "cost: {global_restarts: 3}\n", "cost.global_restarts"),
+    ("section-not-mapping", "cost: 5\n", "must be a mapping"),
+    ("dp-two-numbers", "cost: {dp: [0.1, 0.1]}\n", "cost.dp"),
+    ("dp-negative", "cost: {dp: [0.1, -0.1, 0.1]}\n", "cost.dp"),
+    ("camera-width-zero", "cost: {camera: {width: 0}}\n", "cost.camera.width"),
+    ("camera-unknown-key", "cost: {camera: {zoom: 2}}\n", "camera key"),
+    ("weight-string", "cost: {w2: heavy}\n", "cost.w2"),
+    ("weight-bool", "cost: {w3: true}\n", "cost.w3"),
+    ("workspace-inverted", "search: {workspace_min: [0, 0, 3], workspace_max: [1, 1, 2]}\n", "workspace"),
+    ("screen-above-restarts", "search: {global_restarts: 8, global_screen: 16}\n", "global_screen"),
+    ("gain-negative", "pd: {k_h: -1}\n", "pd.k_h"),
+    ("billion-laughs", BILLION_LAUGHS, "aliases"),
+    ("top-level-list", "[1, 2]\n", "must be a mapping"),
+    ("map-resolution-100000", "cost_map_resolution: 100000\n", "cost_map_resolution"),
+    ("bank-keep-zero", "bank: {keep: 0}\n", "bank.keep"),
+    ("local-iters-1e6", "search: {local_iters: 1000000}\n", "search.local_iters"),
+    ("400-digit-int", "search: {global_restarts: " + "9" * 400 + "}\n", "digits"),
+]
+
+
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")
+@pytest.mark.parametrize("text,fragment", [c[1:] for c in CONFIGS], ids=[c[0] for c in CONFIGS])
+def test_bad_config_files(tmp_path, text, fragment):
+    path = tmp_path / "cfg.yaml"
+    path.write_text(text)
+    with pytest.raises(ValueError) as err:
+        jv.Config.load_yaml(path)
+    assert fragment in str(err.value) and str(path) in str(err.value)
+
+
+def _ply(tmp_path, vertices: str):
+    path = tmp_path / "cloud.ply"
+    path.write_bytes(
+        f"ply\nformat ascii 1.0\nelement vertex {vertices}\nproperty float x\nproperty float y\n"
+        f"property float z\nend_header\n0 0 0\n".encode()
+    )
+    return path
+
+
+def _write(tmp_path, name, data: bytes):
+    path = tmp_path / name
+    path.write_bytes(data)
+    return path
+
+
+def _npy(tmp_path, array, name="cloud.npy", **kw):
+    path = tmp_path / name
+    np.save(path, array, **kw)
+    return path
+
+
+CLOUDS = [
+    ("empty-npy", lambda t: _npy(t, np.zeros((0, 3))), "empty"),
+    ("nan-points", lambda t: _npy(t, np.array([[0, 0, 0], [np.nan, 0, 0.0]] * 10)), "NaN or infinite"),
+    ("inf-points", lambda t: _npy(t, np.array([[0, 0, np.inf]] * 10)), "NaN or infinite"),
+    ("two-columns", lambda t: _npy(t, np.zeros((10, 2))), "(N, 3)"),
+    ("one-dimensional", lambda t: _npy(t, np.zeros(9)), "(N, 3)"),
+    ("corrupt-npz", lambda t: _write(t, "cloud.npz", b"PK\x03\x04 definitely not a zip"), "unreadable"),
+    ("random-bytes-npy", lambda t: _write(t, "cloud.npy", b"\x93NUMPY garbage"), "unreadable"),
+    ("pickled-object", lambda t: _npy(t, np.array([{"a": 1}], dtype=object), allow_pickle=True), "unreadable"),
+    ("npz-no-arrays", lambda t: (lambda p: (np.savez(p), p)[1])(t / "cloud.npz"), "no arrays"),
+    ("ply-claims-2e9-vertices", lambda t: _ply(t, "2000000000"), "claims 2000000000 vertices"),
+    ("ply-bad-count", lambda t: _ply(t, "many"), "bad vertex count"),
+    ("unsupported-suffix", lambda t: _write(t, "cloud.las", b"x"), "unsupported format"),
+    ("missing-file", lambda t: t / "none.ply", "file not found"),
+    ("empty-ply", lambda t: _write(t, "cloud.ply", b""), "empty file"),
+]
+
+
+@pytest.mark.parametrize("make,fragment", [c[1:] for c in CLOUDS], ids=[c[0] for c in CLOUDS])
+def test_bad_clouds(tmp_path, make, fragment):
+    path = make(tmp_path)
+    with pytest.raises(CloudError) as err:
+        load_cloud(path)
+    assert fragment in str(err.value) and str(path) in str(err.value)
+
+
+@pytest.mark.parametrize(
+    "field,value",
+    [
+        ("voxel", 0.0),
+        ("distance_threshold", float("nan")),
+        ("min_plane_points", 0),
+        ("fill_split", 1.5),
+        ("cluster_eps", -1.0),
+    ],
+)
+def test_bad_mapping_parameters(field, value):
+    with pytest.raises(CloudError, match=f"'{field}'"):
+        MappingParams(**{field: value})
+
+
+@pytest.fixture(scope="module")
+def planner(panel_scene):
+    return jv.ViewpointPlanner(panel_scene, jv.Config.for_scene(panel_scene, jv.Config(global_restarts=32)))
+
+
+Q0 = np.asarray(jv.load_scene(PANEL_SCENE).q0)
+X0 = np.asarray(jv.load_scene(PANEL_SCENE).drone_start)
+KEY = jax.random.PRNGKey(0)
+PLANNER = [
+    ("step-drone-3", lambda p: p.step(X0[:3], X0, Q0), r"\[x, y, z, yaw\]"),
+    ("step-last-nan", lambda p: p.step(X0, [np.nan, 0, 0, 0], Q0), "last_command"),
+    ("step-q-3-joints", lambda p: p.step(X0, X0, Q0[:3]), "7 joint angles"),
+    ("step-q-8-joints", lambda p: p.step(X0, X0, np.zeros(8)), "7 joint angles"),
+    ("step-q-k-by-2", lambda p: p.step(X0, X0, np.zeros((7, 2))), "7 joint angles"),
+    ("step-keypoints-1", lambda p: p.step(X0, X0, keypoints=np.zeros((1, 3))), "keypoints"),
+    ("step-q-and-keypoints", lambda p: p.step(X0, X0, Q0, keypoints=np.zeros((7, 3))), "exactly one"),
+    ("step-no-arm", lambda p: p.step(X0, X0), "exactly one"),
+    ("search-n-0", lambda p: p.search(KEY, X0, Q0, n=0), "positive integer"),
+    ("search-n-negative", lambda p: p.search(KEY, X0, Q0, n=-3), "positive integer"),
+    ("search-n-fractional", lambda p: p.search(KEY, X0, Q0, n=2.5), "positive integer"),
+    ("search-k-0", lambda p: p.search(KEY, X0, Q0, k=0), "positive integer"),
+    ("search-drone-nan", lambda p: p.search(KEY, [np.nan, 0, 1, 0], Q0), "finite"),
+    ("search-q-3-joints", lambda p: p.search(KEY, X0, Q0[:3]), "7 joint angles"),
+    ("cost-drone-nan", lambda p: p.cost([np.nan, 0, 1, 0], Q0), "finite"),
+    ("cost-current-inf", lambda p: p.cost(X0, Q0, current=[0, np.inf, 1, 0]), "finite"),
+    ("cost-q-nan", lambda p: p.cost(X0, np.full(7, np.nan)), "finite"),
+    ("cost-map-resolution-0", lambda p: p.cost_map(Q0, resolution=0), "positive integer"),
+    ("cost-volume-resolution-0", lambda p: p.cost_volume(Q0, resolution=0), "positive integer"),
+    ("set-planes-capacity", lambda p: p.set_planes(jv.Planes.empty(p.planes.capacity * 2)), "capacity"),
+]
+
+
+@pytest.mark.parametrize("call,fragment", [c[1:] for c in PLANNER], ids=[c[0] for c in PLANNER])
+def test_bad_planner_calls(planner, call, fragment):
+    with pytest.raises(ValueError, match=fragment):
+        call(planner)
+
+
+def test_non_finite_step_input_holds_instead_of_raising(planner):
+    res = planner.step_result([np.nan, 0, 1, 0], X0, Q0)  # the 100 Hz path never raises on a bad sample
+    assert res.status is jv.Status.HELD_INPUT and np.array_equal(res.command, X0)
+
+
+def _cli(argv, capsys):
+    try:
+        rc = main(argv)
+    except SystemExit as exc:  # argparse rejects an argument before any work
+        rc = exc.code
+    return rc, capsys.readouterr().err
+
+
+CLI = [
+    ("sim-max-seconds-0", ["sim", "--max-seconds", "0"], "--max-seconds"),
+    ("sim-max-seconds-negative", ["sim", "--max-seconds", "-1"], "--max-seconds"),
+    ("sim-max-seconds-nan", ["sim", "--max-seconds", "nan"], "--max-seconds"),
+    ("sim-restarts-0", ["sim", "--restarts", "0"], "--restarts"),
+    ("sim-restarts-1e9", ["sim", "--restarts", "1e9"], "--restarts"),
+    ("sim-seed-negative", ["sim", "--seed", "-1"], "--seed"),
+    ("sim-task-missing", ["sim", "--task", "missing_task.yaml"], "task file not found"),
+    ("evaluate-seeds-0", ["evaluate", "--seeds", "0"], "--seeds"),
+    ("evaluate-seeds-negative", ["evaluate", "--seeds", "-3"], "--seeds"),
+    ("costmap-resolution-30000", ["costmap", "--resolution", "30000"], "--resolution"),
+    ("costmap-resolution-0", ["costmap", "--resolution", "0"], "--resolution"),
+    ("cost-drone-nan", ["cost", "--drone", "nan", "0", "1", "0"], "--drone"),
+    ("cost-drone-three", ["cost", "--drone", "0", "1", "0"], "--drone"),
+    ("planes-voxel-0", ["planes", "c.npy", "--voxel", "0"], "--voxel"),
+    ("planes-threshold-inf", ["planes", "c.npy", "--threshold", "inf"], "--threshold"),
+    ("characterize-settle-negative", ["characterize", "log.npz", "--settle", "-1"], "--settle"),
+]
+
+
+@pytest.mark.parametrize("argv,fragment", [c[1:] for c in CLI], ids=[c[0] for c in CLI])
+def test_bad_cli_arguments_exit_2_before_any_work(tmp_path, monkeypatch, capsys, argv, fragment):
+    monkeypatch.chdir(tmp_path)
+    rc, err = _cli(argv, capsys)
+    assert rc == 2 and fragment in err and "Traceback" not in err
+    assert list(tmp_path.iterdir()) == []  # nothing was written
+
+
+def test_bad_files_through_the_cli_exit_2(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "laughs.yaml").write_text(BILLION_LAUGHS)
+    (tmp_path / "deep.yaml").write_text(DEEP)
+    (tmp_path / "bad.npz").write_bytes(b"not a zip")
+    for argv, fragment in (
+        (["sim", "--task", "laughs.yaml"], "aliases"),
+        (["cost", "--scene", "deep.yaml"], "nesting"),
+        (["planes", "bad.npz"], "unreadable"),
+        (["characterize", "bad.npz"], "npz log"),
+    ):
+        rc, err = _cli(argv, capsys)
+        assert rc == 2 and fragment in err and "Traceback" not in err, (argv, err)
