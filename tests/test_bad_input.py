@@ -296,6 +296,9 @@ PLANNER = [
     ("cost-q-nan", lambda p: p.cost(X0, np.full(7, np.nan)), "finite"),
     ("cost-map-resolution-0", lambda p: p.cost_map(Q0, resolution=0), "positive integer"),
     ("cost-volume-resolution-0", lambda p: p.cost_volume(Q0, resolution=0), "positive integer"),
+    ("cost-map-resolution-30000", lambda p: p.cost_map(Q0, resolution=30000), "at most 4096"),
+    ("cost-volume-resolution-2000", lambda p: p.cost_volume(Q0, resolution=2000), "at most 256"),
+    ("search-n-1e9", lambda p: p.search(KEY, X0, Q0, n=10**9), "at most 65536"),
     ("set-planes-capacity", lambda p: p.set_planes(jv.Planes.empty(p.planes.capacity * 2)), "capacity"),
 ]
 

@@ -239,9 +239,7 @@ def _bounded(kind: type, lo: float | None = None, hi: float | None = None, lo_op
     return parse
 
 
-MAX_RESTARTS = 1 << 16
 MAX_SIM_S = 24 * 3600.0
-MAX_MAP_RESOLUTION = 4096  # 4096^2 positions: 200 MB as float32 (x, y, z)
 
 
 def _force(p) -> None:
@@ -249,6 +247,8 @@ def _force(p) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from jaxview.validate import MAX_MAP_RESOLUTION, MAX_RESTARTS
+
     parser = argparse.ArgumentParser(prog="jaxview", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     restarts = _bounded(int, 1, MAX_RESTARTS)

@@ -39,7 +39,7 @@ import yaml
 
 from jaxview.camera import Camera
 from jaxview.types import pytree, static
-from jaxview.validate import MAX_COORD, number, numbers, read_yaml
+from jaxview.validate import MAX_COORD, MAX_MAP_RESOLUTION, MAX_RESTARTS, number, numbers, read_yaml
 
 Vec3 = tuple[float, float, float]
 
@@ -405,7 +405,7 @@ BOUNDS: dict[str, dict[str, Any]] = {
     "search.workspace_min": {"lo": -MAX_COORD, "hi": MAX_COORD},
     "search.workspace_max": {"lo": -MAX_COORD, "hi": MAX_COORD},
     "search.local_iters": _count(1, 1000),
-    "search.global_restarts": _count(1, 1 << 16),
+    "search.global_restarts": _count(1, MAX_RESTARTS),
     "search.global_iters": _count(1, 1000),
     "search.global_screen": _count(1, 1024),
     **{f"pd.{k}": _GAIN for k in ("k_h", "d_h", "k_v", "d_v", "k_yaw")},
@@ -418,7 +418,7 @@ BOUNDS: dict[str, dict[str, Any]] = {
     "rates.local_hz": _RATE,
     "rates.global_hz": _RATE,
     "rates.control_hz": _RATE,
-    "cost_map_resolution": _count(1, 4096),
+    "cost_map_resolution": _count(1, MAX_MAP_RESOLUTION),
 }
 
 

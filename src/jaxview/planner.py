@@ -25,6 +25,7 @@ from jaxview.frames import wrap_angle
 from jaxview.scene import Scene
 from jaxview.solvers import minimize_box
 from jaxview.types import Alternates, ArmState, Planes, SolveInfo, Status, StepResult, next_pow2
+from jaxview.validate import MAX_MAP_RESOLUTION, MAX_RESTARTS, MAX_VOLUME_RESOLUTION
 
 __all__ = ["Alternates", "ViewpointPlanner", "arm_points", "global_candidates", "local_step", "view_cost_points"]
 
@@ -262,7 +263,7 @@ class ViewpointPlanner:
 
     def search_candidates(self, key, drone, q=None, n: int | None = None, *, keypoints=None):
         """All optimised restarts: poses (m, 4) and view + collision costs (m,)."""
-        n = self.config.search.global_restarts if n is None else _positive_int(n, "n")
+        n = self.config.search.global_restarts if n is None else _positive_int(n, "n", MAX_RESTARTS)
         drone_a, arm = self._pose(drone, "drone"), self.arm_state(q, keypoints)
         if not self._finite(drone_a, arm):
             raise ValueError("search needs a finite drone pose and arm state")
@@ -283,7 +284,11 @@ class ViewpointPlanner:
         return np.linspace(self.config.search.workspace_min[i], self.config.search.workspace_max[i], res)
 
     def _resolution(self, resolution: int | None) -> int:
-        return self.config.cost_map_resolution if resolution is None else _positive_int(resolution, "resolution")
+        return (
+            self.config.cost_map_resolution
+            if resolution is None
+            else _positive_int(resolution, "resolution", MAX_MAP_RESOLUTION)
+        )
 
     def cost_at(self, q, positions, *, keypoints=None) -> np.ndarray:
         """View + collision cost at positions (..., 3), yaw facing the EE."""
@@ -310,7 +315,7 @@ class ViewpointPlanner:
 
     def cost_volume(self, q, resolution: int = 64) -> np.ndarray:
         """(res_x, res_y, res_z) view + collision cost over the whole workspace."""
-        res = _positive_int(resolution, "resolution")
+        res = _positive_int(resolution, "resolution", MAX_VOLUME_RESOLUTION)
         X, Y, Z = np.meshgrid(self._axis(0, res), self._axis(1, res), self._axis(2, res), indexing="ij")
         return self.cost_at(q, np.stack([X, Y, Z], axis=-1))
 
@@ -319,8 +324,10 @@ class ViewpointPlanner:
         return np.asarray(self._keypoints(self.arm_state(q, keypoints)))
 
 
-def _positive_int(value, name: str) -> int:
-    """``value`` as an int >= 1, or a ValueError naming it."""
+def _positive_int(value, name: str, hi: int | None = None) -> int:
+    """``value`` as an int in [1, hi], or a ValueError naming it (the caps keep memory bounded)."""
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
         raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    if hi is not None and value > hi:
+        raise ValueError(f"{name} must be at most {hi}, got {value}")
     return int(value)

@@ -25,6 +25,9 @@ MAX_YAML_BYTES = 1 << 20  # 1 MiB: scenes with thousands of planes fit
 MAX_DEPTH = 32
 MAX_INT_DIGITS = 15
 MAX_COORD = 1000.0  # m: any position, size or workspace bound beyond this is a typo, not a room
+MAX_RESTARTS = 1 << 16  # global-search restarts per call
+MAX_MAP_RESOLUTION = 4096  # cells per side of a cost map or slice: 4096^2 x 3 float32 = 200 MB of positions
+MAX_VOLUME_RESOLUTION = 256  # cells per side of a cost volume: 256^3 x 3 float32 = 200 MB
 
 
 class _BoundedLoader(yaml.SafeLoader):
