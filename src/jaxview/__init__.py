@@ -4,7 +4,15 @@ Implements Senft, Hagenow et al., "A Method For Automated Drone Viewpoints to
 Support Remote Robot Manipulation" (METHOD and IMPLEMENTATION sections).
 """
 
-from jaxview.alternates import AlternateBank, Transition
+import os
+
+# Headless by default: MuJoCo picks its OpenGL backend when it is first imported, and
+# the simulator's camera judge renders offscreen (Debian's libosmesa6). A display
+# (DISPLAY) or an explicit MUJOCO_GL keeps MuJoCo's own choice.
+if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
+    os.environ["MUJOCO_GL"] = "osmesa"
+
+from jaxview.alternates import AlternateBank, Transition  # noqa: E402
 from jaxview.arm import Arm
 from jaxview.camera import Camera
 from jaxview.config import BankParams, Config, CostParams, PDGains, Rates, SearchParams

@@ -44,21 +44,23 @@ class Camera:
             return jnp.arctan(self.width / 2 / self.fx), jnp.arctan(self.height / 2 / self.fy)
         return math.atan(self.width / 2 / float(self.fx)), math.atan(self.height / 2 / float(self.fy))
 
-    def fovy_degrees(self) -> float:
-        """Full vertical field of view (deg), as MJCF's ``<camera fovy>`` wants it."""
-        return 2 * math.degrees(math.atan(self.height / 2 / float(self.fy)))
+    def fovy_degrees(self, margin: float = 1.0) -> float:
+        """Full vertical field of view (deg), as MJCF's ``<camera fovy>`` wants it; with
+        ``margin``, that of an image ``margin`` times larger at the same focal length
+        (its central part is this camera's image)."""
+        return 2 * math.degrees(math.atan(margin * self.height / 2 / float(self.fy)))
 
     def scaled(self, width: int) -> Camera:
         """The same field of view at another resolution (focal lengths scaled)."""
         s = width / self.width
         return dataclasses.replace(self, width=width, height=round(self.height * s), fx=self.fx * s, fy=self.fy * s)
 
-    def mjcf(self, name: str = "drone_cam") -> str:
-        """The MJCF ``<camera>`` element of this camera, for a body at the drone centre
-        whose x axis is the drone's heading (MuJoCo cameras look along their -z)."""
-        return (
-            f'<camera name="{name}" pos="{float(self.offset)} 0 0" xyaxes="0 -1 0 0 0 1" fovy="{self.fovy_degrees()}"/>'
-        )
+    def mjcf(self, name: str = "drone_cam", margin: float = 1.0) -> str:
+        """The MJCF ``<camera>`` element of this camera (see `fovy_degrees` for ``margin``),
+        for a body at the drone centre whose x axis is the drone's heading (MuJoCo
+        cameras look along their -z; MuJoCo assumes square pixels, fx = fy)."""
+        fovy = self.fovy_degrees(margin)
+        return f'<camera name="{name}" pos="{float(self.offset)} 0 0" xyaxes="0 -1 0 0 0 1" fovy="{fovy}"/>'
 
 
 jax.tree_util.register_dataclass(Camera)

@@ -25,8 +25,11 @@ from jaxview.config import Config
 from jaxview.ik import IK
 from jaxview.pilot import Pilot
 from jaxview.sim.drone import SimulatedTello, TelloParams
+from jaxview.sim.judge import OCCLUDED_BELOW, CameraJudge
 from jaxview.sim.tasks import Task, TaskError, plan_goals
 from jaxview.sim.world import GroundTruthWorld
+
+JUDGE_HZ = 10.0  # Hz of simulated time: the camera-true judge's render rate
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,11 +70,14 @@ def run_sim(
     policy: OperatorPolicy | None = None,
     record: bool = True,
     max_seconds: float | None = None,
+    judge_hz: float = JUDGE_HZ,
 ) -> dict:
     """Run a task; writes trajectory.npz, metrics.json and run.rrd to ``out``. Returns the metrics.
 
     ``uncertainty=False`` sets Delta-p = 0 in the optimizer only (the simulated
-    drone still wobbles by Delta-p): the paper's ablation."""
+    drone still wobbles by Delta-p): the paper's ablation. ``judge_hz``: how often
+    (Hz of simulated time) the camera-true judge renders the drone's view; the
+    scripted operator reacts to what it shows."""
     scene = task.scene
     cfg = (config or Config.for_scene(scene)).replace(global_restarts=restarts)
     policy = policy or OperatorPolicy()
@@ -88,148 +94,165 @@ def run_sim(
     )
     check_reachable(task, pilot.ik, q)
     world = GroundTruthWorld(scene, arm, cfg)
-    drone = SimulatedTello(scene.drone_start, TelloParams.from_config(cfg), seed=seed)
+    with CameraJudge(world) as judge:  # the OSMesa renderer is released before the process exits
+        drone = SimulatedTello(scene.drone_start, TelloParams.from_config(cfg), seed=seed)
 
-    p0, R0 = (np.asarray(a, float) for a in arm.ee_pose(np.asarray(q, np.float32)))
-    goals_p, goals_R, _ = plan_goals(task, p0, R0, cfg.rates.local_hz)
-    dt = 1.0 / cfg.rates.local_hz
-    search_every = int(round(cfg.rates.local_hz / cfg.rates.global_hz))
-    ctrl_per_tick = cfg.rates.control_hz / cfg.rates.local_hz
+        p0, R0 = (np.asarray(a, float) for a in arm.ee_pose(np.asarray(q, np.float32)))
+        goals_p, goals_R, _ = plan_goals(task, p0, R0, cfg.rates.local_hz)
+        dt = 1.0 / cfg.rates.local_hz
+        search_every = int(round(cfg.rates.local_hz / cfg.rates.global_hz))
+        judge_every = max(1, int(round(cfg.rates.local_hz / judge_hz)))
+        view = None
+        render_ms = []
+        ctrl_per_tick = cfg.rates.control_hz / cfg.rates.local_hz
 
-    compile_s = pilot.warm_up(drone.pose, q)
+        compile_s = pilot.warm_up(drone.pose, q)
 
-    rec = None
-    if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
-        if record:
-            rec = viz.recording(out / "run.rrd")
-            viz.log_scene(rec, scene)
-            viz.log_cost_map(rec, pilot.planner.cost_map(q, resolution=100), "cost_map_start")
+        rec = None
+        if out is not None:
+            out.mkdir(parents=True, exist_ok=True)
+            if record:
+                rec = viz.recording(out / "run.rrd")
+                viz.log_scene(rec, scene)
+                viz.log_cost_map(rec, pilot.planner.cost_map(q, resolution=100), "cost_map_start")
 
-    fields = (
-        "t",
-        "drone",
-        "command",
-        "q",
-        "ee",
-        "arm_points",
-        "visible",
-        "collision",
-        "mode",
-        "view_cost",
-        "clearance",
-    )
-    log = {k: [] for k in fields}
-    step_ms, search_s = [], []
-    goal_i = 0
-    occluded_for = high_for = 0.0
-    last_switch = -np.inf
-    selected = 0
-    n_ticks = len(goals_p) if max_seconds is None else min(len(goals_p), int(max_seconds * cfg.rates.local_hz))
-    ticks = range(n_ticks)
-    if progress:
-        from rich.progress import track
+        fields = (
+            "t",
+            "drone",
+            "command",
+            "q",
+            "ee",
+            "arm_points",
+            "visible",
+            "collision",
+            "mode",
+            "view_cost",
+            "clearance",
+            "gripper_fraction",
+            "fingertip_fraction",
+            "judged",
+        )
+        log = {k: [] for k in fields}
+        step_ms, search_s = [], []
+        goal_i = 0
+        occluded_for = high_for = 0.0
+        last_switch = -np.inf
+        selected = 0
+        n_ticks = len(goals_p) if max_seconds is None else min(len(goals_p), int(max_seconds * cfg.rates.local_hz))
+        ticks = range(n_ticks)
+        if progress:
+            from rich.progress import track
 
-        ticks = track(ticks, description=f"{task.name} seed {seed}", total=n_ticks)
-    wall0 = time.perf_counter()
-    ctrl_done = 0
-    for i in ticks:
-        clock.t = sim_t = i * dt
-        measured = drone.pose  # motion capture
-        moving = pilot.moving
-        if not moving:
-            q = pilot.follow(q, goals_p[goal_i], goals_R[goal_i])
-            goal_i = min(goal_i + 1, len(goals_p) - 1)
-        s0 = time.perf_counter()
-        command = pilot.tick(measured, q).command
-        if not moving:
-            step_ms.append((time.perf_counter() - s0) * 1e3)
-        elif not pilot.moving:  # the transition ended this tick
-            last_switch = sim_t
-        if i % search_every == 0:
+            ticks = track(ticks, description=f"{task.name} seed {seed}", total=n_ticks)
+        wall0 = time.perf_counter()
+        ctrl_done = 0
+        for i in ticks:
+            clock.t = sim_t = i * dt
+            measured = drone.pose  # motion capture
+            moving = pilot.moving
+            if not moving:
+                q = pilot.follow(q, goals_p[goal_i], goals_R[goal_i])
+                goal_i = min(goal_i + 1, len(goals_p) - 1)
             s0 = time.perf_counter()
-            pilot.refresh(measured, q)
-            search_s.append(time.perf_counter() - s0)
-        n_ctrl = int((i + 1) * ctrl_per_tick) - ctrl_done
-        for _ in range(n_ctrl):
-            drone.tick(command)
-        ctrl_done += n_ctrl
-        true_pose = drone.pose
-        world.set_state(q, true_pose)
-        visible = world.visible(true_pose)
-        collision = world.in_collision()
-        view_cost = pilot.planner.cost(measured, q)[0]
+            command = pilot.tick(measured, q).command
+            if not moving:
+                step_ms.append((time.perf_counter() - s0) * 1e3)
+            elif not pilot.moving:  # the transition ended this tick
+                last_switch = sim_t
+            if i % search_every == 0:
+                s0 = time.perf_counter()
+                pilot.refresh(measured, q)
+                search_s.append(time.perf_counter() - s0)
+            n_ctrl = int((i + 1) * ctrl_per_tick) - ctrl_done
+            for _ in range(n_ctrl):
+                drone.tick(command)
+            ctrl_done += n_ctrl
+            true_pose = drone.pose
+            world.set_state(q, true_pose)
+            visible = world.visible(true_pose)
+            collision = world.in_collision()
+            view_cost = pilot.planner.cost(measured, q)[0]
+            judged = i % judge_every == 0
+            if judged:
+                s0 = time.perf_counter()
+                view = judge.judge()
+                render_ms.append((time.perf_counter() - s0) * 1e3)
 
-        # the scripted operator
-        occluded_for = 0.0 if visible else occluded_for + dt
-        high_for = high_for + dt if view_cost > policy.high_cost else 0.0
-        best = pilot.best_alternate_cost()
-        unhappy = (
-            occluded_for >= policy.occluded_s or high_for >= policy.high_cost_s
-        ) and best < policy.improvement * view_cost
-        if (
-            not pilot.moving
-            and sim_t - last_switch > policy.cooldown_s
-            and np.isfinite(best)
-            and (unhappy or occluded_for >= policy.give_up_s)
-        ):
-            pilot.select(measured, index=0)
-            selected += 1
-            occluded_for = high_for = 0.0
+            # the scripted operator, watching the drone's video (the latest judged frame)
+            occluded_for = occluded_for + dt if view.occluded else 0.0
+            high_for = high_for + dt if view_cost > policy.high_cost else 0.0
+            best = pilot.best_alternate_cost()
+            unhappy = (
+                occluded_for >= policy.occluded_s or high_for >= policy.high_cost_s
+            ) and best < policy.improvement * view_cost
+            if (
+                not pilot.moving
+                and sim_t - last_switch > policy.cooldown_s
+                and np.isfinite(best)
+                and (unhappy or occluded_for >= policy.give_up_s)
+            ):
+                pilot.select(measured, index=0)
+                selected += 1
+                occluded_for = high_for = 0.0
 
-        pts = pilot.planner.keypoints(q)
-        for k, v in (
-            ("t", sim_t),
-            ("drone", true_pose),
-            ("command", command.copy()),
-            ("q", q.copy()),
-            ("ee", world.ee),
-            ("arm_points", pts),
-            ("visible", visible),
-            ("collision", collision),
-            ("mode", 1 if moving else 0),
-            ("view_cost", view_cost),
-            ("clearance", world.clearance()),
-        ):
-            log[k].append(v)
-        if rec is not None and i % 5 == 0:
-            bank = pilot.bank
-            viz.log_tick(
-                rec,
-                sim_t,
-                true_pose,
-                command,
-                pts,
-                cfg.cost.drone_half_size,
-                None,
-                bank.poses,
-                bank.cursor if len(bank) else None,
-            )
-            rec.log("metrics/view_cost", viz.rr.Scalars(float(view_cost)))
-            rec.log("metrics/visible", viz.rr.Scalars(float(visible)))
-    wall = time.perf_counter() - wall0
-    if rec is not None:  # the recording is complete on disk before the run directory is published
-        rec.flush()
-        rec.disconnect()
+            pts = pilot.planner.keypoints(q)
+            for k, v in (
+                ("t", sim_t),
+                ("drone", true_pose),
+                ("command", command.copy()),
+                ("q", q.copy()),
+                ("ee", world.ee),
+                ("arm_points", pts),
+                ("visible", visible),
+                ("collision", collision),
+                ("mode", 1 if moving else 0),
+                ("view_cost", view_cost),
+                ("clearance", world.clearance()),
+                ("gripper_fraction", view.gripper_fraction),
+                ("fingertip_fraction", view.fingertip_fraction),
+                ("judged", judged),
+            ):
+                log[k].append(v)
+            if rec is not None and i % 5 == 0:
+                bank = pilot.bank
+                viz.log_tick(
+                    rec,
+                    sim_t,
+                    true_pose,
+                    command,
+                    pts,
+                    cfg.cost.drone_half_size,
+                    None,
+                    bank.poses,
+                    bank.cursor if len(bank) else None,
+                )
+                rec.log("metrics/view_cost", viz.rr.Scalars(float(view_cost)))
+                rec.log("metrics/visible", viz.rr.Scalars(float(visible)))
+        wall = time.perf_counter() - wall0
+        if rec is not None:  # the recording is complete on disk before the run directory is published
+            rec.flush()
+            rec.disconnect()
 
-    arrays = {k: np.asarray(v) for k, v in log.items()}
-    arrays["visible"] = arrays["visible"].astype(bool)
-    arrays["collision"] = arrays["collision"].astype(bool)
-    arrays["mode"] = arrays["mode"].astype(np.int8)
-    metrics = summarise(arrays, dt, step_ms, search_s, wall, selected)
-    metrics.update(
-        {
-            "task": task.name,
-            "seed": seed,
-            "uncertainty": uncertainty,
-            "global_restarts": restarts,
-            "compile_s": compile_s,
-        }
-    )
-    if out is not None:
-        np.savez_compressed(out / "trajectory.npz", **arrays)
-        (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
-    return metrics
+        arrays = {k: np.asarray(v) for k, v in log.items()}
+        arrays["visible"] = arrays["visible"].astype(bool)
+        arrays["collision"] = arrays["collision"].astype(bool)
+        arrays["mode"] = arrays["mode"].astype(np.int8)
+        arrays["judged"] = arrays["judged"].astype(bool)
+        metrics = summarise(arrays, dt, step_ms, search_s, wall, selected)
+        metrics["render_ms"] = {"p50": float(np.percentile(render_ms, 50)), "p99": float(np.percentile(render_ms, 99))}
+        metrics.update(
+            {
+                "task": task.name,
+                "seed": seed,
+                "uncertainty": uncertainty,
+                "global_restarts": restarts,
+                "compile_s": compile_s,
+            }
+        )
+        if out is not None:
+            np.savez_compressed(out / "trajectory.npz", **arrays)
+            (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+        return metrics
 
 
 class SimClock:
@@ -247,12 +270,48 @@ def rising_edges(flags: np.ndarray) -> int:
     return int(f[0]) + int(np.sum(f[1:] & ~f[:-1])) if len(f) else 0
 
 
+def camera_metrics(a: dict) -> dict:
+    """Camera-judged view metrics over the judged frames: occluded (under half the
+    gripper visible) over tracking time and over the whole run, and the share of
+    tracking frames that show at least half of the fingertips."""
+    judged, tracking = a["judged"], a["mode"] == 0
+    occluded = a["gripper_fraction"] < OCCLUDED_BELOW
+    fingertips = a["fingertip_fraction"] >= OCCLUDED_BELOW
+    jt = judged & tracking
+    frame_s = float(np.median(np.diff(a["t"][judged]))) if judged.sum() > 1 else 0.0
+
+    def pct(mask, over):
+        return float(100 * mask[over].mean()) if over.any() else 0.0
+
+    return {
+        "camera_occluded_s": float((occluded & jt).sum() * frame_s),
+        "camera_occluded_pct": pct(occluded, jt),
+        "camera_occluded_run_pct": pct(occluded, judged),
+        "camera_occlusion_events": rising_edges(occluded[jt]),
+        "fingertips_seen_pct": pct(fingertips, jt),
+        "judged_frames": int(judged.sum()),
+    }
+
+
+def move_durations(mode: np.ndarray, dt: float) -> list[float]:
+    """Seconds of each run of ``mode == 1`` (each move to an alternate)."""
+    moving = np.r_[False, np.asarray(mode) == 1, False].astype(np.int8)
+    starts, ends = np.flatnonzero(np.diff(moving) == 1), np.flatnonzero(np.diff(moving) == -1)
+    return [float((e - s) * dt) for s, e in zip(starts, ends, strict=True)]
+
+
 def summarise(a: dict, dt: float, step_ms, search_s, wall: float, selected: int) -> dict:
     """The run's metrics (README, "File formats": metrics.json) from a trajectory."""
     tracking = a["mode"] == 0
     occluded = ~a["visible"] & tracking
     duration = len(a["t"]) * dt
+    camera = camera_metrics(a)
+    moves = move_durations(a["mode"], dt)
     return {
+        **camera,
+        "transition_s": float(sum(moves)),
+        "transition_pct": float(100 * sum(moves) / duration) if duration else 0.0,
+        "move_s_median": float(np.median(moves)) if moves else 0.0,
         "duration_s": duration,
         "occluded_s": float(occluded.sum() * dt),
         "occlusion_events": rising_edges(occluded),

@@ -22,6 +22,7 @@ from jaxview.config import Config
 from jaxview.scene import Plane, Scene
 
 HAND_GROUP = 2  # hand and fingers (panda.xml)
+JUDGE_MARGIN = 3  # the wide camera sees an image 3x larger at the same focal length (the judge's gripper-alone view)
 DRONE_GROUP = 4
 
 
@@ -56,6 +57,7 @@ def world_xml(scene: Scene, arm: Arm, drone_half_size, camera: Camera | None = N
       <geom name="drone_box" type="box" size="{hs}" group="{DRONE_GROUP}" contype="1" conaffinity="1"
             rgba="0.2 0.4 0.9 1"/>
       {camera.mjcf("drone_cam")}
+      {camera.mjcf("drone_cam_wide", JUDGE_MARGIN)}
     </body>
   </worldbody>
 </mujoco>"""

@@ -1,0 +1,139 @@
+"""Camera-true ground truth: is the gripper in the picture the operator sees?
+
+The paper's coders watched the drone's video and counted "a partial or no view
+of the end effector" as occluded. `CameraJudge` does the same with MuJoCo: it
+renders a segmentation image from the true drone camera (the `Camera`
+intrinsics at reduced resolution, focal length scaled: 256 x 144 by default)
+and counts the gripper's pixels (the hand and finger geoms, group 2 of the
+bundled Panda), against a segmentation render of the gripper alone from a
+camera that sees an image ``JUDGE_MARGIN`` times larger at the same focal
+length. The gripper-alone count is therefore the gripper's whole projected
+area, the part outside the real frame included, so what lies outside the
+frame counts as hidden.
+
+A frame is occluded when under half of the gripper's pixels are visible
+(``OCCLUDED_BELOW``); the same fraction is measured for the finger geoms
+("how much of the fingertips is seen"), against a render of the fingers
+without the hand, so fingers hidden behind the hand count as hidden. A gripper behind the camera, or
+too far to cover one pixel, has no pixels and counts as hidden.
+
+It reads the world's current state: call `GroundTruthWorld.set_state` first.
+Close the judge (or use it as a context manager) before the process exits:
+the OSMesa renderer must be released.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import mujoco
+import numpy as np
+
+from jaxview.sim.world import DRONE_GROUP, HAND_GROUP, JUDGE_MARGIN, GroundTruthWorld
+
+OCCLUDED_BELOW = 0.5  # a frame is occluded when under half the gripper is visible
+JUDGE_WIDTH = 256  # px, the judged image's width (height and focal length scaled to match)
+_GEOM = int(mujoco.mjtObj.mjOBJ_GEOM)  # a plain int: comparing an array with the enum is elementwise Python
+
+
+@dataclasses.dataclass(frozen=True)
+class ViewJudgement:
+    """What the drone camera shows of the gripper in one frame."""
+
+    gripper_fraction: float  # visible gripper pixels / the gripper's whole projected pixels (0..1)
+    fingertip_fraction: float  # the same for the finger geoms
+    gripper_pixels: int  # visible gripper pixels in the judged image
+    total_pixels: int  # the gripper's projected pixels, in frame or not (0 when none of it is in frame)
+
+    @property
+    def occluded(self) -> bool:
+        return self.gripper_fraction < OCCLUDED_BELOW
+
+
+class CameraJudge:
+    """Segmentation renders from the drone camera of a `GroundTruthWorld`."""
+
+    def __init__(self, world: GroundTruthWorld, width: int = JUDGE_WIDTH):
+        self.world = world
+        m = world.model
+        cam = world.camera_model.scaled(width)
+        self.camera = cam
+        self.view = mujoco.Renderer(m, cam.height, cam.width)
+        self.wide = mujoco.Renderer(m, cam.height * JUDGE_MARGIN, cam.width * JUDGE_MARGIN)
+        for r in (self.view, self.wide):
+            r.enable_segmentation_rendering()
+        self.gripper = np.flatnonzero(m.geom_group == HAND_GROUP)
+        names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, int(g)) or "" for g in self.gripper]
+        self.fingers = np.array([g for g, n in zip(self.gripper, names, strict=True) if "finger" in n], int)
+        if self.gripper.size == 0:
+            raise ValueError("the arm model has no gripper geoms (group 2): nothing to judge")
+        # every geom group (MuJoCo shows only groups 0-2 by default; the arm links are group 3) but the
+        # drone's own box, which the camera sits inside; no sites (keypoint markers are not in the video)
+        self.scene_all = mujoco.MjvOption()
+        self.scene_all.geomgroup[:] = 1
+        self.scene_all.geomgroup[DRONE_GROUP] = 0
+        self.scene_all.sitegroup[:] = 0
+        self.scene_gripper = mujoco.MjvOption()
+        self.scene_gripper.geomgroup[:] = 0
+        self.scene_gripper.geomgroup[HAND_GROUP] = 1
+        self.scene_gripper.sitegroup[:] = 0
+
+    def _segmentation(self, renderer: mujoco.Renderer, camera: str, option: mujoco.MjvOption) -> np.ndarray:
+        """(H, W) geom id of every pixel (-1: background or not a geom)."""
+        renderer.update_scene(self.world.data, camera=camera, scene_option=option)
+        seg = renderer.render()
+        return np.where(seg[..., 1] == _GEOM, seg[..., 0], -1)
+
+    def _counts(self, ids: np.ndarray) -> np.ndarray:
+        return np.bincount(ids[ids >= 0], minlength=self.world.model.ngeom)
+
+    def judge(self) -> ViewJudgement:
+        """The gripper's visible fraction in the current state's drone-camera image.
+
+        Three renders at most: the scene and the gripper alone from the drone camera;
+        if the gripper alone touches the image border, also the gripper alone from the
+        wide camera, for the part outside the frame."""
+        m, d = self.world.model, self.world.data
+        mujoco.mj_camlight(m, d)  # camera poses (mj_kinematics leaves them)
+        visible = self._counts(self._segmentation(self.view, "drone_cam", self.scene_all))
+        alone_ids = self._segmentation(self.view, "drone_cam", self.scene_gripper)
+        border = np.concatenate([alone_ids[0], alone_ids[-1], alone_ids[:, 0], alone_ids[:, -1]])
+        if (border >= 0).any():  # cut by the frame: measure the whole projection
+            alone = self._counts(self._segmentation(self.wide, "drone_cam_wide", self.scene_gripper))
+        else:
+            alone = self._counts(alone_ids)
+
+        fingers_alone = self._fingers_alone(wide=(border >= 0).any()) if self.fingers.size else alone
+
+        def fraction(geoms: np.ndarray, whole: np.ndarray) -> float:
+            total = int(whole[geoms].sum())
+            return float(min(1.0, visible[geoms].sum() / total)) if total else 0.0
+
+        return ViewJudgement(
+            fraction(self.gripper, alone),
+            fraction(self.fingers, fingers_alone) if self.fingers.size else 0.0,
+            int(visible[self.gripper].sum()),
+            int(alone[self.gripper].sum()),
+        )
+
+    def _fingers_alone(self, wide: bool) -> np.ndarray:
+        """Pixel counts of the fingers rendered without the hand (so the hand hiding them counts as hidden)."""
+        rgba = self.world.model.geom_rgba
+        others = np.setdiff1d(self.gripper, self.fingers)
+        alpha = rgba[others, 3].copy()
+        rgba[others, 3] = 0.0  # MuJoCo does not draw fully transparent geoms
+        try:
+            renderer, camera = (self.wide, "drone_cam_wide") if wide else (self.view, "drone_cam")
+            return self._counts(self._segmentation(renderer, camera, self.scene_gripper))
+        finally:
+            rgba[others, 3] = alpha
+
+    def close(self) -> None:
+        for r in (self.view, self.wide):
+            r.close()
+
+    def __enter__(self) -> CameraJudge:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -1,0 +1,91 @@
+"""The camera-true judge on hand-built views: it must see what a person watching
+the drone's video would see."""
+
+import numpy as np
+import pytest
+
+import jaxview as jv
+from jaxview.sim.judge import OCCLUDED_BELOW, CameraJudge
+from jaxview.sim.world import GroundTruthWorld
+
+Q0 = np.array([0, -0.34, 0, -1.66, 0, 1.32, 0.8])
+
+
+def clear_view(world, judge, distance=0.6):
+    """The best of 48 camera points around the EE (16 azimuths x 3 heights) in an empty
+    world: where the wrist hides least of the gripper."""
+    ee = world.ee
+    best, best_view = None, None
+    for az in np.linspace(0, 2 * np.pi, 16, endpoint=False):
+        for dz in (-0.15, 0.0, 0.15):
+            cam = ee + [distance * np.cos(az), distance * np.sin(az), dz]
+            view = _judge(world, judge, facing(ee, cam))
+            if best_view is None or view.gripper_fraction > best_view.gripper_fraction:
+                best, best_view = cam, view
+    return best, best_view
+
+
+def facing(point, camera_at, yaw_offset=0.0):
+    """The drone state at ``camera_at`` (the drone centre, m) looking at ``point``, yaw shifted by an offset."""
+    p = np.asarray(camera_at, float)
+    return np.r_[p, np.arctan2(point[1] - p[1], point[0] - p[0]) + yaw_offset]
+
+
+@pytest.fixture(scope="module")
+def open_world():
+    world = GroundTruthWorld(jv.Scene("open", ()))
+    judge = CameraJudge(world)
+    yield world, judge
+    judge.close()
+
+
+def _judge(world, judge, drone, q=Q0):
+    world.set_state(q, drone)
+    return judge.judge()
+
+
+def test_gripper_in_the_open_is_visible(open_world):
+    world, judge = open_world
+    world.set_state(Q0, np.zeros(4))
+    _, view = clear_view(world, judge)
+    assert view.gripper_fraction > 0.95 and view.fingertip_fraction >= OCCLUDED_BELOW and not view.occluded
+    assert view.gripper_pixels > 200  # the gripper is a real blob at 256 x 144, not a speck
+
+
+def test_gripper_behind_a_plane_is_occluded():
+    world = GroundTruthWorld(jv.Scene("open", ()))
+    world.set_state(Q0, np.zeros(4))
+    ee = world.ee
+    cam = ee + np.array([-0.8, 0.0, 0.0])
+    wall = jv.Plane("wall", tuple(ee + [-0.4, 0, 0]), (-1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.6, 0.6))
+    walled = GroundTruthWorld(jv.Scene("walled", (wall,)))
+    with CameraJudge(walled) as judge:
+        view = _judge(walled, judge, facing(ee, cam))
+    assert view.gripper_fraction == 0.0 and view.occluded and view.total_pixels > 0
+
+
+def test_gripper_half_out_of_frame_is_occluded(open_world):
+    world, judge = open_world
+    world.set_state(Q0, np.zeros(4))
+    ee = world.ee
+    cam, _ = clear_view(world, judge)
+    half_h = np.arctan(640 / 1000)
+    inside = _judge(world, judge, facing(ee, cam, 0.5 * half_h))
+    at_edge = _judge(world, judge, facing(ee, cam, half_h))  # the TCP on the image's side edge
+    gone = _judge(world, judge, facing(ee, cam, 2.0 * half_h))
+    assert inside.gripper_fraction > 0.95
+    assert at_edge.occluded and 0.0 < at_edge.gripper_fraction < OCCLUDED_BELOW
+    assert at_edge.total_pixels >= 0.8 * inside.total_pixels  # the part outside the frame is counted, as hidden
+    assert gone.gripper_fraction == 0.0 and gone.occluded
+
+
+def test_forearm_across_the_view_is_occluded(open_world):
+    world, judge = open_world
+    world.set_state(Q0, np.zeros(4))
+    ee = world.ee
+    pts = jv.Arm().mujoco_keypoints(Q0)
+    forearm = 0.5 * (pts[3] + pts[4])  # joint 4 .. joint 6: the forearm
+    away = (forearm - ee) / np.linalg.norm(forearm - ee)
+    cam = forearm + 0.5 * away  # behind the forearm, looking at the EE past it
+    view = _judge(world, judge, facing(ee, cam))
+    assert view.occluded and view.total_pixels > 0, view
