@@ -35,6 +35,13 @@ def test_sim_outputs_exist_parse_and_agree(sim_run):
     ):
         assert a[key].shape == shape, key
     assert a["visible"].dtype == bool and a["collision"].dtype == bool
+    for key in ("gripper_fraction", "fingertip_fraction", "judged"):
+        assert a[key].shape == (n,), key
+    assert a["judged"].sum() == 30  # the camera judge renders at 10 Hz of simulated time
+    assert np.all((a["gripper_fraction"] >= 0) & (a["gripper_fraction"] <= 1))
+    assert metrics["judged_frames"] == 30 and metrics["render_ms"]["p50"] > 0
+    for key in ("camera_occluded_pct", "camera_occluded_run_pct", "fingertips_seen_pct", "transition_pct"):
+        assert 0 <= metrics[key] <= 100, key
     tracking = a["mode"] == 0
     assert metrics["occluded_s"] == pytest.approx(np.sum(~a["visible"] & tracking) * 0.01)
     assert metrics["collisions"] == 0 and not a["collision"].any()  # the drone never collided

@@ -153,3 +153,25 @@ def test_characterize_recovers_the_disturbance_bound(tmp_path):
 def test_rising_edges():
     assert rising_edges(np.array([0, 1, 1, 0, 1, 0], bool)) == 2
     assert rising_edges(np.array([1, 1, 0], bool)) == 1
+
+
+def test_camera_metrics_and_move_durations_on_a_synthetic_log():
+    from jaxview.sim.loop import camera_metrics, move_durations
+
+    n = 100  # 1 s at 100 Hz, judged every 10th tick
+    t = np.arange(n) * 0.01
+    judged = np.arange(n) % 10 == 0
+    mode = np.zeros(n, np.int8)
+    mode[60:80] = 1  # one 0.2 s move
+    grip = np.ones(n)
+    grip[20:40] = 0.3  # judged frames 20 and 30 occluded while tracking
+    grip[70] = 0.0  # occluded while moving: counts over the run only
+    fing = np.where(np.arange(n) < 50, 1.0, 0.2)
+    m = camera_metrics({"t": t, "judged": judged, "mode": mode, "gripper_fraction": grip, "fingertip_fraction": fing})
+    assert m["judged_frames"] == 10
+    assert m["camera_occluded_pct"] == pytest.approx(100 * 2 / 8)  # 8 judged tracking frames, 2 occluded
+    assert m["camera_occluded_run_pct"] == pytest.approx(100 * 3 / 10)
+    assert m["camera_occluded_s"] == pytest.approx(0.2) and m["camera_occlusion_events"] == 1
+    assert m["fingertips_seen_pct"] == pytest.approx(100 * 5 / 8)
+    assert move_durations(mode, 0.01) == pytest.approx([0.2])
+    assert move_durations(np.zeros(5), 0.01) == []

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxview.sim.judge import OCCLUDED_BELOW
 from jaxview.sim.loop import run_sim
 from jaxview.sim.tasks import load_task
 
@@ -55,7 +56,15 @@ def summarise_rows(rows: list[dict]) -> list[dict]:
                     "uncertainty": unc,
                     "runs": len(sel),
                     "duration_s": float(np.mean([r["duration_s"] for r in sel])),
-                    "occluded_pct": float(100 * np.mean([r["occluded_s"] / r["duration_s"] for r in sel])),
+                    "camera_occluded_pct": float(np.mean([r["camera_occluded_pct"] for r in sel])),
+                    "camera_occluded_run_pct": float(np.mean([r["camera_occluded_run_pct"] for r in sel])),
+                    "fingertips_seen_pct": float(np.mean([r["fingertips_seen_pct"] for r in sel])),
+                    "ray_occluded_pct": float(100 * np.mean([r["occluded_s"] / r["duration_s"] for r in sel])),
+                    "transition_pct": float(np.mean([r["transition_pct"] for r in sel])),
+                    "move_s_median": float(
+                        np.median([r["move_s_median"] for r in sel if r["alternates_selected"]] or [0.0])
+                    ),
+                    "render_ms_p50": float(np.median([r["render_ms"]["p50"] for r in sel])),
                     "occlusion_events": float(np.mean([r["occlusion_events"] for r in sel])),
                     "collisions": int(np.sum([r["collisions"] for r in sel])),
                     "runs_with_collision": int(np.sum([r["collisions"] > 0 for r in sel])),
@@ -69,19 +78,25 @@ def summarise_rows(rows: list[dict]) -> list[dict]:
 
 
 def markdown_table(summary: list[dict]) -> str:
+    """The summary as a Markdown table (camera-judged columns first)."""
     cols = [
         "task",
         "uncertainty",
         "runs",
         "duration_s",
-        "occluded_pct",
+        "camera_occluded_pct",
+        "camera_occluded_run_pct",
+        "fingertips_seen_pct",
+        "ray_occluded_pct",
         "occlusion_events",
         "collisions",
         "runs_with_collision",
         "min_clearance_m",
-        "mean_view_cost",
         "alternates_selected",
+        "transition_pct",
+        "move_s_median",
         "realtime_factor",
+        "render_ms_p50",
     ]
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for r in summary:
@@ -110,7 +125,7 @@ def plot(out: Path, seeds: int) -> None:
         ax.legend(loc="best", fontsize=7)
         ax = axes[1, j]
         ax.semilogy(a["t"], np.maximum(a["view_cost"], 1e-4))
-        occl = ~a["visible"] & (a["mode"] == 0)
+        occl = (a["gripper_fraction"] < OCCLUDED_BELOW) & (a["mode"] == 0)  # camera-judged
         ax.fill_between(a["t"], 1e-4, 1e4, where=occl, color="r", alpha=0.2, label="occluded")
         ax.set(xlabel="t (s)", ylabel="view + collision cost", ylim=(1e-3, 1e4))
         ax.legend(loc="best", fontsize=7)
