@@ -12,17 +12,18 @@ import jaxview as jv
 
 def test_defaults_match_the_paper_table():
     cost, search, bank, cam = jv.Config().cost, jv.Config().search, jv.Config().bank, jv.Config().cost.camera
-    assert (cost.w1, cost.w2, cost.w3, cost.w4, cost.w5, cost.w6, cost.w7, cost.w8, cost.w9) == (
+    # the paper's weights, but w7 (2000, not 100: a documented departure, see CostParams)
+    assert (cost.w1, cost.w2, cost.w3, cost.w4, cost.w5, cost.w6, cost.w8, cost.w9) == (
         50,
         50,
         10,
         10,
         5,
         5000,
-        100,
         1000,
         1,
     )
+    assert cost.w7 == 2000 and cost.occlusion_reach == 0.5
     assert cost.dp == (0.05, 0.05, 0.02) and cost.drone_half_size == (0.09, 0.09, 0.02)
     assert cost.robot_width == 0.1 and cost.f_fov == 2 and cost.d_min == 0.3 and cost.sigma == 0.1 and cost.P == 3
     assert math.isclose(cost.theta_ref, 2 * math.pi / 3) and cost.eps == 0.1

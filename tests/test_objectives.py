@@ -144,3 +144,20 @@ def test_analytic_values_of_simple_terms():
     assert float(ob.c9_alternate(x, ctx, CFG)) == pytest.approx(1 / (0.1 + d))
     assert float(ob.higher_order_gaussian(jnp.asarray(0.0), 0.1, 3)) == 1.0
     assert float(ob.higher_order_gaussian(jnp.asarray(0.1), 0.1, 3)) == pytest.approx(np.exp(-(0.5**3)))
+
+
+def test_occlusion_hull_reaches_past_joint_7_by_occlusion_reach():
+    """A camera behind the wrist, looking along it at the EE: the rays pass 0.15 m from
+    joint 7 (clear of the paper's hull, which ends there) but close to the wrist near the
+    EE, which the extended hull covers."""
+    j7, ee = np.array([0.0, -0.5, 1.0]), np.array([0.0, 0.5, 1.0])
+    arm = np.array([[0, -0.5, -1.0], [0, -0.5, -0.5], [0, -0.5, 0.0], [0, -0.5, 0.2], [0, -0.5, 0.5], j7, ee])
+    ctx = ob.make_context(Planes.empty(4, jnp.float64), arm, [0.0, 0.0, 1.0, 0.0])
+    drone = np.array([0.3, -1.5, 1.0])  # 2 m behind the EE along the wrist, 0.3 m aside
+    x = jnp.asarray([*drone, np.arctan2(ee[1] - drone[1], ee[0] - drone[0])])
+    paper = jv.Config(occlusion_reach=0.0).cost
+    ours = jv.Config(occlusion_reach=0.8).cost
+    np.testing.assert_allclose(ob.occlusion_polyline(ctx, paper)[-1], j7)  # the paper's hull ends at joint 7
+    np.testing.assert_allclose(ob.occlusion_polyline(ctx, ours)[-1], j7 + 0.8 * (ee - j7))
+    assert float(ob.c7_manipulator_occlusion(x, ctx, paper)) == 0.0
+    assert float(ob.c7_manipulator_occlusion(x, ctx, ours)) > 0.0

@@ -61,6 +61,14 @@ class CostParams:
     leaving the level camera's +-19.8 deg vertical field; 0 turns it off), with
     ``fov_margin`` the fraction of the half field of view the EE may use.
 
+    Arm occlusion, two departures from the paper, measured with the simulator's
+    camera-true judge (task 1, seeds 3-5: the gripper under half visible in 52 % of
+    tracking frames with the paper's values, 18 % with these): ``w7`` is 2000, not 100,
+    because c7 can never exceed w7 * robot_width^2, so at 100 a fully occluded view cost
+    at most 1, less than the c4/c5 trade-offs it competes with; and the occlusion hull
+    reaches ``occlusion_reach`` (0.5) of the way from joint 7 to the EE, because the
+    wrist link and flange hide the hand too (0 and w7 = 100 reproduce the paper).
+
     View constants: ``f_fov`` (-), ``d_min`` (m), ``sigma`` (m) and ``P`` (-)
     of g(x) = exp(-(x^2/(2 sigma^2))^P), ``theta_ref`` (rad), ``eps`` (m).
     """
@@ -74,11 +82,12 @@ class CostParams:
     w4: float = 10.0
     w5: float = 5.0
     w6: float = 5000.0
-    w7: float = 100.0
+    w7: float = 2000.0  # the paper's 100; see below
     w8: float = 1000.0
     w9: float = 1.0
     w_fov: float = 1000.0
     fov_margin: float = 0.8
+    occlusion_reach: float = 0.5
     f_fov: float = 2.0
     d_min: float = 0.3
     sigma: float = 0.1
@@ -389,6 +398,7 @@ BOUNDS: dict[str, dict[str, Any]] = {
     **{f"cost.w{i}": _WEIGHT for i in range(1, 10)},
     "cost.w_fov": _WEIGHT,
     "cost.fov_margin": _positive(1.0),
+    "cost.occlusion_reach": {"lo": 0.0, "hi": 0.9},
     "cost.f_fov": {"lo": 0.0, "hi": 100.0},
     "cost.d_min": {"lo": 0.0, "hi": 10.0},
     "cost.sigma": _positive(10.0),

@@ -87,12 +87,23 @@ def d_vh_pl(x, ctx: Context, cfg: CostParams) -> jax.Array:
     return -geo.rays_planes_penetration(geo.viewing_ray_origins(cam, half), apex, ctx.planes)
 
 
+def occlusion_polyline(ctx: Context, cfg: CostParams) -> jax.Array:
+    """(K, 3) the arm's occlusion hull axis: the polyline base .. joint 7, extended a
+    fraction ``occlusion_reach`` of the way from joint 7 towards the EE (the wrist link
+    and flange occlude the gripper too; 0 reproduces the paper's hull, which ends at
+    joint 7). It stops short of the EE, which must not occlude itself."""
+    pts = ctx.arm_points
+    reach = pts[-2] + cfg.occlusion_reach * (pts[-1] - pts[-2])
+    return jnp.concatenate([pts[:-1], reach[None]])
+
+
 def d_vh_mo(x, ctx: Context, cfg: CostParams) -> jax.Array:
     """Distance viewing hull -> manipulator occlusion hull (m): the rays' distance
     to the occlusion polyline minus the robot width."""
     cam, half, apex = viewing_hull(x, ctx, cfg)
     return (
-        geo.rays_polyline_distance(geo.viewing_ray_origins(cam, half), apex, ctx.occlusion_polyline) - cfg.robot_width
+        geo.rays_polyline_distance(geo.viewing_ray_origins(cam, half), apex, occlusion_polyline(ctx, cfg))
+        - cfg.robot_width
     )
 
 
