@@ -254,10 +254,14 @@ vec = st.lists(st.floats(-1, 1, allow_nan=False), min_size=3, max_size=3).map(np
 def test_segments_distance_properties(p1, q1, p2, q2, angle, shift):
     d = float(geo.segments_distance(*(jnp.asarray(a) for a in (p1, q1, p2, q2))))
     assert d >= 0
-    assert abs(d - float(geo.segments_distance(*(jnp.asarray(a) for a in (p2, q2, p1, q1))))) < 1e-9
+    # a segment of about a micrometre or less is a point to the algorithm (squared length vs 1e-12),
+    # which may move the result by up to its length: the tolerance allows that, and only that
+    shortest = min(np.linalg.norm(q1 - p1), np.linalg.norm(q2 - p2))
+    tol = 1e-9 + (2 * shortest if shortest < 1e-5 else 0.0)
+    assert abs(d - float(geo.segments_distance(*(jnp.asarray(a) for a in (p2, q2, p1, q1))))) < tol
     R = Rotation.from_rotvec(angle * np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])).as_matrix()
     moved = [jnp.asarray(R @ a + shift) for a in (p1, q1, p2, q2)]
-    assert abs(d - float(geo.segments_distance(*moved))) < 1e-9
+    assert abs(d - float(geo.segments_distance(*moved))) < tol
 
 
 @settings(max_examples=100, deadline=None)
