@@ -37,6 +37,11 @@ def test_merge_keep_best_expire_toggle_select():
     tr = bank.select([0, 0, 0.5, 0])
     assert len(bank) == 4 and tr.waypoints.shape == (3, 4)
     np.testing.assert_allclose(tr.waypoints[-1], [0.0, 1.0, 1.0, 0.0])  # wrapped round to the best
+    chosen = bank.toggle(+1)  # not the first entry: selecting it removes it by identity (a numpy pose has no ==)
+    assert chosen is not bank.entries[0]
+    tr = bank.select([0, 0, 0.5, 0])
+    assert len(bank) == 3 and all(e is not chosen for e in bank.entries)
+    np.testing.assert_allclose(tr.waypoints[-1], chosen.pose)
 
 
 def test_rescore_and_ignore_non_finite():

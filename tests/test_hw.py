@@ -16,22 +16,40 @@ import pytest
 
 from jaxview.hw.franka import FrankaBridge
 from jaxview.hw.mocap import UdpPoseReceiver, parse_pose
-from jaxview.hw.safety import Action, Supervisor
+from jaxview.hw.safety import Action, Health, SafetyLimits, Supervisor
 
 
 def test_supervisor_fails_safe():
-    s = Supervisor(stale_hover_s=0.15, stale_land_s=1.0)
-    assert s.decide(0.01, True, True) is Action.TRACK
-    assert s.decide(0.01, False, True) is Action.HOVER  # a held / NaN command
-    assert s.decide(0.5, True, True) is Action.HOVER  # stale mocap: hover first
-    assert s.decide(0.01, True, True) is Action.TRACK  # fresh again
-    assert s.decide(1.5, True, True) is Action.LAND  # stale for too long: land
-    assert s.decide(0.01, True, True) is Action.LAND  # landing is final
-    assert "old" in s.reason
-    s = Supervisor()
-    assert s.decide(0.01, True, False) is Action.LAND and "answering" in s.reason
-    assert Supervisor().decide(None, True, True) is Action.LAND
-    assert Supervisor().decide(0.01, True, True, land_requested=True) is Action.LAND
+    lim = SafetyLimits()
+    fresh = dict(command_age=0.01, command_ok=True, pose=np.array([0, 0, 1.0, 0]), pose_age=0.01, drone_state_age=0.05)
+    s = Supervisor(lim, geofence=((-1, -1, 0), (1, 1, 2)))
+    assert s.decide(Health(**fresh)) is Action.TRACK
+    assert s.decide(Health(**{**fresh, "command_ok": False})) is Action.HOVER  # a held / NaN command
+    assert s.decide(Health(**{**fresh, "command_age": 0.2})) is Action.HOVER  # a stalled planner: hover first
+    assert s.decide(Health(**{**fresh, "pose_age": 0.5})) is Action.HOVER  # stale mocap: hover first
+    assert s.decide(Health(**fresh)) is Action.TRACK  # fresh again
+    assert s.decide(Health(**{**fresh, "pose_age": 1.5})) is Action.LAND  # stale for too long: land
+    assert s.decide(Health(**fresh)) is Action.LAND and "old" in s.reason  # landing is final
+    assert [e[1] for e in s.events] == ["track", "hover", "track", "land"]
+    cases = {
+        "answering": {"drone_state_age": 0.6},
+        "state packets: none": {"drone_state_age": None},
+        "no motion-capture": {"pose_age": None},
+        "stalled": {"command_age": 1.2},
+        "operator": {"land_requested": True},
+        "fault: plan thread": {"faults": ("plan thread: ValueError()",)},
+        "geofence": {"pose": np.array([1.5, 0, 1.0, 0])},
+        "battery": {"battery_pct": 14.0},
+    }
+    for why, change in cases.items():
+        s = Supervisor(lim, geofence=((-1, -1, 0), (1, 1, 2)))
+        assert s.decide(Health(**{**fresh, **change})) is Action.LAND and why in s.reason, why
+    inside_margin = Supervisor(lim, geofence=((-1, -1, 0), (1, 1, 2)))
+    assert inside_margin.decide(Health(**{**fresh, "pose": np.array([1.2, 0, 1, 0])})) is Action.TRACK
+    with pytest.raises(ValueError, match="below its land"):
+        SafetyLimits(command_hover_s=2.0)
+    with pytest.raises(ValueError, match="positive"):
+        SafetyLimits(pose_land_s=float("nan"))
 
 
 def test_mocap_receiver_keeps_valid_poses_only():

@@ -7,7 +7,7 @@ import yaml
 
 import jaxview as jv
 from helpers import PANEL_SCENE, ROOT
-from jaxview.control import quantise_rc
+from jaxview.control import PDGains, quantise_rc, safe_rc
 from jaxview.ik import IK
 from jaxview.sim.characterize import characterize_log, deviations, hover_log
 from jaxview.sim.drone import SimulatedTello, TelloParams
@@ -91,8 +91,21 @@ def test_tello_reaches_a_goal_within_speed_limits():
     np.testing.assert_allclose(poses[-1], [0.5, -0.3, 1.3, 1.0], atol=0.02)
     speed = np.linalg.norm(np.diff(poses[:, :2], axis=0), axis=1) * 120
     assert speed.max() <= 0.2 + 1e-6
-    rc = quantise_rc(np.array([0.1234, -0.3, 0.05, 2.5]), np.array([0.2, 0.2, 0.3, 2.0]))
-    np.testing.assert_array_equal(rc, [62, -100, 17, 100])
+    # the reference driver's calibration: rc = 100 v (m/s); yaw 50 per rad/s; clipped at 100
+    rc = quantise_rc(np.array([0.1234, -1.3, 0.05, 2.5]), PDGains().rc_scale)
+    np.testing.assert_array_equal(rc, [12, -100, 5, 100])
+    # the PD's full horizontal speed (0.2 m/s) is rc 20, and the drone inverts the same scale
+    drone.pd.reset()
+    yaw = drone.nominal[3]
+    ahead = drone.nominal + [5 * np.cos(yaw), 5 * np.sin(yaw), 0, 0]
+    np.testing.assert_array_equal(drone.pd.rc(ahead, drone.nominal), [20, 0, 0, 0])
+    np.testing.assert_allclose(drone.pd.velocity(np.array([20, -10, 30, 50])), [0.2, -0.1, 0.3, 1.0])
+
+
+def test_safe_rc_never_passes_garbage():
+    assert safe_rc([1.4, -2.6, 300, -1e9]) == ((1, -3, 100, -100), True)
+    for bad in ([np.nan, 0, 0, 0], [np.inf, 0, 0, 0], [1, 2, 3], "rc", None, [[1, 2], [3, 4, 5]]):
+        assert safe_rc(bad) == ((0, 0, 0, 0), False)
 
 
 def test_tasks_load_and_plan(panel_scene):

@@ -42,7 +42,7 @@ def distinct_best(poses, costs, k: int, radius: float) -> Alternates:
     return Alternates(best_poses, best_costs)
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(eq=False)  # entries are compared by identity: a numpy pose has no truth value
 class Entry:
     pose: np.ndarray  # (4,) x, y, z (m), yaw (rad)
     cost: float  # view + collision cost

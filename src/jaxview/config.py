@@ -126,7 +126,15 @@ class SearchParams:
 @pytree
 @dataclasses.dataclass(frozen=True)
 class PDGains:
-    """The paper's PD velocity controller: gains (1/s, -) and the Tello's limits."""
+    """The paper's PD velocity controller: gains (1/s, -), the speed limits, and the
+    rc calibration (Tello ``rc`` integers per m/s or rad/s).
+
+    The calibration defaults to the authors' reference driver, rc = 100 v (m/s), so
+    the 0.2 m/s horizontal limit is rc 20; the yaw scale (50 per rad/s) is this
+    project's first mapping and unmeasured. ``jaxview characterize --rc`` estimates
+    the scales from a mocap log of step commands. The simulated drone inverts the
+    same scales, so a wrong calibration shows in the simulator as it would in flight.
+    """
 
     k_h: float = 0.8
     d_h: float = 5.0
@@ -136,6 +144,9 @@ class PDGains:
     max_v_h: float = 0.2  # m/s, horizontal speed at full stick
     max_v_v: float = 0.3  # m/s, vertical
     max_yaw_rate: float = 2.0  # rad/s
+    rc_per_mps_h: float = 100.0  # rc integers per m/s, forward and left
+    rc_per_mps_v: float = 100.0  # rc integers per m/s, up
+    rc_per_radps: float = 50.0  # rc integers per rad/s, yaw
 
     @staticmethod
     def from_config(cfg: Config) -> PDGains:
@@ -146,6 +157,11 @@ class PDGains:
     def limits(self) -> np.ndarray:
         """[max_v_h, max_v_h, max_v_v, max_yaw_rate] as a numpy array."""
         return np.array([self.max_v_h, self.max_v_h, self.max_v_v, self.max_yaw_rate])
+
+    @property
+    def rc_scale(self) -> np.ndarray:
+        """rc integers per unit velocity, [forward, left, up, yaw] (per m/s, m/s, m/s, rad/s)."""
+        return np.array([self.rc_per_mps_h, self.rc_per_mps_h, self.rc_per_mps_v, self.rc_per_radps])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -422,6 +438,7 @@ BOUNDS: dict[str, dict[str, Any]] = {
     "pd.max_v_h": _positive(5.0),
     "pd.max_v_v": _positive(5.0),
     "pd.max_yaw_rate": _positive(10.0),
+    **{f"pd.{k}": _positive(1000.0) for k in ("rc_per_mps_h", "rc_per_mps_v", "rc_per_radps")},
     "bank.merge_radius": {"lo": 0.0, "hi": 10.0},
     "bank.keep": _count(1, 100),
     "bank.expire_s": _positive(3600.0),

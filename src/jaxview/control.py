@@ -3,8 +3,11 @@
 At 120 Hz, on the error between the commanded and measured pose, in the
 drone's yaw frame: horizontal u = k_h e + d_h (e - e_prev), vertical
 u = k_v e + d_v (e - e_prev) (per-tick differences), yaw rate u = k_yaw e;
-clamped to the Tello's limits and quantised to its ``rc`` integers (-100..100
-of each limit). Returns body-frame [forward, left, up, yaw rate] commands.
+clamped to the speed limits and quantised to the Tello's ``rc`` integers
+(-100..100) through the rc calibration (`PDGains.rc_scale`, rc per m/s and per
+rad/s; default rc = 100 v as in the authors' reference driver). Returns
+body-frame [forward, left, up, yaw rate] commands. `safe_rc` is the last gate
+before any rc leaves for a drone: finite integers in -100..100, or hover.
 """
 
 from __future__ import annotations
@@ -14,12 +17,26 @@ import numpy as np
 from jaxview.config import PDGains
 from jaxview.frames import wrap_angle
 
-__all__ = ["PDGains", "TelloPD", "quantise_rc"]
+__all__ = ["PDGains", "TelloPD", "quantise_rc", "safe_rc"]
 
 
-def quantise_rc(u: np.ndarray, limits: np.ndarray) -> np.ndarray:
-    """Velocity commands as the Tello receives them: integers -100..100 of each limit."""
-    return np.clip(np.round(100.0 * np.asarray(u) / limits), -100, 100)
+def quantise_rc(u: np.ndarray, rc_scale: np.ndarray) -> np.ndarray:
+    """Velocity commands (m/s, rad/s) as the Tello receives them: rc integers
+    ``round(u * rc_scale)`` clipped to -100..100."""
+    return np.clip(np.round(np.asarray(u, float) * rc_scale), -100, 100)
+
+
+def safe_rc(rc) -> tuple[tuple[int, int, int, int], bool]:
+    """The four rc integers to send, and whether ``rc`` was usable. Anything that is
+    not four finite numbers becomes hover (0, 0, 0, 0), never an exception."""
+    try:
+        a = np.asarray(rc, dtype=float).reshape(4)
+    except (TypeError, ValueError):
+        return (0, 0, 0, 0), False
+    if not np.all(np.isfinite(a)):
+        return (0, 0, 0, 0), False
+    fwd, left, up, yaw = (int(v) for v in np.clip(np.round(a), -100, 100))
+    return (fwd, left, up, yaw), True
 
 
 class TelloPD:
@@ -53,8 +70,11 @@ class TelloPD:
         if h > g.max_v_h:
             u[:2] *= g.max_v_h / h
         u[2:] = np.clip(u[2:], -g.limits[2:], g.limits[2:])
-        return quantise_rc(u, g.limits)
+        rc = quantise_rc(u, g.rc_scale)
+        if np.linalg.norm(rc[:2] / g.rc_scale[:2]) > g.max_v_h:  # rounding up must not exceed the limit
+            rc[:2] = np.trunc(u[:2] * g.rc_scale[:2])
+        return rc
 
     def velocity(self, rc: np.ndarray) -> np.ndarray:
         """Body-frame velocity (m/s, rad/s) an rc command asks for."""
-        return np.asarray(rc, float) * self.gains.limits / 100.0
+        return np.asarray(rc, float) / self.gains.rc_scale

@@ -75,11 +75,14 @@ class Pilot:
 
     # ------------------------------------------------------------------ set-up
     def warm_up(self, pose, q) -> float:
-        """Compile the step, the search and the cost on this pose (nothing is
+        """Compile the step, the IK, the search and the cost on this pose (nothing is
         stored, the PRNG key is not advanced). Returns the seconds it took."""
         t0 = time.perf_counter()
         pose = np.asarray(pose, float)
         self.planner.step(pose, pose, q)
+        if np.ndim(q) == 1:  # joint angles (not keypoints): the arm's IK tick
+            p, R = self.arm.ee_pose(np.asarray(q, np.float32))
+            self.ik.solve(q, np.asarray(p, float), np.asarray(R, float))
         self._search(self.key, pose, q)
         self.planner.cost(pose, q)
         return time.perf_counter() - t0

@@ -1,249 +1,221 @@
-"""The hardware run script: the planner flying a real Tello around a real Franka.
+"""The hardware run script: the planner flying a Tello around a Franka, failing safe.
 
-    python -m jaxview.hw.run --scene panel_workspace \\
-        --tello 192.168.10.1 --mocap-port 5005 --franka 172.16.0.2:5006 --teleop-port 5007
+    python -m jaxview.hw.run --config lab.yaml            # a flight (see jaxview.hw.config)
+    python -m jaxview.hw.run --sim --duration 5           # every driver as its simulated twin
+    python -m jaxview.hw.run --scene panel_workspace --tello 192.168.10.1 \\
+        --mocap-port 5005 --franka 172.16.0.2:5006 --teleop-port 5007   # the first release's flags
 
-Threads: the drone control loop (120 Hz: safety supervisor, PD, rc commands),
-the planning loop (100 Hz: teleoperation -> IK -> Franka, local step), the
-global search (5 Hz, on a second XLA CPU device so it does not stall the local
-step). Operator input arrives as JSON datagrams on the teleop port:
-``{"twist": [vx, vy, vz, wx, wy, wz], "frame": "drone"}``, ``{"toggle": 1}``,
-``{"select": true}``, ``{"gripper": "toggle"}``, ``{"land": true}``.
-Any failure, Ctrl-C or the end of ``--duration``: hover, then land.
+The loop, its threads and the failsafes are `jaxview.hw.flight.HardwareRun`;
+this module builds the drivers a hardware YAML names (`build_drivers`) or their
+simulated twins (`jaxview.hw.twin`), runs, and prints the run's summary as JSON.
+Any failure, Ctrl-C or the end of ``--duration``: hover, then land. Exit status:
+0 after an acknowledged landing, 1 when the landing was not acknowledged, 2 for
+a bad configuration, 3 when the preflight refused to take off.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import os
-import socket
-import threading
-import time
+import sys
 
-import numpy as np
+from jaxview.hw.flight import HardwareRun, PreflightError
 
+__all__ = ["HardwareRun", "build_drivers", "main"]
 log = logging.getLogger("jaxview.hw")
 
 
-class HardwareRun:
-    """The hardware shell around a `jaxview.pilot.Pilot`: sensors in, rc and joint
-    targets out, three threads. The loop logic (IK, local step, transition,
-    search, bank) is the pilot's, the same code the simulator runs."""
+@dataclasses.dataclass
+class Drivers:
+    tello: object
+    mocap: object
+    franka: object | None = None
+    operator: object | None = None
+    video: object | None = None
+    stand_in: object | None = None  # --sim only
+    parts: tuple = ()
 
-    def __init__(
-        self,
-        scene,
-        tello,
-        mocap,
-        franka=None,
-        teleop_port: int | None = None,
-        config=None,
-        takeoff: bool = True,
-        restarts: int = 128,
-    ):
-        import jax
-
-        import jaxview as jv
-        from jaxview.control import TelloPD
-        from jaxview.hw.safety import Action, Supervisor
-        from jaxview.teleop import TeleopState
-
-        self.Action = Action
-        self.cfg = (config or jv.Config.for_scene(scene)).replace(global_restarts=restarts)
-        self.scene, self.tello, self.mocap, self.franka = scene, tello, mocap, franka
-        devices = jax.devices()
-        # a second XLA CPU device when there is one, so the search does not stall the step
-        self.pilot = jv.Pilot(scene, self.cfg, search_device=devices[1] if len(devices) > 1 else None)
-        self.pd = TelloPD(self.cfg.pd)
-        self.supervisor = Supervisor()
-        self.takeoff = takeoff
-        self.q = np.asarray(scene.q0, float)
-        p, R = (np.asarray(a, float) for a in self.pilot.arm.ee_pose(np.asarray(self.q, np.float32)))
-        self.teleop = TeleopState(p, R)
-        self.command = None
-        self.command_ok = False
-        self.land_requested = False
-        self.stop = threading.Event()
-        self.lock = threading.Lock()
-        self.teleop_sock = None
-        if teleop_port is not None:
-            self.teleop_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            self.teleop_sock.bind(("127.0.0.1", teleop_port))
-            self.teleop_sock.setblocking(False)
-        self.ticks = {"control": 0, "plan": 0, "search": 0, "hover": 0}
-
-    # ------------------------------------------------------------------ threads
-    def control_loop(self) -> None:
-        period = 1.0 / self.cfg.rates.control_hz
-        next_t = time.monotonic()
-        while not self.stop.is_set():
-            pose, age = self.mocap.latest()
-            with self.lock:
-                cmd, ok = self.command, self.command_ok
-            action = self.supervisor.decide(age, ok and cmd is not None, self.tello.ok, self.land_requested)
-            if action is self.Action.LAND:
-                log.warning("landing: %s", self.supervisor.reason)
-                self.tello.land()
-                self.stop.set()
-                break
-            if action is self.Action.HOVER:
-                self.pd.reset()
-                self.tello.hover()
-                self.ticks["hover"] += 1
-            else:
-                self.tello.send(self.pd.rc(cmd, np.asarray(pose)))
-            self.ticks["control"] += 1
-            next_t += period
-            time.sleep(max(0.0, next_t - time.monotonic()))
-
-    def search_loop(self) -> None:
-        period = 1.0 / self.cfg.rates.global_hz
-        while not self.stop.is_set():
-            t0 = time.monotonic()
-            pose, age = self.mocap.latest()
-            if pose is not None and age is not None and age < self.supervisor.stale_hover_s:
+    def close(self) -> None:
+        for part in (self.mocap, self.franka, self.operator, *self.parts):
+            close = getattr(part, "close", None)
+            if close is not None:
                 try:
-                    self.pilot.refresh(pose, self.q.copy())
-                    self.ticks["search"] += 1
-                except Exception as exc:  # alternates are optional: log, keep flying on the local step
-                    log.error("global search failed: %r", exc)
-            time.sleep(max(0.0, period - (time.monotonic() - t0)))
-
-    def handle_teleop(self, pose) -> None:
-        if self.teleop_sock is None:
-            return
-        while True:
-            try:
-                data = self.teleop_sock.recv(4096)
-            except BlockingIOError:
-                return
-            try:
-                msg = json.loads(data.decode())
-                frame = msg.get("frame", "base")
-                if "twist" in msg and not self.pilot.moving:
-                    self.teleop.apply_twist(
-                        msg["twist"],
-                        1.0 / self.cfg.rates.local_hz,
-                        frame,
-                        **({"drone_yaw": pose[3]} if frame == "drone" else {}),
-                    )
-                if "toggle" in msg:
-                    self.pilot.toggle(int(msg["toggle"]))
-                if msg.get("select"):
-                    self.pilot.select(pose)
-                if msg.get("gripper") == "toggle":
-                    self.teleop.toggle_gripper()
-                if msg.get("land"):
-                    self.land_requested = True
-            except (ValueError, KeyError, TypeError) as exc:
-                log.warning("ignored teleop message %r: %s", data[:80], exc)
-
-    def plan_tick(self) -> None:
-        pose, age = self.mocap.latest()
-        if pose is None or age is None or age > self.supervisor.stale_hover_s:
-            with self.lock:
-                self.command_ok = False
-            return
-        pose = np.asarray(pose)
-        self.handle_teleop(pose)
-        if self.franka is not None:
-            q, q_age = self.franka.state()
-            if q is not None and q_age < 0.2:
-                self.q = q
-                if not self.pilot.moving:  # the arm is frozen while moving to an alternate
-                    self.franka.command(self.pilot.follow(q, self.teleop.position, self.teleop.rotation))
-        result = self.pilot.tick(pose, self.q)
-        with self.lock:
-            self.command, self.command_ok = result.command, result.ok
-        self.ticks["plan"] += 1
-
-    # ------------------------------------------------------------------ run
-    def run(self, duration_s: float) -> dict:
-        self.tello.connect()
-        log.info("battery %s%%", self.tello.battery())
-        # compile before flying
-        pose, _ = self.mocap.latest()
-        start = np.asarray(pose if pose is not None else self.scene.drone_start, float)
-        self.pilot.warm_up(start, self.q)
-        self.pilot.refresh(start, self.q)
-        threads = []
-        try:
-            if self.takeoff:
-                self.tello.takeoff()
-            threads = [
-                threading.Thread(target=self.control_loop, daemon=True),
-                threading.Thread(target=self.search_loop, daemon=True),
-            ]
-            for t in threads:
-                t.start()
-            period = 1.0 / self.cfg.rates.local_hz
-            t_end = time.monotonic() + duration_s
-            next_t = time.monotonic()
-            while not self.stop.is_set() and time.monotonic() < t_end:
-                self.plan_tick()
-                next_t += period
-                time.sleep(max(0.0, next_t - time.monotonic()))
-        except BaseException as exc:  # Ctrl-C, driver errors, anything: land before re-raising
-            log.error("stopping: %r", exc)
-            raise
-        finally:
-            self.stop.set()
-            for t in threads:
-                t.join(timeout=30.0)
-            self.tello.hover()
-            self.tello.land()
-            self.tello.close()
-        return {"reason": self.supervisor.reason or "duration reached", **self.ticks}
+                    close()
+                except Exception as exc:  # closing must not hide the run's outcome
+                    log.error("closing %s failed: %r", type(part).__name__, exc)
+        if self.stand_in is not None:
+            self.stand_in.stop()
 
 
-def main(argv=None) -> int:
+def build_drivers(hw, scene) -> Drivers:
+    """The real drivers the hardware config names."""
+    from jaxview.arm import Arm
+    from jaxview.hw import franka as fr
+    from jaxview.hw.gating import scene_gate
+    from jaxview.hw.tello import TelloDriver
+
+    port = None if hw.tello.port == 8889 else hw.tello.port
+    tello = TelloDriver(hw.tello.host, hw.tello.response_timeout_s, port=port)
+    if hw.mocap.kind == "natnet":
+        from jaxview.hw.natnet import NatNetPoseReceiver, load_calibration
+
+        if not hw.mocap.server or not hw.mocap.calibration:
+            raise ValueError(
+                "mocap: kind natnet needs the server's address (mocap.server) and a calibration file "
+                "(mocap.calibration: Motive streams Y-up by default, the planner needs the arm's base frame)"
+            )
+        calibration = load_calibration(hw.mocap.calibration)
+        mocap = NatNetPoseReceiver(
+            hw.mocap.server,
+            hw.mocap.rigid_body,
+            calibration=calibration,
+            local_ip=hw.mocap.host,
+            gate=scene_gate(scene),
+        )
+    else:
+        from jaxview.hw.mocap import UdpPoseReceiver
+
+        mocap = UdpPoseReceiver(hw.mocap.port, hw.mocap.host, peer=hw.mocap.peer, gate=scene_gate(scene))
+    arm = Arm(scene.arm_model)
+    gate = fr.JointTargetGate.for_arm(arm)
+    franka = None
+    if hw.franka.kind == "bridge":
+        franka = fr.FrankaBridge(
+            (hw.franka.host, hw.franka.port), hw.franka.listen_port, gate=gate, peer=hw.franka.host
+        )
+    elif hw.franka.kind == "libfranka":
+        franka = fr.FrankyArm(hw.franka.host, gate)
+    elif hw.franka.kind == "dry_run":
+        franka = fr.DryRunArm(scene.q0, arm, gate)
+    operator = None
+    if hw.operator.kind == "udp":
+        from jaxview.hw.teleop_udp import UdpOperator
+
+        operator = UdpOperator(hw.operator.port)
+    elif hw.operator.kind == "gamepad":
+        from jaxview.hw.gamepad import Gamepad, GamepadMapping
+
+        mapping = GamepadMapping.from_dict(hw.operator.mapping) if hw.operator.mapping else None
+        operator = Gamepad(mapping, require=False)
+    return Drivers(tello, mocap, franka, operator)
+
+
+def simulated_drivers(hw, scene, cfg) -> Drivers:
+    from jaxview.hw.twin import simulated_twins
+
+    twins = simulated_twins(scene, cfg, hw)
+    return Drivers(twins.tello, twins.mocap, twins.franka, twins.operator, stand_in=twins.stand_in)
+
+
+def attach_video(drivers: Drivers, save: str | None) -> None:
+    """The Tello's camera to rerun (``save``: an .rrd) as ``drone/camera/image``."""
+    import rerun as rr
+
+    from jaxview.hw.video import RerunSink, TelloVideo
+
+    rec = rr.RecordingStream("jaxview-hw")
+    if save:
+        rec.save(save)
+    drivers.video = TelloVideo(drivers.tello.tello, sinks=[RerunSink(rec)])
+    drivers.parts = (*drivers.parts, rec)
+
+
+def parse_args(argv):
     ap = argparse.ArgumentParser(
         prog="python -m jaxview.hw.run", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    ap.add_argument("--scene", default="panel_workspace", help="scene YAML or bundled scene name")
-    ap.add_argument("--tello", default="192.168.10.1")
-    ap.add_argument("--mocap-port", type=int, default=5005)
-    ap.add_argument("--franka", help="host:port of the Franka UDP bridge (omit: arm held at q0)")
-    ap.add_argument("--franka-listen", type=int, default=5006)
-    ap.add_argument("--teleop-port", type=int, default=5007)
-    ap.add_argument("--duration", type=float, default=600.0)
-    ap.add_argument("--restarts", type=int, default=128)
-    ap.add_argument("--no-takeoff", action="store_true", help="for a drone already flying or a bench test")
-    args = ap.parse_args(argv)
+    ap.add_argument("--config", help="hardware YAML (addresses, ports, transforms, rc calibration, failsafes)")
+    ap.add_argument("--sim", action="store_true", help="every driver as its simulated twin, same code path")
+    ap.add_argument("--scene", help="scene YAML or bundled scene name (overrides the config)")
+    ap.add_argument("--duration", type=float, help="seconds before landing (overrides the config)")
+    ap.add_argument("--restarts", type=int, help="global-search restarts per call")
+    ap.add_argument("--no-takeoff", action="store_true", help="the drone is already flying (it still lands)")
+    ap.add_argument("--video", action="store_true", help="stream the Tello's camera (to --save)")
+    ap.add_argument("--save", help="rerun recording of the camera view (.rrd)")
+    legacy = ap.add_argument_group("the first release's flags (override the config)")
+    legacy.add_argument("--tello", help="the Tello's address")
+    legacy.add_argument("--mocap-port", type=int)
+    legacy.add_argument("--franka", help="host:port of the Franka UDP bridge")
+    legacy.add_argument("--franka-listen", type=int)
+    legacy.add_argument("--teleop-port", type=int)
+    return ap.parse_args(argv)
+
+
+def config_from_args(args):
+    """The hardware config: the YAML (or defaults) with the command line's overrides."""
+    from jaxview.hw.config import HardwareConfig, load_hardware_config
+
+    hw = load_hardware_config(args.config) if args.config else HardwareConfig()
+    top = {k: v for k, v in (("scene", args.scene), ("duration_s", args.duration), ("restarts", args.restarts))}
+    hw = hw.replace(**{k: v for k, v in top.items() if v is not None})
+    if args.no_takeoff:
+        hw = hw.replace(takeoff=False)
+    if args.tello or args.video:
+        hw = hw.replace(
+            tello=dataclasses.replace(hw.tello, host=args.tello or hw.tello.host, video=hw.tello.video or args.video)
+        )
+    if args.mocap_port is not None:
+        hw = hw.replace(mocap=dataclasses.replace(hw.mocap, kind="udp", port=args.mocap_port))
+    if args.franka:
+        host, port = args.franka.rsplit(":", 1)
+        listen = args.franka_listen if args.franka_listen is not None else hw.franka.listen_port
+        hw = hw.replace(
+            franka=dataclasses.replace(hw.franka, kind="bridge", host=host, port=int(port), listen_port=listen)
+        )
+    if args.teleop_port is not None:
+        hw = hw.replace(operator=dataclasses.replace(hw.operator, kind="udp", port=args.teleop_port))
+    if args.sim:
+        hw = hw.replace(franka=dataclasses.replace(hw.franka, kind="dry_run"))
+    return hw
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    logging.getLogger("djitellopy").setLevel(logging.WARNING)  # it logs every rc command
     os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=2")
     from jaxview import xla_flags
 
     xla_flags.configure()
     import jaxview as jv
-    from jaxview.hw.franka import FrankaBridge
-    from jaxview.hw.mocap import UdpPoseReceiver
-    from jaxview.hw.tello import TelloDriver
 
-    scene = jv.load_scene(args.scene)
-    mocap = UdpPoseReceiver(args.mocap_port, host="0.0.0.0")
-    franka = None
-    if args.franka:
-        host, port = args.franka.rsplit(":", 1)
-        arm = jv.Arm(scene.arm_model)
-        franka = FrankaBridge((host, int(port)), args.franka_listen, arm.q_min, arm.q_max)
-    run = HardwareRun(
-        scene,
-        TelloDriver(args.tello),
-        mocap,
-        franka,
-        args.teleop_port,
-        restarts=args.restarts,
-        takeoff=not args.no_takeoff,
-    )
-    result = run.run(args.duration)
+    try:
+        hw = config_from_args(args)
+        scene = jv.load_scene(hw.scene)
+        cfg = jv.Config.for_scene(scene).replace(
+            rc_per_mps_h=hw.rc.per_mps_h, rc_per_mps_v=hw.rc.per_mps_v, rc_per_radps=hw.rc.per_radps
+        )
+        drivers = simulated_drivers(hw, scene, cfg) if args.sim else build_drivers(hw, scene)
+    except (ValueError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        if hw.tello.video:
+            attach_video(drivers, args.save)
+        run = HardwareRun(
+            scene,
+            drivers.tello,
+            drivers.mocap,
+            drivers.franka,
+            drivers.operator,
+            cfg,
+            hw.safety,
+            takeoff=hw.takeoff,
+            restarts=hw.restarts,
+            video=drivers.video,
+        )
+        try:
+            result = run.run(hw.duration_s)
+        except PreflightError as exc:
+            print(f"preflight refused: {exc}", file=sys.stderr)
+            return 3
+    finally:
+        drivers.close()
     print(json.dumps(result))
-    mocap.close()
-    if franka:
-        franka.close()
-    return 0
+    return 0 if result["landed"] else 1
 
 
 if __name__ == "__main__":

@@ -1,17 +1,35 @@
 """The safety supervisor: what the drone may do this tick. Pure logic, tested alone.
 
-Anything that commands hardware fails safe: hover, then land.
-* mocap pose older than ``stale_hover_s``: hover (rc 0 0 0 0);
-* older than ``stale_land_s``, or the drone stopped answering, or the
-  operator asked: land;
-* a non-finite or held planner command: hover;
-* landing is final for the run.
+Modelled on PX4's offboard-loss and ArduPilot's guided-timeout failsafes:
+anything that commands hardware fails safe, first hover (rc 0 0 0 0), then land.
+Every tick the control loop hands the supervisor a `Health` snapshot and gets
+an `Action` back:
+
+* **land** (final for the run; the run script always hovers first, then sends
+  ``land`` until acknowledged) when the operator asked; a thread raised or
+  stalled (``faults``); the drone's state packets are older than
+  ``drone_silent_s``; the newest planner command is older than
+  ``command_land_s``; the mocap pose is missing or older than ``pose_land_s``;
+  the drone left the geofence (the scene workspace plus ``geofence_margin_m``);
+  or the battery fell to ``min_battery_pct``;
+* **hover** when the mocap pose is older than ``pose_hover_s``, the newest
+  command is older than ``command_hover_s`` or is not usable (held, NaN);
+* **track** otherwise.
+
+Each change of action is recorded in ``events`` with its reason and time (and
+logged), so a flight log says why the drone hovered or landed.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import enum
+import logging
+import math
+
+import numpy as np
+
+log = logging.getLogger("jaxview.hw.safety")
 
 
 class Action(enum.Enum):
@@ -20,34 +38,109 @@ class Action(enum.Enum):
     LAND = "land"
 
 
+@dataclasses.dataclass(frozen=True)
+class SafetyLimits:
+    """Failsafe thresholds (s, %, m)."""
+
+    command_hover_s: float = 0.1  # newest planner command older: hover
+    command_land_s: float = 1.0  # ... and land
+    pose_hover_s: float = 0.15  # newest mocap pose older: hover
+    pose_land_s: float = 1.0  # ... and land
+    drone_silent_s: float = 0.5  # newest drone state packet older: hover, then land
+    heartbeat_s: float = 0.25  # the control thread's heartbeat older: the watchdog lands
+    min_battery_pct: float = 15.0  # battery at or below: land
+    geofence_margin_m: float = 0.3  # outside the workspace by more: land
+    land_timeout_s: float = 3.0  # wait for the drone's acknowledgement of each ``land``
+    land_attempts: int = 5  # ``land`` is re-sent until acknowledged, this many times at most
+    join_timeout_s: float = 0.5  # threads are joined after landing, this long each
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ValueError(f"safety: {f.name} must be a positive finite number, got {v!r}")
+        if self.command_hover_s >= self.command_land_s or self.pose_hover_s >= self.pose_land_s:
+            raise ValueError("safety: each hover threshold must be below its land threshold")
+
+
+@dataclasses.dataclass(frozen=True)
+class Health:
+    """One control tick's view of the system. Ages in s; None means never received."""
+
+    command_age: float | None = None
+    command_ok: bool = False
+    pose: np.ndarray | None = None  # [x, y, z, yaw] of the newest accepted mocap pose
+    pose_age: float | None = None
+    drone_state_age: float | None = None
+    battery_pct: float | None = None
+    faults: tuple[str, ...] = ()  # "plan thread: ValueError(...)", "non-finite rc", ...
+    land_requested: bool = False
+
+
+def outside_geofence(pose, lo, hi, margin: float) -> bool:
+    """Whether the position of ``pose`` lies outside the box [lo, hi] grown by ``margin`` (m)."""
+    p = np.asarray(pose, float)[:3]
+    return bool(np.any(p < np.asarray(lo) - margin) or np.any(p > np.asarray(hi) + margin))
+
+
+def land_reason(h: Health, limits: SafetyLimits, geofence=None) -> str | None:
+    """Why the drone must land now, or None."""
+    if h.land_requested:
+        return "operator asked to land"
+    if h.faults:
+        return "fault: " + "; ".join(h.faults)
+    if h.drone_state_age is None or h.drone_state_age > limits.drone_silent_s:
+        age = "none received" if h.drone_state_age is None else f"{h.drone_state_age:.2f} s old"
+        return f"the drone stopped answering (state packets: {age})"
+    if h.pose_age is None or h.pose_age > limits.pose_land_s:
+        return "no motion-capture pose" if h.pose_age is None else f"mocap pose {h.pose_age:.2f} s old"
+    if h.command_age is not None and h.command_age > limits.command_land_s:
+        return f"planner command {h.command_age:.2f} s old (planner stalled)"
+    if geofence is not None and h.pose is not None and outside_geofence(h.pose, *geofence, limits.geofence_margin_m):
+        return f"left the geofence at {np.round(np.asarray(h.pose)[:3], 2).tolist()}"
+    if h.battery_pct is not None and h.battery_pct <= limits.min_battery_pct:
+        return f"battery {h.battery_pct:.0f} %"
+    return None
+
+
+def hover_reason(h: Health, limits: SafetyLimits) -> str | None:
+    """Why the drone must hold still now (and not track), or None."""
+    if h.pose_age is not None and h.pose_age > limits.pose_hover_s:
+        return f"mocap pose {h.pose_age:.2f} s old"
+    if h.command_age is None:
+        return "no planner command yet"
+    if h.command_age > limits.command_hover_s:
+        return f"planner command {h.command_age:.2f} s old"
+    if not h.command_ok:
+        return "planner command not usable"
+    return None
+
+
 @dataclasses.dataclass
 class Supervisor:
-    stale_hover_s: float = 0.15
-    stale_land_s: float = 1.0
+    """Turns `Health` into an `Action`; landing is final. ``geofence`` is (lo, hi) (m)."""
+
+    limits: SafetyLimits = dataclasses.field(default_factory=SafetyLimits)
+    geofence: tuple | None = None
     landed: bool = False
     reason: str = ""
+    action: Action | None = None
+    events: list = dataclasses.field(default_factory=list)  # (t s, action value, reason)
 
-    def decide(
-        self, pose_age_s: float | None, command_ok: bool, drone_ok: bool, land_requested: bool = False
-    ) -> Action:
-        """The action for this tick; ``pose_age_s`` None means no pose ever arrived."""
+    def decide(self, h: Health, now: float = 0.0) -> Action:
+        """The action for this tick (``now``, s, only stamps the events)."""
         if self.landed:
             return Action.LAND
-        why = None
-        if land_requested:
-            why = "operator asked to land"
-        elif not drone_ok:
-            why = "the drone stopped answering"
-        elif pose_age_s is None or pose_age_s > self.stale_land_s:
-            why = "no motion-capture pose" if pose_age_s is None else f"mocap pose {pose_age_s:.2f} s old"
+        why = land_reason(h, self.limits, self.geofence)
         if why is not None:
-            self.landed, self.reason = True, why
-            return Action.LAND
-        if pose_age_s > self.stale_hover_s:
-            self.reason = f"mocap pose {pose_age_s:.2f} s old: hovering"
-            return Action.HOVER
-        if not command_ok:
-            self.reason = "planner command not usable: hovering"
-            return Action.HOVER
-        self.reason = ""
-        return Action.TRACK
+            self.landed = True
+            return self._record(Action.LAND, why, now)
+        why = hover_reason(h, self.limits)
+        return self._record(Action.HOVER if why else Action.TRACK, why or "", now)
+
+    def _record(self, action: Action, why: str, now: float) -> Action:
+        if action is not self.action:  # log changes of action, not every tick
+            self.events.append((now, action.value, why))
+            (log.info if action is Action.TRACK else log.warning)("%s%s", action.value, f": {why}" if why else "")
+        self.action, self.reason = action, why
+        return action

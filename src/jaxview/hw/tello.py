@@ -1,81 +1,159 @@
-"""The Ryze Tello through djitellopy, behind a fail-safe wrapper.
+"""The Ryze Tello through djitellopy, made fail-safe.
 
-`TelloDriver.send(rc)` sends ``rc forward left up yaw`` (djitellopy's
-left_right, forward_backward, up_down, yaw order) and never raises: a failure
-marks the drone as not answering, which the supervisor turns into a landing.
-`hover` sends zeros; `land` tries the SDK's land command and never raises.
+`TelloDriver` wraps a ``djitellopy.Tello`` (or any object with its methods):
+
+* ``send(rc)`` sends body-frame rc integers [forward, left, up, yaw] (this
+  project's order) as djitellopy's (left_right, forward_backward, up_down, yaw);
+  anything that is not four finite numbers is replaced by hover and counted in
+  ``rejected_rc``: no non-finite or out-of-range rc ever leaves. It never raises.
+* ``land()`` hovers, then sends ``land`` and re-sends it until the drone
+  acknowledges (``attempts`` x ``timeout_s``), whatever ``flying`` says (a
+  take-off that was not acknowledged may still have flown). From its first call
+  on, ``send`` sends nothing: no rc follows a land. It never raises.
+* ``state_age()`` is the drone's liveness: the age (s) of its newest state
+  packet (djitellopy replaces its state dict on each packet, about 10 Hz), or
+  None before the first. rc commands expect no reply, so this is the only way
+  to notice a drone that stopped answering, and streaming rc defeats the
+  Tello's own 15 s no-command auto-land: the supervisor must watch it.
+* ``battery()`` reads the newest state packet, never blocks.
+
+All sends hold one lock, so a land from the watchdog thread is never
+interleaved with an rc from the control thread.
 """
 
 from __future__ import annotations
 
 import logging
+import threading
+import time
 
-import numpy as np
+from jaxview.control import safe_rc
 
 log = logging.getLogger("jaxview.hw.tello")
 
 
 class TelloDriver:
-    def __init__(self, host: str = "192.168.10.1", response_timeout_s: float = 2.0, tello=None):
+    def __init__(
+        self,
+        host: str = "192.168.10.1",
+        response_timeout_s: float = 2.0,
+        tello=None,
+        port: int | None = None,
+        clock=time.monotonic,
+    ):
+        """``port`` overrides the drone's SDK port (8889): the simulated Tello on this host."""
         if tello is None:
             from djitellopy import Tello
 
             Tello.RESPONSE_TIMEOUT = response_timeout_s
             tello = Tello(host=host, retry_count=1)
+            if port is not None:
+                tello.address = (host, int(port))
         self.tello = tello
         self.timeout = response_timeout_s
+        self.clock = clock
         self.ok = True
         self.flying = False
+        self.landing = False  # latched by the first land(): no rc after it
+        self.landed = False  # the drone acknowledged a land
+        self.rejected_rc = 0
+        self.sent_rc = 0
+        self._lock = threading.RLock()
+        self._state_obj = self._current_state()
+        self._state_seen: float | None = None
 
+    # ------------------------------------------------------------------ state
+    def _current_state(self):
+        try:
+            return self.tello.get_current_state()
+        except Exception:
+            return None
+
+    def state_age(self) -> float | None:
+        """Age (s) of the newest state packet, or None before the first one."""
+        state = self._current_state()
+        now = self.clock()
+        if state is not None and state is not self._state_obj and state:
+            self._state_obj, self._state_seen = state, now
+        return None if self._state_seen is None else now - self._state_seen
+
+    def battery(self) -> float | None:
+        """Battery (%) from the newest state packet, or None."""
+        self.state_age()  # take the newest packet
+        try:
+            return float(self._state_obj["bat"]) if self._state_obj else None
+        except (KeyError, TypeError, ValueError):
+            return None
+
+    # ------------------------------------------------------------------ commands
     def connect(self) -> None:
         """Enter SDK mode (raises if the drone does not answer: nothing is flying yet)."""
         self.tello.connect()
 
-    def battery(self) -> int | None:
-        try:
-            return int(self.tello.get_battery())
-        except Exception:  # a state read must not stop the loop
-            return None
-
     def takeoff(self) -> None:
-        self.tello.takeoff()  # djitellopy waits up to its 20 s takeoff timeout
+        """Take off (djitellopy waits for the acknowledgement). ``flying`` is set first:
+        a take-off that raised may still have flown, and landing must not be skipped."""
+        if self.landing:
+            raise RuntimeError("take-off refused: landing already started")
         self.flying = True
+        self.tello.takeoff()  # not under the lock: a land from another thread must not wait 20 s
 
-    def send(self, rc: np.ndarray) -> bool:
-        """Send body-frame rc integers [forward, left, up, yaw]; False if it failed."""
-        fwd, left, up, yaw = (int(v) for v in np.clip(np.round(rc), -100, 100))
-        try:
-            # djitellopy: left_right (right positive), forward_backward, up_down, yaw (clockwise positive)
-            self.tello.send_rc_control(-left, fwd, up, -yaw)
-        except Exception as exc:  # socket errors, SDK errors: fail safe, do not crash mid-flight
-            log.error("rc command failed: %s", exc)
-            self.ok = False
-        return self.ok
+    def send(self, rc) -> bool:
+        """Send body-frame rc integers [forward, left, up, yaw]; False if refused or failed."""
+        values, usable = safe_rc(rc)
+        if not usable:
+            self.rejected_rc += 1
+            log.error("refused rc %r: not four finite numbers; sending hover", rc)
+        with self._lock:
+            if self.landing:
+                return False
+            fwd, left, up, yaw = values
+            try:
+                # djitellopy: left_right (right positive), forward_backward, up_down, yaw (clockwise positive)
+                self.tello.send_rc_control(-left, fwd, up, -yaw)
+                self.sent_rc += 1
+            except Exception as exc:  # socket errors, SDK errors: fail safe, do not crash mid-flight
+                log.error("rc command failed: %s", exc)
+                self.ok = False
+        return self.ok and usable
 
     def hover(self) -> bool:
-        return self.send(np.zeros(4))
+        return self.send((0, 0, 0, 0))
 
-    def land(self) -> bool:
-        """Land; True if the drone acknowledged. Never raises."""
-        if not self.flying:
-            return True
-        try:
-            self.tello.send_rc_control(0, 0, 0, 0)
-            # djitellopy's land() waits its 7 s default; a fail-safe should not
-            self.tello.send_control_command("land", timeout=max(1, int(round(self.timeout))))
-            self.tello.is_flying = False
-            self.flying = False
-            return True
-        except Exception as exc:
-            log.error("land failed: %s; sending 'land' once more without waiting", exc)
-            try:
-                self.tello.send_command_without_return("land")
-            except Exception:
-                pass
+    def land(self, attempts: int = 5, timeout_s: float | None = None) -> bool:
+        """Hover, then ``land`` until acknowledged; True once the drone acknowledged. Never raises."""
+        timeout_s = self.timeout if timeout_s is None else timeout_s
+        with self._lock:
+            if self.landed:
+                return True
+            if not self.landing:
+                try:
+                    self.tello.send_rc_control(0, 0, 0, 0)
+                except Exception as exc:
+                    log.error("hover before land failed: %s", exc)
+            self.landing = True
+            for attempt in range(1, max(1, int(attempts)) + 1):
+                try:
+                    # djitellopy's land() waits its 7 s default and raises; ask directly
+                    if self.tello.send_control_command("land", timeout=max(1, int(round(timeout_s)))):
+                        self.landed, self.flying = True, False
+                        try:
+                            self.tello.is_flying = False
+                        except Exception:
+                            pass
+                        log.info("land acknowledged (attempt %d)", attempt)
+                        return True
+                    log.error("land not acknowledged (attempt %d of %d)", attempt, attempts)
+                except Exception as exc:
+                    log.error("land attempt %d of %d failed: %s", attempt, attempts, exc)
             return False
 
     def close(self) -> None:
         try:
+            self.tello.is_flying = False  # land() already retried; djitellopy's end() would wait 7 s more
             self.tello.end()
+            # djitellopy's __del__ calls end() again, which deletes the process-wide entry for this
+            # host: a newer Tello on the same address would lose its replies. Point it elsewhere.
+            self.tello.address = (f"closed-{id(self.tello)}", self.tello.address[1])
         except Exception:
             pass

@@ -64,7 +64,13 @@ class SimulatedTello:
         wobble stands for fast oscillations the controller cannot follow, which is
         what bounds the hover error by the disturbance."""
         measured = self.nominal if measured is None else measured
-        u = self.pd.velocity(self.pd.rc(command, measured))
+        return self.apply_rc(self.pd.rc(command, measured))
+
+    def apply_rc(self, rc: np.ndarray) -> np.ndarray:
+        """Advance one controller period under body-frame rc integers [forward, left,
+        up, yaw] (what a real Tello receives); returns the true pose. The rc is read
+        back to a velocity through the same calibration (`PDGains.rc_scale`)."""
+        u = self.pd.velocity(np.clip(np.asarray(rc, float), -100, 100))
         c, s = np.cos(self.nominal[3]), np.sin(self.nominal[3])
         target = np.array([c * u[0] - s * u[1], s * u[0] + c * u[1], u[2], u[3]])
         alpha = 1.0 - np.exp(-self.dt / self.p.lag_s)

@@ -1,0 +1,379 @@
+"""`HardwareRun`: the planner flying a Tello around a Franka, failing safe.
+
+Four threads around one `jaxview.pilot.Pilot` (the loop core the simulator runs):
+
+* **control** (120 Hz): builds a `Health` snapshot (the newest mocap pose and
+  its age, the newest planner command and its age, the drone's state-packet age
+  and battery, every fault so far, the operator's land request), asks the
+  `Supervisor`, and sends the PD's rc, a hover, or asks for the landing;
+* **plan** (100 Hz): operator input -> EE goal -> IK -> arm target (refused by
+  the arm backend when implausible), then the local step; each command is
+  time-stamped, so a stalled planner is a stale command: hover at
+  ``command_hover_s``, land at ``command_land_s``;
+* **search** (5 Hz): the global search and the alternate bank;
+* **watchdog** (the main thread, 100 Hz): polls the operator (a land request
+  is honoured even when the planner stalls), watches the control thread's
+  heartbeat, the run's duration and the faults; then lands.
+
+Any exception in any thread is a fault: hover, then land. The landing is done
+in one place (`shutdown`): stop the control thread's rc, hover, ``land`` until
+acknowledged (the driver then sends no rc), with SIGINT ignored, and only then
+join the threads with short timeouts.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import logging
+import signal
+import threading
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from jaxview.control import TelloPD, safe_rc
+from jaxview.hw.safety import Action, Health, SafetyLimits, Supervisor, outside_geofence
+
+log = logging.getLogger("jaxview.hw")
+
+ACTIONS = ("takeoff", "land", "toggle_next", "toggle_prev", "select", "gripper")
+TWIST_HOLD_S = 0.2  # an operator twist older than this is zero (input lost: the arm stops)
+
+
+class PreflightError(RuntimeError):
+    """The run refused to take off (nothing was flown)."""
+
+
+@contextlib.contextmanager
+def sigint_ignored(why: str):
+    """Ignore Ctrl-C inside the block (main thread only; elsewhere a no-op)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def ignore(signum, frame):
+        log.warning("Ctrl-C ignored: %s", why)
+
+    previous = signal.signal(signal.SIGINT, ignore)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+@dataclasses.dataclass
+class Stamped:
+    """A value with the time (s, the run's clock) it was produced."""
+
+    value: object = None
+    t: float | None = None
+    ok: bool = False
+
+
+class HardwareRun:
+    """The hardware shell around a `jaxview.pilot.Pilot`: sensors in, rc and joint
+    targets out. ``tello``: a `TelloDriver`; ``mocap``: anything with ``latest() ->
+    (pose, age s)``; ``franka``: an arm backend with ``state() -> (q, age s)`` and
+    ``command(q) -> bool`` (None: the arm is held at the scene's q0); ``operator``:
+    anything with ``poll()`` returning an input with ``twist``, ``frame`` and
+    ``actions`` (a gamepad, a scripted gamepad, the UDP teleop port), or None."""
+
+    def __init__(
+        self,
+        scene,
+        tello,
+        mocap,
+        franka=None,
+        operator=None,
+        config=None,
+        limits: SafetyLimits | None = None,
+        takeoff: bool = True,
+        restarts: int = 128,
+        pilot=None,
+        video=None,
+        clock: Callable[[], float] = time.monotonic,
+    ):
+        import jax
+
+        import jaxview as jv
+        from jaxview.teleop import TeleopState
+
+        self.cfg = (config or jv.Config.for_scene(scene)).replace(global_restarts=restarts)
+        self.scene, self.tello, self.mocap, self.franka = scene, tello, mocap, franka
+        self.operator, self.video, self.clock = operator, video, clock
+        self.limits = limits or SafetyLimits()
+        if pilot is None:
+            devices = jax.devices()  # a second XLA CPU device, when there is one, keeps the search off the step
+            pilot = jv.Pilot(scene, self.cfg, search_device=devices[1] if len(devices) > 1 else None)
+        self.pilot = pilot
+        self.pd = TelloPD(self.cfg.pd)
+        self.supervisor = Supervisor(self.limits, geofence=(scene.workspace_min, scene.workspace_max))
+        self.takeoff = takeoff
+        self.q = np.asarray(scene.q0, float)
+        p, R = (np.asarray(a, float) for a in self.pilot.arm.ee_pose(np.asarray(self.q, np.float32)))
+        self.teleop = TeleopState(p, R)
+        self.command = Stamped()
+        self.twist = Stamped(np.zeros(6))
+        self.twist_frame = "base"
+        self.pending: list[str] = []  # operator actions for the plan thread
+        self.faults: list[str] = []
+        self.land_requested = False
+        self.shutdown_reason = ""
+        self.lock = threading.Lock()
+        self.stop = threading.Event()  # every thread
+        self.stop_rc = threading.Event()  # the control thread: no more rc
+        self.heartbeat: dict[str, float] = {}
+        self.threads: dict[str, threading.Thread] = {}
+        self.ticks = {"control": 0, "plan": 0, "search": 0, "hover": 0, "moving": 0, "arm_refused": 0}
+
+    # ------------------------------------------------------------------ faults
+    def fault(self, what: str) -> None:
+        """Record a fault: the supervisor lands on the next control tick, the watchdog at once."""
+        log.error("fault: %s", what)
+        with self.lock:
+            self.faults.append(what)
+
+    def _guarded(self, name: str, tick: Callable[[], bool | None], period: float, stop: threading.Event) -> None:
+        """Run ``tick`` every ``period`` s until ``stop`` (or it returns False); an exception is a fault."""
+        next_t = self.clock()
+        while not stop.is_set():
+            try:
+                if tick() is False:
+                    return
+            except Exception as exc:
+                log.exception("%s thread failed", name)
+                self.fault(f"{name} thread: {exc!r}")
+                return
+            self.heartbeat[name] = self.clock()
+            next_t = max(next_t + period, self.clock() - period)  # do not burst to catch up
+            stop.wait(max(0.0, next_t - self.clock()))
+
+    # ------------------------------------------------------------------ control (120 Hz)
+    def health(self) -> Health:
+        now = self.clock()
+        pose, pose_age = self.mocap.latest()
+        with self.lock:
+            cmd, faults = self.command, tuple(self.faults)
+        return Health(
+            command_age=None if cmd.t is None else now - cmd.t,
+            command_ok=cmd.ok,
+            pose=None if pose is None else np.asarray(pose, float),
+            pose_age=pose_age,
+            drone_state_age=self.tello.state_age(),
+            battery_pct=self.tello.battery(),
+            faults=faults,
+            land_requested=self.land_requested,
+        )
+
+    def control_tick(self) -> bool:
+        """One control period; False once the supervisor decided to land."""
+        h = self.health()
+        action = self.supervisor.decide(h, self.clock())
+        if action is Action.LAND:
+            self.shutdown_reason = self.shutdown_reason or self.supervisor.reason
+            return False
+        if action is Action.HOVER:
+            self.pd.reset()
+            self.tello.hover()
+            self.ticks["hover"] += 1
+        else:
+            with self.lock:
+                command = self.command.value
+            rc = self.pd.rc(command, h.pose)
+            if not safe_rc(rc)[1]:
+                self.tello.hover()
+                self.fault(f"the PD gave a non-finite rc {rc!r} (command {command!r}, pose {h.pose!r})")
+                return False
+            self.tello.send(rc)
+        self.ticks["control"] += 1
+        return True
+
+    # ------------------------------------------------------------------ operator (watchdog thread)
+    def poll_operator(self) -> None:
+        """Read the operator's input: land at once; the rest is for the plan thread."""
+        if self.operator is None:
+            return
+        try:
+            inp = self.operator.poll()
+        except Exception as exc:  # an input device is not worth a crash: the twist expires, the arm stops
+            log.error("operator input failed: %r", exc)
+            return
+        if inp is None:
+            return
+        actions = [a for a in getattr(inp, "actions", ()) if a in ACTIONS]
+        if "land" in actions:
+            self.land_requested = True
+        twist = np.asarray(getattr(inp, "twist", np.zeros(6)), float)
+        with self.lock:
+            if twist.shape == (6,) and np.all(np.isfinite(twist)):
+                self.twist = Stamped(twist, self.clock(), True)
+                self.twist_frame = getattr(inp, "frame", "base") or "base"
+            self.pending.extend(a for a in actions if a != "land")
+
+    # ------------------------------------------------------------------ plan (100 Hz)
+    def apply_operator(self, pose: np.ndarray) -> None:
+        with self.lock:
+            actions, self.pending = self.pending, []
+            twist, frame = self.twist, self.twist_frame
+        fresh = twist.t is not None and self.clock() - twist.t < TWIST_HOLD_S
+        if fresh and not self.pilot.moving and np.any(twist.value):
+            extra = {"drone_yaw": pose[3]} if frame == "drone" else {}
+            if frame == "ee":
+                extra = {"ee_rotation": self.teleop.rotation}
+            self.teleop.apply_twist(twist.value, 1.0 / self.cfg.rates.local_hz, frame, **extra)
+        for a in actions:
+            if a == "toggle_next":
+                self.pilot.toggle(1)
+            elif a == "toggle_prev":
+                self.pilot.toggle(-1)
+            elif a == "select":
+                self.pilot.select(pose)
+            elif a == "gripper":
+                self.teleop.toggle_gripper()
+
+    def follow_arm(self) -> None:
+        """Track the operator's EE goal with the arm (frozen while the drone moves)."""
+        if self.franka is None:
+            return
+        q, q_age = self.franka.state()
+        if q is None or q_age is None or q_age > 0.2:
+            return  # no fresh joint state: send nothing, the arm holds
+        self.q = np.asarray(q, float)
+        if not self.pilot.moving and not self.franka.command(
+            self.pilot.follow(self.q, self.teleop.position, self.teleop.rotation)
+        ):
+            self.ticks["arm_refused"] += 1
+
+    def plan_tick(self) -> None:
+        pose, age = self.mocap.latest()
+        if pose is None or age is None or age > self.limits.pose_hover_s:
+            return  # no new command: it goes stale, and the supervisor hovers
+        pose = np.asarray(pose, float)
+        self.apply_operator(pose)
+        self.follow_arm()
+        result = self.pilot.tick(pose, self.q)
+        with self.lock:
+            self.command = Stamped(np.asarray(result.command, float), self.clock(), bool(result.ok))
+        self.ticks["plan"] += 1
+        self.ticks["moving"] += self.pilot.moving
+
+    # ------------------------------------------------------------------ search (5 Hz)
+    def search_tick(self) -> None:
+        pose, age = self.mocap.latest()
+        if pose is not None and age is not None and age < self.limits.pose_hover_s:
+            self.pilot.refresh(np.asarray(pose, float), self.q.copy())
+            self.ticks["search"] += 1
+
+    # ------------------------------------------------------------------ run
+    def preflight(self, pose_wait_s: float = 2.0) -> np.ndarray:
+        """Connect, check the battery and the mocap pose, compile; returns the start pose.
+        Raises `PreflightError` when the drone must not take off."""
+        self.tello.connect()
+        deadline = self.clock() + pose_wait_s
+        pose, age = self.mocap.latest()
+        while (pose is None or age > self.limits.pose_hover_s) and self.clock() < deadline:
+            time.sleep(0.02)
+            pose, age = self.mocap.latest()
+        if pose is None or age > self.limits.pose_hover_s:
+            raise PreflightError("no fresh motion-capture pose of the drone: not taking off")
+        battery = self.tello.battery()
+        if battery is not None and battery <= self.limits.min_battery_pct:
+            raise PreflightError(f"battery {battery:.0f} %: not taking off")
+        if outside_geofence(pose, *self.supervisor.geofence, self.limits.geofence_margin_m):
+            raise PreflightError(f"the drone is outside the geofence at {np.round(pose[:3], 2).tolist()}")
+        start = np.asarray(pose, float)
+        log.info("battery %s %%; compiling", battery)
+        self.pilot.warm_up(start, self.q)
+        self.pilot.refresh(start, self.q)
+        return start
+
+    def start_threads(self) -> None:
+        now = self.clock()
+        specs = {
+            "control": (self.control_tick, 1.0 / self.cfg.rates.control_hz, self.stop_rc),
+            "plan": (self.plan_tick, 1.0 / self.cfg.rates.local_hz, self.stop),
+            "search": (self.search_tick, 1.0 / self.cfg.rates.global_hz, self.stop),
+        }
+        for name, (tick, period, stop) in specs.items():
+            self.heartbeat[name] = now
+            self.threads[name] = threading.Thread(
+                target=self._guarded, args=(name, tick, period, stop), name=f"jaxview-{name}", daemon=True
+            )
+            self.threads[name].start()
+
+    def watch(self, duration_s: float) -> None:
+        """The watchdog loop (main thread) until something ends the flight."""
+        t_end = self.clock() + duration_s
+        while True:
+            now = self.clock()
+            self.poll_operator()
+            with self.lock:
+                faults = list(self.faults)
+            if faults:
+                self.shutdown_reason = self.shutdown_reason or "fault: " + "; ".join(faults)
+            elif not self.threads["control"].is_alive():
+                self.shutdown_reason = self.shutdown_reason or self.supervisor.reason or "control thread ended"
+            elif now - self.heartbeat["control"] > self.limits.heartbeat_s:
+                self.fault(f"control thread stalled ({now - self.heartbeat['control']:.2f} s)")
+                continue
+            elif self.land_requested:
+                self.shutdown_reason = "operator asked to land"
+            elif now >= t_end:
+                self.shutdown_reason = "duration reached"
+            if self.shutdown_reason:
+                return
+            time.sleep(0.01)
+
+    def shutdown(self) -> None:
+        """Hover, land until acknowledged, then stop and join everything (Ctrl-C ignored)."""
+        with sigint_ignored("landing"):
+            self.stop_rc.set()
+            control = self.threads.get("control")
+            if control is not None:
+                control.join(timeout=0.1)
+            log.warning("landing: %s", self.shutdown_reason or "stopped")
+            self.tello.land(self.limits.land_attempts, self.limits.land_timeout_s)
+            self.stop.set()
+            for t in self.threads.values():
+                t.join(timeout=self.limits.join_timeout_s)
+            if self.video is not None:
+                with contextlib.suppress(Exception):
+                    self.video.stop()
+            self.tello.close()
+
+    def run(self, duration_s: float) -> dict:
+        """Preflight, take off (unless ``takeoff=False``), fly until the duration, a land
+        request or a failsafe, then land. Returns the run's summary."""
+        try:
+            self.preflight()
+            if self.video is not None:
+                with contextlib.suppress(Exception):
+                    self.video.start()
+            if self.takeoff:
+                self.tello.takeoff()
+            restart = getattr(self.operator, "restart", None)
+            if restart is not None:  # a scripted operator's timeline starts at take-off
+                restart()
+            self.start_threads()
+            self.watch(duration_s)
+        except BaseException as exc:  # Ctrl-C, preflight refusals, driver errors: land before re-raising
+            self.shutdown_reason = self.shutdown_reason or f"stopped: {exc!r}"
+            log.error("stopping: %r", exc)
+            raise
+        finally:
+            self.shutdown()
+        return self.summary()
+
+    def summary(self) -> dict:
+        return {
+            "reason": self.shutdown_reason,
+            "landed": bool(self.tello.landed),
+            "faults": list(self.faults),
+            "events": [list(e) for e in self.supervisor.events],
+            "rc_rejected": self.tello.rejected_rc,
+            "mocap_rejections": dict(getattr(self.mocap, "rejections", {})),
+            "arm_refusals": dict(getattr(self.franka, "refusals", {})),
+            **self.ticks,
+        }

@@ -1,0 +1,96 @@
+"""Operator input as JSON datagrams on a UDP port (a generic bridge for any input device).
+
+Messages (one per datagram; `jaxview.hw.gamepad.OperatorInput.to_teleop_messages`
+writes the same ones): ``{"twist": [vx, vy, vz, wx, wy, wz], "frame": "drone"}``
+(m/s, rad/s; frames as in `jaxview.teleop`), ``{"toggle": 1}`` / ``{"toggle": -1}``,
+``{"select": true}``, ``{"gripper": "toggle"}``, ``{"takeoff": true}``,
+``{"land": true}``. `UdpOperator.poll()` drains the socket without blocking and
+returns one `OperatorInput` (the newest twist, every action in order). Malformed
+datagrams, non-finite twists, unknown frames and foreign senders are counted in
+``rejected`` and ignored, never raised.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import time
+
+import numpy as np
+
+from jaxview.hw.gamepad import OperatorInput
+from jaxview.teleop import FRAMES
+
+MAX_DATAGRAM = 4096
+
+
+def parse_message(data: bytes) -> tuple[np.ndarray | None, str | None, list[str]] | None:
+    """(twist or None, frame or None, actions) of one datagram, or None if it is malformed."""
+    if len(data) > MAX_DATAGRAM:
+        return None
+    try:
+        msg = json.loads(data.decode())
+    except (ValueError, UnicodeDecodeError, RecursionError):
+        return None
+    if not isinstance(msg, dict):
+        return None
+    twist = frame = None
+    actions: list[str] = []
+    try:
+        if "twist" in msg:
+            twist = np.array([float(v) for v in msg["twist"]], float)
+            if twist.shape != (6,) or not np.all(np.isfinite(twist)):
+                return None
+            frame = msg.get("frame", "base")
+            if frame not in FRAMES:
+                return None
+        if "toggle" in msg:
+            actions.append("toggle_next" if float(msg["toggle"]) >= 0 else "toggle_prev")
+    except (TypeError, ValueError, OverflowError):
+        return None
+    for key, action in (("select", "select"), ("takeoff", "takeoff"), ("land", "land")):
+        if msg.get(key) is True:
+            actions.append(action)
+    if msg.get("gripper") == "toggle":
+        actions.append("gripper")
+    if twist is None and not actions:
+        return None
+    return twist, frame, actions
+
+
+class UdpOperator:
+    """Operator datagrams on ``host:port``; ``peer`` (host) is the only sender accepted."""
+
+    def __init__(self, port: int, host: str = "127.0.0.1", peer: str | None = None, clock=time.monotonic):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind((host, port))
+        self.sock.setblocking(False)
+        self.port = self.sock.getsockname()[1]
+        self.peer, self.clock = peer, clock
+        self.twist, self.frame = np.zeros(6), "base"
+        self.rejected = 0
+        self.last_event_t: float | None = None
+
+    def poll(self) -> OperatorInput:
+        actions: list[str] = []
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(MAX_DATAGRAM + 1)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                self.rejected += 1
+                break
+            parsed = None if self.peer is not None and addr[0] != self.peer else parse_message(data)
+            if parsed is None:
+                self.rejected += 1
+                continue
+            twist, frame, acts = parsed
+            if twist is not None:
+                self.twist, self.frame = twist, frame
+            actions.extend(acts)
+            self.last_event_t = self.clock()
+        return OperatorInput(self.twist, self.frame, tuple(actions), True, True, self.clock())
+
+    def close(self) -> None:
+        self.sock.close()

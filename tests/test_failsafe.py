@@ -1,0 +1,485 @@
+"""Fault injection: the hardware run script against its simulated twins, one fault per flight.
+
+Every flight is real down to the wire: djitellopy speaks the SDK's UDP protocol to
+the stand-in Tello (which flies the simulator's drone model from the rc it
+receives and streams its pose as mocap datagrams), the `HardwareRun` threads and
+the supervisor are the production ones. The stand-in's log of every command it
+received, with its arrival time, is the evidence: each case asserts the outcome
+(hover within 0.2 s of the fault, land within 1.5 s, no rc after the land, no
+non-finite or out-of-range rc ever).
+"""
+
+import dataclasses
+import json
+import os
+import signal
+import socket
+import threading
+import time
+import types
+
+import numpy as np
+import pytest
+
+import jaxview as jv
+from jaxview.alternates import AlternateBank
+from jaxview.hw.config import HardwareConfig
+from jaxview.hw.fake_tello import parse_rc
+from jaxview.hw.flight import HardwareRun, PreflightError
+from jaxview.hw.safety import SafetyLimits
+from jaxview.hw.twin import simulated_twins
+
+LIMITS = SafetyLimits(land_attempts=2, land_timeout_s=1.0)
+HOVER_S, LAND_S = 0.2, 1.5  # the issue's bounds, from the fault to the stand-in receiving it
+FAULTS_TRIED: list[str] = []
+
+
+@pytest.fixture(scope="module")
+def pilot(panel_scene):
+    """One compiled pilot for every flight (compiling takes ~15 s); `fly` resets its state."""
+    cfg = jv.Config.for_scene(panel_scene).replace(global_restarts=32)
+    p = jv.Pilot(panel_scene, cfg)
+    p.warm_up(np.asarray(panel_scene.drone_start, float), np.asarray(panel_scene.q0, float))
+    return p
+
+
+@dataclasses.dataclass
+class Flight:
+    log: list  # the stand-in's {"t", "cmd", "answered"} entries
+    summary: dict | None
+    t_fault: float | None  # on the stand-in's clock
+    error: BaseException | None = None
+
+    @property
+    def cmds(self) -> list[str]:
+        return [e["cmd"] for e in self.log]
+
+    def first(self, cmd: str, after: float = -1.0) -> float | None:
+        return next((e["t"] for e in self.log if e["cmd"] == cmd and e["t"] >= after), None)
+
+    def rcs(self) -> list[str]:
+        return [c for c in self.cmds if c.startswith("rc ")]
+
+
+class Operator:
+    """A scripted operator: actions at given seconds after take-off."""
+
+    def __init__(self):
+        self.script: list[tuple[float, str]] = []
+        self.t0: float | None = None
+
+    def poll(self):
+        if self.t0 is None:
+            self.t0 = time.monotonic()
+        now = time.monotonic() - self.t0
+        due = [a for t, a in self.script if t <= now]
+        self.script = [(t, a) for t, a in self.script if t > now]
+        return types.SimpleNamespace(twist=np.zeros(6), frame="base", actions=due)
+
+
+def fly(
+    scene,
+    pilot,
+    duration=3.0,
+    fault_at=1.0,
+    inject=None,
+    stand_in=None,
+    run_options=None,
+    operator=None,
+    limits=LIMITS,
+):
+    """One flight; ``inject(run, twins)`` is called ``fault_at`` s after take-off."""
+    pilot.command, pilot.transition = None, None
+    pilot.bank = AlternateBank(pilot.config)
+    hw = HardwareConfig()
+    twins = simulated_twins(scene, pilot.config, hw, stand_in_options=stand_in)
+    run = HardwareRun(
+        scene,
+        twins.tello,
+        twins.mocap,
+        twins.franka,
+        operator,
+        pilot.config,
+        limits,
+        pilot=pilot,
+        **(run_options or {}),
+    )
+    t_fault = {}
+
+    def injector():
+        deadline = time.monotonic() + 30
+        while "takeoff" not in twins.stand_in.commands() and time.monotonic() < deadline:
+            if run.stop.is_set():
+                return
+            time.sleep(0.005)
+        time.sleep(fault_at)
+        t_fault["t"] = twins.stand_in.elapsed()
+        inject(run, twins)
+
+    def mark():  # an injected failure calls this when it actually happens
+        t_fault.setdefault("happened", twins.stand_in.elapsed())
+
+    run.mark_fault = mark
+
+    if inject is not None:
+        threading.Thread(target=injector, daemon=True).start()
+    summary, error = None, None
+    try:
+        summary = run.run(duration)
+    except BaseException as exc:  # noqa: BLE001 (the test inspects it)
+        error = exc
+    finally:
+        twins.close()
+    flight = Flight(list(twins.stand_in.log), summary, t_fault.get("happened", t_fault.get("t")), error)
+    check_rc_stream(flight)
+    return flight
+
+
+def check_rc_stream(f: Flight) -> None:
+    """Always: every rc is four integers in -100..100, and none follows the first land."""
+    for c in f.rcs():
+        rc = parse_rc(c)
+        assert rc is not None and np.all(np.abs(rc) <= 100), c
+    if "land" in f.cmds:
+        after = f.cmds[f.cmds.index("land") :]
+        assert not [c for c in after if c.startswith("rc ")], "an rc command followed the land"
+
+
+def assert_fail_safe(f: Flight, hover=True, land_s=LAND_S):
+    assert f.t_fault is not None, "the fault was never injected"
+    t_land = f.first("land", f.t_fault)
+    assert t_land is not None, f"no land after the fault: {f.cmds[-5:]}"
+    assert t_land - f.t_fault <= land_s, f"landed {t_land - f.t_fault:.2f} s after the fault"
+    if hover:
+        t_hover = f.first("rc 0 0 0 0", f.t_fault)
+        assert t_hover is not None and t_hover - f.t_fault <= HOVER_S, (
+            f"hovered {None if t_hover is None else round(t_hover - f.t_fault, 3)} s after the fault"
+        )
+    # the last rc before the land is a hover
+    before = [c for c in f.cmds[: f.cmds.index("land")] if c.startswith("rc ")]
+    assert before[-1] == "rc 0 0 0 0"
+
+
+def tried(name):
+    FAULTS_TRIED.append(name)
+
+
+# --------------------------------------------------------------------------- nominal
+def test_nominal_flight_tracks_and_lands(panel_scene, pilot):
+    f = fly(panel_scene, pilot, duration=2.5)
+    assert f.error is None and f.summary["reason"] == "duration reached" and f.summary["landed"]
+    assert f.cmds[0] == "command" and "takeoff" in f.cmds and f.cmds[-1] == "land"
+    assert len(f.rcs()) > 150  # ~120 Hz for 2.5 s
+    assert f.summary["plan"] > 100 and f.summary["search"] >= 3 and not f.summary["faults"]
+
+
+# --------------------------------------------------------------------------- the planner
+def test_stalled_planner_hovers_then_lands(panel_scene, pilot):
+    tried("planner stalls 6 s")
+    tick = pilot.tick
+
+    def stall(run, twins):
+        def slow_tick(*a, **k):
+            run.mark_fault()
+            time.sleep(6.0)
+            return tick(*a, **k)
+
+        run.pilot.tick = slow_tick
+
+    try:
+        f = fly(panel_scene, pilot, duration=8.0, inject=stall)
+    finally:
+        pilot.tick = tick
+    assert_fail_safe(f)
+    assert "planner" in f.summary["reason"]
+
+
+def test_land_request_is_obeyed_during_a_planner_stall(panel_scene, pilot):
+    tried("land requested while the planner stalls")
+    tick = pilot.tick
+    op = Operator()
+
+    def stall_then_ask(run, twins):
+        def slow_tick(*a, **k):
+            time.sleep(6.0)
+            return tick(*a, **k)
+
+        run.pilot.tick = slow_tick
+        op.script.append((0.0, "land"))
+
+    try:
+        f = fly(panel_scene, pilot, duration=8.0, inject=stall_then_ask, operator=op)
+    finally:
+        pilot.tick = tick
+    assert_fail_safe(f, hover=False, land_s=0.3)
+    assert f.summary["reason"] == "operator asked to land"
+
+
+@pytest.mark.parametrize("where", ["plan", "search"])
+def test_an_exception_in_a_thread_lands(panel_scene, pilot, where):
+    tried(f"exception in the {where} thread")
+    name = {"plan": "tick", "search": "refresh"}[where]
+    original = getattr(pilot, name)
+
+    def boom(run, twins):
+        def raising(*a, **k):
+            run.mark_fault()
+            raise RuntimeError(f"injected {where} failure")
+
+        setattr(run.pilot, name, raising)
+
+    try:
+        f = fly(panel_scene, pilot, duration=5.0, inject=boom)
+    finally:
+        setattr(pilot, name, original)
+    assert_fail_safe(f)
+    assert f"{where} thread" in f.summary["reason"]
+
+
+def test_non_finite_pd_output_hovers_then_lands(panel_scene, pilot):
+    tried("the PD gives NaN (e.g. a NaN gain, a 1e308 pose)")
+
+    def poison(run, twins):
+        def nan_rc(command, pose):
+            run.mark_fault()
+            return np.full(4, np.nan)
+
+        run.pd.rc = nan_rc
+
+    f = fly(panel_scene, pilot, duration=5.0, inject=poison)
+    assert_fail_safe(f)
+    assert "non-finite rc" in f.summary["reason"]
+
+
+def test_a_nan_gain_is_refused_before_flight():
+    tried("a NaN gain in the config")
+    with pytest.raises(ValueError, match="k_h"):
+        jv.Config().replace(k_h=float("nan"))
+
+
+# --------------------------------------------------------------------------- the control thread
+def test_control_thread_exception_lands(panel_scene, pilot):
+    tried("exception in the control thread")
+
+    def boom(run, twins):
+        def raising():
+            run.mark_fault()
+            raise OSError("injected driver failure")
+
+        run.tello.state_age = raising
+
+    f = fly(panel_scene, pilot, duration=5.0, inject=boom)
+    assert_fail_safe(f, hover=False, land_s=0.3)
+    assert "control thread" in f.summary["reason"]
+
+
+def test_stalled_control_thread_is_landed_by_the_watchdog(panel_scene, pilot):
+    tried("the control thread stalls")
+
+    def stall(run, twins):
+        age = run.tello.state_age
+
+        def stuck():
+            run.mark_fault()
+            time.sleep(3.0)
+            return age()
+
+        run.tello.state_age = stuck
+
+    f = fly(panel_scene, pilot, duration=6.0, inject=stall)
+    assert_fail_safe(f, hover=False, land_s=0.5)
+    assert "stalled" in f.summary["reason"]
+
+
+# --------------------------------------------------------------------------- the drone
+def test_silent_drone_is_landed(panel_scene, pilot):
+    tried("the drone stops answering")
+
+    def silence(run, twins):
+        twins.stand_in.silent_after = twins.stand_in.elapsed()
+
+    f = fly(panel_scene, pilot, duration=6.0, inject=silence)
+    assert_fail_safe(f, hover=False)  # the state packets arrive at 10 Hz: 0.5 s of silence to be sure
+    assert "stopped answering" in f.summary["reason"]
+    assert f.cmds.count("land") == LIMITS.land_attempts  # re-sent until acknowledged, within the budget
+    assert not f.summary["landed"]
+
+
+def test_unacknowledged_takeoff_still_lands(panel_scene, pilot, monkeypatch):
+    tried("take-off not acknowledged")
+    from djitellopy import Tello
+
+    monkeypatch.setattr(Tello, "TAKEOFF_TIMEOUT", 1)
+    f = fly(panel_scene, pilot, stand_in={"ignore": ("takeoff",)})
+    assert f.error is not None  # the take-off raised ...
+    assert "takeoff" in f.cmds and f.cmds[-1] == "land"  # ... and the land was sent anyway
+
+
+def test_no_takeoff_run_still_lands(panel_scene, pilot):
+    tried("--no-takeoff (the drone already flying)")
+    f = fly(panel_scene, pilot, duration=1.5, run_options={"takeoff": False})
+    assert "takeoff" not in f.cmds and f.cmds[-1] == "land" and f.summary["landed"]
+
+
+def test_low_battery_lands(panel_scene, pilot):
+    tried("low battery")
+    f = fly(panel_scene, pilot, duration=8.0, stand_in={"battery": 17.0, "drain_pct_per_s": 0.5})
+    assert "battery" in f.summary["reason"] and f.cmds[-1] == "land"
+    # djitellopy reports whole percents every 0.1 s: landed within a state packet of reaching 15 %
+    t_land = f.first("land")
+    assert t_land < (17.0 - 15.0) / 0.5 + 0.5
+
+
+def test_wind_out_of_the_geofence_lands(panel_scene, pilot):
+    tried("pushed out of the geofence")
+    x_max = panel_scene.workspace_max[0]
+    f = fly(
+        panel_scene,
+        pilot,
+        duration=30.0,
+        fault_at=0.5,
+        inject=lambda run, twins: setattr(twins.stand_in, "wind", np.array([0.6, 0.0, 0.0])),
+    )
+    assert "geofence" in f.summary["reason"] and f.cmds[-1] == "land"
+    assert f.summary["events"][-1][1] == "land"
+    assert x_max < 10  # the scene has a workspace to leave
+
+
+def test_refused_preflight_never_takes_off(panel_scene, pilot):
+    tried("no mocap pose before take-off")
+    f = fly(panel_scene, pilot, stand_in={"mocap_to": None})
+    assert isinstance(f.error, PreflightError) and "takeoff" not in f.cmds
+
+
+# --------------------------------------------------------------------------- the mocap
+def test_stale_mocap_hovers_then_lands(panel_scene, pilot):
+    tried("the mocap falls silent")
+    f = fly(panel_scene, pilot, duration=6.0, inject=lambda run, twins: setattr(twins.stand_in, "mocap_to", None))
+    assert_fail_safe(f, hover=False)
+    t_hover = f.first("rc 0 0 0 0", f.t_fault)
+    assert t_hover - f.t_fault <= LIMITS.pose_hover_s + 0.1  # hover once the pose is 0.15 s old
+    assert "mocap" in f.summary["reason"]
+
+
+# --------------------------------------------------------------------------- shutdown
+def test_ctrl_c_lands_and_a_second_ctrl_c_does_not_skip_it(panel_scene, pilot):
+    tried("Ctrl-C, then Ctrl-C again while landing")
+
+    def interrupt(run, twins):
+        os.kill(os.getpid(), signal.SIGINT)
+        deadline = time.monotonic() + 5
+        while "land" not in twins.stand_in.commands() and time.monotonic() < deadline:
+            time.sleep(0.005)
+        os.kill(os.getpid(), signal.SIGINT)  # while the (unacknowledged) land is being retried
+
+    f = fly(panel_scene, pilot, duration=10.0, inject=interrupt, stand_in={"ignore": ("land",)})
+    assert isinstance(f.error, KeyboardInterrupt)
+    assert_fail_safe(f, hover=False, land_s=0.3)
+    assert f.cmds.count("land") == LIMITS.land_attempts  # the second Ctrl-C did not cut the retries
+
+
+def test_rc_is_never_non_finite():
+    tried("a non-finite rc handed to the driver")
+    from jaxview.hw.tello import TelloDriver
+
+    sent = []
+    fake = types.SimpleNamespace(get_current_state=dict, send_rc_control=lambda *rc: sent.append(rc))
+    d = TelloDriver(tello=fake)
+    assert not d.send([np.nan, 0, 0, 0]) and not d.send([1e400, 0, 0, 0]) and not d.send("rc 100 100 100 100")
+    assert sent == [(0, 0, 0, 0)] * 3 and d.rejected_rc == 3
+    assert d.send([30.4, -250, 7, 0]) and sent[-1] == (100, 30, 7, 0)  # djitellopy's order, clipped
+
+
+def test_mocap_sender_survives_malformed_datagrams(panel_scene, pilot):
+    tried("malformed mocap datagrams mid-flight")
+
+    def spam(run, twins):
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        for bad in (b"[" * 100000, b'{"t": 1, "pose": [' + b"9" * 400 + b", 0, 0, 0]}", b"\xff\xfe", b"{}" * 5000):
+            tx.sendto(bad[:60000], ("127.0.0.1", run.mocap.port))
+        tx.close()
+
+    f = fly(panel_scene, pilot, duration=2.5, inject=spam)
+    assert f.summary["reason"] == "duration reached" and not f.summary["faults"]
+    assert f.summary["hover"] < 5  # kept tracking
+
+
+# --------------------------------------------------------------------------- injected and implausible poses
+def _from_peer(twins, pose, t):
+    """A datagram from the configured mocap sender's own address (the worst case: a spoofed source)."""
+    twins.stand_in.out.sendto(json.dumps({"t": t, "pose": list(pose)}).encode(), twins.stand_in.mocap_to)
+
+
+def test_absurd_pose_is_refused_and_flight_continues(panel_scene, pilot):
+    tried("a finite but absurd pose (1e308)")
+
+    def absurd(run, twins):
+        for _ in range(5):
+            _from_peer(twins, [1e308, 0.0, 1.0, 0.0], time.monotonic())
+            time.sleep(0.01)
+
+    f = fly(panel_scene, pilot, duration=2.5, inject=absurd)
+    assert f.summary["reason"] == "duration reached" and not f.summary["faults"]
+    assert f.summary["mocap_rejections"].get("outside workspace", 0) + f.summary["mocap_rejections"].get("jump", 0) >= 5
+
+
+def test_foreign_sender_is_ignored(panel_scene, pilot):
+    tried("a frozen pose injected from another host/port")
+
+    def foreign(run, twins):
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        for _ in range(50):
+            tx.sendto(
+                json.dumps({"t": time.monotonic(), "pose": [0.0, 0.0, 1.0, 0.0]}).encode(), twins.stand_in.mocap_to
+            )
+            time.sleep(0.005)
+        tx.close()
+
+    f = fly(panel_scene, pilot, duration=2.5, inject=foreign)
+    assert f.summary["reason"] == "duration reached"
+    assert f.summary["mocap_rejections"].get("foreign sender", 0) >= 50
+
+
+def test_replayed_frozen_pose_is_stale(panel_scene, pilot):
+    tried("the mocap stream replaced by a replay of its last pose")
+
+    def replay(run, twins):
+        twins.stand_in.mocap_to, target = None, twins.stand_in.mocap_to
+        pose, t = list(twins.stand_in.pose()), time.monotonic()
+        for _ in range(300):  # 3 s of the same capture replayed at 100 Hz
+            twins.stand_in.out.sendto(json.dumps({"t": t, "pose": pose}).encode(), target)
+            time.sleep(0.01)
+
+    f = fly(panel_scene, pilot, duration=6.0, inject=replay)
+    assert_fail_safe(f, hover=False)
+    assert "mocap" in f.summary["reason"]
+    assert f.summary["mocap_rejections"].get("replay", 0) > 50
+
+
+def test_poses_alternating_0_3_m_apart_are_refused(panel_scene, pilot):
+    tried("poses alternating 0.3 m apart at 200 Hz")
+
+    def alternate(run, twins):
+        for i in range(200):
+            pose = np.asarray(twins.stand_in.pose()) + [0.3 * (i % 2), 0, 0, 0]
+            _from_peer(twins, pose, time.monotonic())
+            time.sleep(0.005)
+
+    f = fly(panel_scene, pilot, duration=3.0, fault_at=0.5, inject=alternate)
+    assert f.summary["reason"] == "duration reached" and f.summary["hover"] < 5
+    # every offset pose is refused as a jump, so the PD never sees them (the first release: 78 rc sign flips;
+    # the forward rc's own hover chatter, about 13 flips/s at rc +-1, is the same with and without them)
+    assert f.summary["mocap_rejections"].get("jump", 0) >= 95
+
+
+def test_spoofed_arm_state_is_refused(panel_scene, pilot):
+    tried("an arm joint state 1.18 rad away from the last one")
+
+    def spoof(run, twins):
+        arm = twins.franka
+        q = arm.state()[0]
+        arm.command(q + np.r_[1.18, np.zeros(6)])  # far from the measured state: refused, not sent
+
+    f = fly(panel_scene, pilot, duration=2.0, inject=spoof)
+    assert f.summary["reason"] == "duration reached"
+    assert f.summary["arm_refusals"].get("jump", 0) >= 1
