@@ -73,8 +73,25 @@ def cmd_sim(args) -> int:
 
 def cmd_characterize(args) -> int:
     from jaxview.outputs import atomic_file
-    from jaxview.sim.characterize import characterize_log
+    from jaxview.sim.characterize import characterize_log, characterize_rc
 
+    if args.rc:
+        fit = characterize_rc(args.log)
+        print(
+            f"rc per m/s: horizontal {fit['rc_per_mps_h']:.1f}, vertical {fit['rc_per_mps_v']:.1f}; "
+            f"rc per rad/s (yaw) {fit['rc_per_radps']:.1f}; lag {fit['lag_s']:.2f} s; "
+            f"R^2 h {fit['r2_h']:.2f} v {fit['r2_v']:.2f} yaw {fit['r2_yaw']:.2f}"
+        )
+        section = {"per_mps_h": "rc_per_mps_h", "per_mps_v": "rc_per_mps_v", "per_radps": "rc_per_radps"}
+        print("hardware YAML: rc: {" + ", ".join(f"{k}: {fit[v]:.1f}" for k, v in section.items()) + "}")
+        if args.out:
+            from jaxview.config import Config
+
+            cfg = Config().replace(**{v: round(fit[v], 1) for v in section.values()})
+            with atomic_file(args.out, args.force) as tmp:
+                cfg.dump_yaml(tmp)
+            print(f"wrote the rc calibration into {args.out}")
+        return 0
     if args.out:
         with atomic_file(args.out, args.force) as tmp:
             dev = characterize_log(args.log, tmp, settle_s=args.settle)
@@ -265,9 +282,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quiet", action="store_true")
     _force(p)
     p.set_defaults(fn=cmd_sim)
-    p = sub.add_parser("characterize", help="Delta-p from a log of commanded vs actual poses")
-    p.add_argument("log", help="npz with t, command, drone (e.g. a sim trajectory.npz)")
-    p.add_argument("-o", "--out", help="config YAML to write with the measured dp")
+    p = sub.add_parser("characterize", help="Delta-p from a log of commanded vs actual poses; --rc: the rc calibration")
+    p.add_argument("log", help="npz with t, command, drone (a sim trajectory.npz or a flight log); --rc: t, rc, drone")
+    p.add_argument("-o", "--out", help="config YAML to write with the measured dp (or rc calibration)")
+    p.add_argument("--rc", action="store_true", help="estimate rc per m/s and per rad/s from rc steps and mocap")
     p.add_argument("--settle", type=_bounded(float, 0.0, MAX_SIM_S), default=2.0, help="seconds to skip at the start")
     _force(p)
     p.set_defaults(fn=cmd_characterize)

@@ -1,7 +1,8 @@
 """The hardware YAML: addresses, ports, transforms, rc calibration and failsafe limits.
 
 One file replaces the run script's long command line (``python -m jaxview.hw.run
---config lab.yaml``); ``jaxview/data/hw/lab.yaml`` is an annotated example and
+--config lab.yaml``); ``jaxview/data/hw/lab.yaml`` (``examples/hw/lab.yaml``) is an
+annotated example (a relative ``mocap.calibration`` is read beside it) and
 ``--sim`` runs the same file's settings against simulated twins. Every section
 and field is optional (the defaults are below); an unknown key, a wrong type, a
 non-finite or out-of-range number is refused with the file and the field named.
@@ -110,7 +111,11 @@ class HardwareConfig:
 def load_hardware_config(path: str | Path) -> HardwareConfig:
     """Read a hardware YAML (clear `HardwareConfigError` on any problem)."""
     data = validate.read_yaml(Path(path), "hardware config", HardwareConfigError)
-    return HardwareConfig.from_dict({} if data is None else data, str(path))
+    hw = HardwareConfig.from_dict({} if data is None else data, str(path))
+    calibration = hw.mocap.calibration
+    if calibration and not Path(calibration).is_absolute():  # relative to the hardware YAML
+        hw = hw.replace(mocap=dataclasses.replace(hw.mocap, calibration=str(Path(path).parent / calibration)))
+    return hw
 
 
 _RANGES = {"port": (1, 65535), "listen_port": (0, 65535), "restarts": (1, validate.MAX_RESTARTS)}

@@ -126,6 +126,7 @@ class HardwareRun:
         self.stop_rc = threading.Event()  # the control thread: no more rc
         self.heartbeat: dict[str, float] = {}
         self.threads: dict[str, threading.Thread] = {}
+        self.flight_log: list[tuple] = []  # (t s, rc (4,), pose (4,), command (4,)) per control tick
         self.ticks = {"control": 0, "plan": 0, "search": 0, "hover": 0, "moving": 0, "arm_refused": 0}
 
     # ------------------------------------------------------------------ faults
@@ -174,21 +175,41 @@ class HardwareRun:
         if action is Action.LAND:
             self.shutdown_reason = self.shutdown_reason or self.supervisor.reason
             return False
+        with self.lock:
+            command = self.command.value
+        rc = np.zeros(4)
         if action is Action.HOVER:
             self.pd.reset()
             self.tello.hover()
             self.ticks["hover"] += 1
         else:
-            with self.lock:
-                command = self.command.value
             rc = self.pd.rc(command, h.pose)
             if not safe_rc(rc)[1]:
                 self.tello.hover()
                 self.fault(f"the PD gave a non-finite rc {rc!r} (command {command!r}, pose {h.pose!r})")
                 return False
             self.tello.send(rc)
+        if h.pose is not None:
+            self.flight_log.append((self.clock(), rc, h.pose, h.pose if command is None else command))
         self.ticks["control"] += 1
         return True
+
+    def save_flight_log(self, path, force: bool = False) -> None:
+        """The control ticks as an npz: ``t`` (s), ``rc`` (sent, body frame), ``drone``
+        (mocap pose) and ``command`` (N, 4): input to ``jaxview characterize`` (Delta-p,
+        and ``--rc`` for the rc calibration)."""
+        from jaxview.outputs import atomic_file
+
+        rows = list(self.flight_log)
+        arrays = {
+            "t": np.array([r[0] for r in rows], float),
+            **{
+                k: np.array([r[i] for r in rows], float).reshape(-1, 4)
+                for i, k in ((1, "rc"), (2, "drone"), (3, "command"))
+            },
+        }
+        with atomic_file(path, force) as tmp, open(tmp, "wb") as fh:
+            np.savez(fh, **arrays)
 
     # ------------------------------------------------------------------ operator (watchdog thread)
     def poll_operator(self) -> None:

@@ -135,6 +135,8 @@ def parse_args(argv):
     ap.add_argument("--no-takeoff", action="store_true", help="the drone is already flying (it still lands)")
     ap.add_argument("--video", action="store_true", help="stream the Tello's camera (to --save)")
     ap.add_argument("--save", help="rerun recording of the camera view (.rrd)")
+    ap.add_argument("--flight-log", help="npz of every control tick (t, rc, drone, command) for jaxview characterize")
+    ap.add_argument("--force", action="store_true", help="replace an existing --flight-log or --save file")
     legacy = ap.add_argument_group("the first release's flags (override the config)")
     legacy.add_argument("--tello", help="the Tello's address")
     legacy.add_argument("--mocap-port", type=int)
@@ -183,6 +185,10 @@ def main(argv=None) -> int:
     import jaxview as jv
 
     try:
+        if args.flight_log:
+            from jaxview.outputs import check_new
+
+            check_new(args.flight_log, args.force)
         hw = config_from_args(args)
         scene = jv.load_scene(hw.scene)
         cfg = jv.Config.for_scene(scene).replace(
@@ -212,6 +218,9 @@ def main(argv=None) -> int:
         except PreflightError as exc:
             print(f"preflight refused: {exc}", file=sys.stderr)
             return 3
+        finally:
+            if args.flight_log:
+                run.save_flight_log(args.flight_log, args.force)
     finally:
         drivers.close()
     print(json.dumps(result))

@@ -64,3 +64,100 @@ def hover_log(seconds: float = 30.0, seed: int = 0, rate_hz: float = 120.0) -> d
     cmd[n // 2 :, 0] = 0.02 * np.sin(0.5 * t[n // 2 :])  # slow tracking in the second half
     actual = np.array([drone.tick(c) for c in cmd])
     return {"t": t, "command": cmd, "drone": actual}
+
+
+# --------------------------------------------------------------------------- rc calibration
+def body_velocity(t: np.ndarray, pose: np.ndarray, smooth_s: float = 0.1) -> np.ndarray:
+    """Body-frame [forward, left, up, yaw rate] velocity (m/s, rad/s) from poses (N, 4)
+    at times t (N,) (s): central differences over ``smooth_s``, rotated by the yaw."""
+    yaw = np.unwrap(pose[:, 3])
+    dt = np.median(np.diff(t))
+    h = max(1, int(round(smooth_s / dt / 2)))
+    n = len(t)
+    lo, hi = np.clip(np.arange(n) - h, 0, n - 1), np.clip(np.arange(n) + h, 0, n - 1)
+    span = np.maximum(t[hi] - t[lo], 1e-9)
+    world = np.stack([(pose[hi, k] - pose[lo, k]) / span for k in range(3)] + [(yaw[hi] - yaw[lo]) / span], 1)
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.stack(
+        [c * world[:, 0] + s * world[:, 1], -s * world[:, 0] + c * world[:, 1], world[:, 2], world[:, 3]], 1
+    )
+
+
+def first_order(u: np.ndarray, t: np.ndarray, lag_s: float) -> np.ndarray:
+    """``u`` (N, k) through a first-order lag of time constant ``lag_s`` (s), sampled at t."""
+    out = np.zeros_like(u, dtype=float)
+    for i in range(1, len(t)):
+        a = 1.0 - np.exp(-(t[i] - t[i - 1]) / lag_s)
+        out[i] = out[i - 1] + a * (u[i - 1] - out[i - 1])
+    return out
+
+
+def fit_rc_scale(t, rc, pose, lags_s=tuple(np.linspace(0.05, 1.0, 39)), smooth_s: float = 0.1) -> dict[str, float]:
+    """The rc calibration from a log of rc commands sent (N, 4: body-frame forward, left,
+    up, yaw integers) and mocap poses (N, 4) at times t (N,) (s).
+
+    Model: the drone's body velocity follows rc / scale through a first-order lag
+    (the simulated Tello's model). For each candidate lag the scale of each axis
+    (forward and left pooled) is the least-squares fit of v = (1/scale) lag(rc); the
+    lag with the smallest residual wins. Step commands excite it best; any flight
+    with varied rc works. Returns rc per m/s (h, v), rc per rad/s (yaw), the lag
+    (s) and each axis's R^2."""
+    t, rc, pose = (np.asarray(a, float) for a in (t, rc, pose))
+    if rc.shape != pose.shape or rc.ndim != 2 or rc.shape[1] != 4 or t.shape != (len(rc),):
+        raise ValueError(f"need t (N,), rc (N, 4) and drone (N, 4); got {t.shape}, {rc.shape}, {pose.shape}")
+    if len(t) < 100 or not (np.all(np.isfinite(rc)) and np.all(np.isfinite(pose)) and np.all(np.diff(t) > 0)):
+        raise ValueError("the log needs >= 100 finite samples at increasing times")
+    v = body_velocity(t, pose, smooth_s)
+    axes = {"h": [0, 1], "v": [2], "yaw": [3]}
+    best = None
+    for lag in lags_s:
+        f = first_order(rc, t, lag)
+        fit, resid = {}, 0.0
+        for name, idx in axes.items():
+            x, y = f[:, idx].ravel(), v[:, idx].ravel()
+            gain = float(x @ y / max(x @ x, 1e-12))  # m/s per rc
+            r = y - gain * x
+            fit[name] = (gain, 1.0 - float(r @ r) / max(float(y @ y), 1e-12))
+            resid += float(r @ r) / max(float(y @ y), 1e-12)
+        if best is None or resid < best[0]:
+            best = (resid, lag, fit)
+    _, lag, fit = best
+    for name, (gain, _) in fit.items():
+        if not gain > 0:
+            raise ValueError(f"axis {name}: the log does not show the drone moving with its rc commands")
+    return {
+        "rc_per_mps_h": 1.0 / fit["h"][0],
+        "rc_per_mps_v": 1.0 / fit["v"][0],
+        "rc_per_radps": 1.0 / fit["yaw"][0],
+        "lag_s": float(lag),
+        **{f"r2_{k}": fit[k][1] for k in fit},
+    }
+
+
+def rc_step_log(seconds: float = 40.0, gains=None, seed: int = 0, hold_s: float = 1.5) -> dict[str, np.ndarray]:
+    """A log of random rc steps (held ``hold_s`` s each) flown by the simulated Tello with
+    the calibration in ``gains`` (a `PDGains`): what a bench characterisation records."""
+    from jaxview.sim.drone import SimulatedTello, TelloParams
+
+    params = TelloParams() if gains is None else TelloParams(gains=gains)
+    drone = SimulatedTello([0.0, 0.0, 1.0, 0.0], params, seed=seed)
+    rng = np.random.default_rng(seed)
+    n, per = int(seconds * params.rate_hz), int(hold_s * params.rate_hz)
+    steps = rng.integers(-30, 31, size=(n // per + 1, 4))
+    rc = np.repeat(steps, per, axis=0)[:n].astype(float)
+    pose = np.array([drone.apply_rc(r) for r in rc])
+    return {"t": np.arange(n) / params.rate_hz, "rc": rc, "drone": pose}
+
+
+def characterize_rc(path: str | Path) -> dict[str, float]:
+    """`fit_rc_scale` on an npz log holding ``t``, ``rc`` and ``drone`` (the hardware
+    run script's ``--flight-log``, or `rc_step_log`)."""
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            data = {k: np.asarray(npz[k]) for k in ("t", "rc", "drone") if k in npz.files}
+    except Exception as exc:  # numpy and zipfile raise several types for a corrupt or non-npz file
+        raise ValueError(f"{path}: not a readable npz log: {type(exc).__name__}: {exc}") from exc
+    missing = [k for k in ("t", "rc", "drone") if k not in data]
+    if missing:
+        raise ValueError(f"{path}: missing array(s) {missing} (an rc log holds t, rc and drone)")
+    return fit_rc_scale(data["t"], data["rc"], data["drone"])

@@ -1,0 +1,106 @@
+"""The hardware run script end to end against its simulated twins, the hardware YAML,
+and the rc calibration (``jaxview characterize --rc``)."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from helpers import ROOT
+from jaxview.config import PDGains
+from jaxview.hw.config import HardwareConfig, HardwareConfigError, load_hardware_config
+from jaxview.sim.characterize import fit_rc_scale, rc_step_log
+
+
+def test_sim_run_flies_every_twin_and_exits_0_after_landing(tmp_path, capsys):
+    """``python -m jaxview.hw.run --sim`` (in-process: djitellopy's UDP ports are process-wide)."""
+    from jaxview.hw.run import main
+
+    log, rrd = tmp_path / "flight.npz", tmp_path / "camera.rrd"
+    code = main(
+        ["--sim", "--duration", "5", "--restarts", "32", "--video", "--save", str(rrd), "--flight-log", str(log)]
+    )
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert code == 0 and result["landed"] and result["reason"] == "duration reached" and not result["faults"]
+    assert result["plan"] > 300 and result["search"] >= 10 and result["rc_rejected"] == 0
+    assert result["moving"] > 0  # the scripted operator selected an alternate and the drone flew there
+    assert result["arm_refusals"] == {}  # the IK's targets all passed the dry-run arm's gate
+    with np.load(log) as npz:
+        t, rc, drone, command = (npz[k] for k in ("t", "rc", "drone", "command"))
+    assert len(t) > 400 and rc.shape == drone.shape == command.shape == (len(t), 4) and np.all(np.diff(t) > 0)
+    assert np.abs(rc).max() <= 100 and np.abs(rc).sum() > 0
+    # the recording holds the decoded camera frames of the stand-in's H.264 test pattern
+    printed = subprocess.run(
+        [sys.executable, "-m", "rerun", "rrd", "print", "--verbose", str(rrd)], capture_output=True, text=True
+    )
+    assert printed.returncode == 0 and "drone/camera/image" in printed.stdout
+
+
+def test_bad_hardware_yaml_is_refused_with_the_field(tmp_path):
+    cases = {
+        "tello: {port: 70000}": "port",
+        "tello: {hots: 1.2.3.4}": "unknown field",
+        "safety: {command_hover_s: .nan}": "command_hover_s",
+        "safety: {command_hover_s: 2.0}": "below its land",
+        "mocap: {kind: vicon}": "kind",
+        "takeoff: yes please": "takeoff",
+        "rc: {per_mps_h: -3}": "per_mps_h",
+        "- a list": "mapping",
+        "restarts: 1e9": "restarts",
+    }
+    for text, field in cases.items():
+        path = tmp_path / "hw.yaml"
+        path.write_text(text)
+        with pytest.raises(HardwareConfigError, match=field):
+            load_hardware_config(path)
+    with pytest.raises(HardwareConfigError, match="not found"):
+        load_hardware_config(tmp_path / "missing.yaml")
+
+
+def test_bundled_lab_yaml_loads_with_its_calibration():
+    from jaxview.hw.gamepad import GamepadMapping
+    from jaxview.hw.natnet import load_calibration
+
+    hw = load_hardware_config(ROOT / "examples" / "hw" / "lab.yaml")
+    assert hw.mocap.kind == "natnet" and hw.franka.kind == "libfranka" and hw.operator.kind == "gamepad"
+    assert hw.safety.drone_silent_s == 0.5 and hw.rc.per_mps_h == 100.0
+    cal = load_calibration(hw.mocap.calibration)  # relative to the YAML, and Motive's Y-up turned Z-up
+    np.testing.assert_allclose(cal.pose([0, 1.0, 0], [0, 0, 0, 1])[:3], [0, 0, 1.0], atol=1e-12)
+    assert GamepadMapping.from_dict(hw.operator.mapping).twist["vx"].deadzone == 0.15
+    assert HardwareConfig() == HardwareConfig.from_dict({})
+
+
+@pytest.mark.parametrize("scales", [(100.0, 100.0, 50.0), (80.0, 130.0, 35.0)])
+def test_rc_calibration_is_recovered_from_a_step_log(scales):
+    """The reference driver's mapping and a miscalibrated drone, each flown as rc steps with the
+    simulated Tello's wobble on top: the fit recovers the scale the drone really has."""
+    gains = PDGains(rc_per_mps_h=scales[0], rc_per_mps_v=scales[1], rc_per_radps=scales[2])
+    log = rc_step_log(40.0, gains, seed=3)
+    fit = fit_rc_scale(log["t"], log["rc"], log["drone"])
+    np.testing.assert_allclose([fit["rc_per_mps_h"], fit["rc_per_mps_v"], fit["rc_per_radps"]], scales, rtol=0.05)
+    assert abs(fit["lag_s"] - 0.25) <= 0.05  # the simulated drone's response lag
+
+
+def test_rc_calibration_refuses_a_log_that_shows_nothing():
+    t = np.arange(500) / 120.0
+    with pytest.raises(ValueError, match="moving"):
+        fit_rc_scale(t, np.tile([20.0, 0, 10, 5], (500, 1)), np.tile([0, 0, 1.0, 0], (500, 1)))
+    with pytest.raises(ValueError, match="finite"):
+        fit_rc_scale(t, np.full((500, 4), np.nan), np.zeros((500, 4)))
+
+
+def test_characterize_rc_cli(tmp_path):
+    from jaxview.cli import main
+
+    log = rc_step_log(30.0, PDGains(rc_per_mps_h=90.0), seed=1)
+    path = tmp_path / "steps.npz"
+    np.savez(path, **log)
+    out = tmp_path / "rc.yaml"
+    assert main(["characterize", str(path), "--rc", "-o", str(out)]) == 0
+    import jaxview as jv
+
+    cfg = jv.Config.load_yaml(out)
+    assert abs(cfg.pd.rc_per_mps_h - 90.0) < 4.5
+    assert main(["characterize", str(tmp_path / "nothing.npz"), "--rc"]) == 2
