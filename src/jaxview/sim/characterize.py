@@ -92,7 +92,10 @@ def first_order(u: np.ndarray, t: np.ndarray, lag_s: float) -> np.ndarray:
     return out
 
 
-def fit_rc_scale(t, rc, pose, lags_s=tuple(np.linspace(0.05, 1.0, 39)), smooth_s: float = 0.1) -> dict[str, float]:
+LAGS_S = tuple(np.linspace(0.05, 1.0, 39))  # candidate response lags (s) of the rc fit
+
+
+def fit_rc_scale(t, rc, pose, lags_s=LAGS_S, smooth_s: float = 0.1) -> dict[str, float]:
     """The rc calibration from a log of rc commands sent (N, 4: body-frame forward, left,
     up, yaw integers) and mocap poses (N, 4) at times t (N,) (s).
 
