@@ -31,7 +31,6 @@ from jaxview.hw.twin import simulated_twins
 
 LIMITS = SafetyLimits(land_attempts=2, land_timeout_s=1.0)
 HOVER_S, LAND_S = 0.2, 1.5  # the issue's bounds, from the fault to the stand-in receiving it
-FAULTS_TRIED: list[str] = []
 
 
 @pytest.fixture(scope="module")
@@ -160,10 +159,6 @@ def assert_fail_safe(f: Flight, hover=True, land_s=LAND_S):
     assert before[-1] == "rc 0 0 0 0"
 
 
-def tried(name):
-    FAULTS_TRIED.append(name)
-
-
 # --------------------------------------------------------------------------- nominal
 def test_nominal_flight_tracks_and_lands(panel_scene, pilot):
     f = fly(panel_scene, pilot, duration=2.5)
@@ -175,7 +170,7 @@ def test_nominal_flight_tracks_and_lands(panel_scene, pilot):
 
 # --------------------------------------------------------------------------- the planner
 def test_stalled_planner_hovers_then_lands(panel_scene, pilot):
-    tried("planner stalls 6 s")
+    """Fault: planner stalls 6 s."""
     tick = pilot.tick
 
     def stall(run, twins):
@@ -195,7 +190,7 @@ def test_stalled_planner_hovers_then_lands(panel_scene, pilot):
 
 
 def test_land_request_is_obeyed_during_a_planner_stall(panel_scene, pilot):
-    tried("land requested while the planner stalls")
+    """Fault: land requested while the planner stalls."""
     tick = pilot.tick
     op = Operator()
 
@@ -217,7 +212,7 @@ def test_land_request_is_obeyed_during_a_planner_stall(panel_scene, pilot):
 
 @pytest.mark.parametrize("where", ["plan", "search"])
 def test_an_exception_in_a_thread_lands(panel_scene, pilot, where):
-    tried(f"exception in the {where} thread")
+    """Fault: an exception in the plan or the search thread."""
     name = {"plan": "tick", "search": "refresh"}[where]
     original = getattr(pilot, name)
 
@@ -237,7 +232,7 @@ def test_an_exception_in_a_thread_lands(panel_scene, pilot, where):
 
 
 def test_non_finite_pd_output_hovers_then_lands(panel_scene, pilot):
-    tried("the PD gives NaN (e.g. a NaN gain, a 1e308 pose)")
+    """Fault: the PD gives NaN (e.g. a NaN gain, a 1e308 pose)."""
 
     def poison(run, twins):
         def nan_rc(command, pose):
@@ -252,14 +247,14 @@ def test_non_finite_pd_output_hovers_then_lands(panel_scene, pilot):
 
 
 def test_a_nan_gain_is_refused_before_flight():
-    tried("a NaN gain in the config")
+    """Fault: a NaN gain in the config."""
     with pytest.raises(ValueError, match="k_h"):
         jv.Config().replace(k_h=float("nan"))
 
 
 # --------------------------------------------------------------------------- the control thread
 def test_control_thread_exception_lands(panel_scene, pilot):
-    tried("exception in the control thread")
+    """Fault: exception in the control thread."""
 
     def boom(run, twins):
         def raising():
@@ -274,7 +269,7 @@ def test_control_thread_exception_lands(panel_scene, pilot):
 
 
 def test_stalled_control_thread_is_landed_by_the_watchdog(panel_scene, pilot):
-    tried("the control thread stalls")
+    """Fault: the control thread stalls."""
 
     def stall(run, twins):
         age = run.tello.state_age
@@ -293,7 +288,7 @@ def test_stalled_control_thread_is_landed_by_the_watchdog(panel_scene, pilot):
 
 # --------------------------------------------------------------------------- the drone
 def test_silent_drone_is_landed(panel_scene, pilot):
-    tried("the drone stops answering")
+    """Fault: the drone stops answering."""
 
     def silence(run, twins):
         twins.stand_in.silent_after = twins.stand_in.elapsed()
@@ -306,7 +301,7 @@ def test_silent_drone_is_landed(panel_scene, pilot):
 
 
 def test_unacknowledged_takeoff_still_lands(panel_scene, pilot, monkeypatch):
-    tried("take-off not acknowledged")
+    """Fault: take-off not acknowledged."""
     from djitellopy import Tello
 
     monkeypatch.setattr(Tello, "TAKEOFF_TIMEOUT", 1)
@@ -316,13 +311,13 @@ def test_unacknowledged_takeoff_still_lands(panel_scene, pilot, monkeypatch):
 
 
 def test_no_takeoff_run_still_lands(panel_scene, pilot):
-    tried("--no-takeoff (the drone already flying)")
+    """Fault: --no-takeoff (the drone already flying)."""
     f = fly(panel_scene, pilot, duration=1.5, run_options={"takeoff": False})
     assert "takeoff" not in f.cmds and f.cmds[-1] == "land" and f.summary["landed"]
 
 
 def test_low_battery_lands(panel_scene, pilot):
-    tried("low battery")
+    """Fault: low battery."""
     f = fly(panel_scene, pilot, duration=8.0, stand_in={"battery": 17.0, "drain_pct_per_s": 0.5})
     assert "battery" in f.summary["reason"] and f.cmds[-1] == "land"
     # djitellopy reports whole percents every 0.1 s: landed within a state packet of reaching 15 %
@@ -331,7 +326,7 @@ def test_low_battery_lands(panel_scene, pilot):
 
 
 def test_wind_out_of_the_geofence_lands(panel_scene, pilot):
-    tried("pushed out of the geofence")
+    """Fault: pushed out of the geofence."""
     x_max = panel_scene.workspace_max[0]
     f = fly(
         panel_scene,
@@ -346,14 +341,14 @@ def test_wind_out_of_the_geofence_lands(panel_scene, pilot):
 
 
 def test_refused_preflight_never_takes_off(panel_scene, pilot):
-    tried("no mocap pose before take-off")
+    """Fault: no mocap pose before take-off."""
     f = fly(panel_scene, pilot, stand_in={"mocap_to": None})
     assert isinstance(f.error, PreflightError) and "takeoff" not in f.cmds
 
 
 # --------------------------------------------------------------------------- the mocap
 def test_stale_mocap_hovers_then_lands(panel_scene, pilot):
-    tried("the mocap falls silent")
+    """Fault: the mocap falls silent."""
     f = fly(panel_scene, pilot, duration=6.0, inject=lambda run, twins: setattr(twins.stand_in, "mocap_to", None))
     assert_fail_safe(f, hover=False)
     t_hover = f.first("rc 0 0 0 0", f.t_fault)
@@ -363,7 +358,7 @@ def test_stale_mocap_hovers_then_lands(panel_scene, pilot):
 
 # --------------------------------------------------------------------------- shutdown
 def test_ctrl_c_lands_and_a_second_ctrl_c_does_not_skip_it(panel_scene, pilot):
-    tried("Ctrl-C, then Ctrl-C again while landing")
+    """Fault: Ctrl-C, then Ctrl-C again while landing."""
 
     def interrupt(run, twins):
         os.kill(os.getpid(), signal.SIGINT)
@@ -379,7 +374,7 @@ def test_ctrl_c_lands_and_a_second_ctrl_c_does_not_skip_it(panel_scene, pilot):
 
 
 def test_rc_is_never_non_finite():
-    tried("a non-finite rc handed to the driver")
+    """Fault: a non-finite rc handed to the driver."""
     from jaxview.hw.tello import TelloDriver
 
     sent = []
@@ -391,7 +386,7 @@ def test_rc_is_never_non_finite():
 
 
 def test_mocap_sender_survives_malformed_datagrams(panel_scene, pilot):
-    tried("malformed mocap datagrams mid-flight")
+    """Fault: malformed mocap datagrams mid-flight."""
 
     def spam(run, twins):
         tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -411,7 +406,7 @@ def _from_peer(twins, pose, t):
 
 
 def test_absurd_pose_is_refused_and_flight_continues(panel_scene, pilot):
-    tried("a finite but absurd pose (1e308)")
+    """Fault: a finite but absurd pose (1e308)."""
 
     def absurd(run, twins):
         for _ in range(5):
@@ -424,7 +419,7 @@ def test_absurd_pose_is_refused_and_flight_continues(panel_scene, pilot):
 
 
 def test_foreign_sender_is_ignored(panel_scene, pilot):
-    tried("a frozen pose injected from another host/port")
+    """Fault: a frozen pose injected from another host/port."""
 
     def foreign(run, twins):
         tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -441,7 +436,7 @@ def test_foreign_sender_is_ignored(panel_scene, pilot):
 
 
 def test_replayed_frozen_pose_is_stale(panel_scene, pilot):
-    tried("the mocap stream replaced by a replay of its last pose")
+    """Fault: the mocap stream replaced by a replay of its last pose."""
 
     def replay(run, twins):
         twins.stand_in.mocap_to, target = None, twins.stand_in.mocap_to
@@ -457,7 +452,7 @@ def test_replayed_frozen_pose_is_stale(panel_scene, pilot):
 
 
 def test_poses_alternating_0_3_m_apart_are_refused(panel_scene, pilot):
-    tried("poses alternating 0.3 m apart at 200 Hz")
+    """Fault: poses alternating 0.3 m apart at 200 Hz."""
 
     def alternate(run, twins):
         for i in range(200):
@@ -473,7 +468,7 @@ def test_poses_alternating_0_3_m_apart_are_refused(panel_scene, pilot):
 
 
 def test_spoofed_arm_state_is_refused(panel_scene, pilot):
-    tried("an arm joint state 1.18 rad away from the last one")
+    """Fault: an arm target 1.18 rad from the measured joint state."""
 
     def spoof(run, twins):
         arm = twins.franka
@@ -483,3 +478,30 @@ def test_spoofed_arm_state_is_refused(panel_scene, pilot):
     f = fly(panel_scene, pilot, duration=2.0, inject=spoof)
     assert f.summary["reason"] == "duration reached"
     assert f.summary["arm_refusals"].get("jump", 0) >= 1
+
+
+def test_operator_datagrams_never_kill_the_input():
+    """Fault: malformed, non-finite and foreign operator datagrams."""
+    from jaxview.hw.teleop_udp import UdpOperator
+
+    op = UdpOperator(0, peer="127.0.0.1", hold_s=1.0)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        bad = [b"[" * 3000, b'{"twist": [' + b"9" * 400 + b", 0, 0, 0, 0, 0]}", b'{"twist": [NaN, 0, 0, 0, 0, 0]}']
+        bad += [b'{"twist": [1, 2]}', b'{"twist": [0, 0, 0, 0, 0, 0], "frame": "moon"}', b"\xff", b"x" * 5000, b"[]"]
+        for data in bad:
+            tx.sendto(data, ("127.0.0.1", op.port))
+        tx.sendto(json.dumps({"twist": [0.1, 0, 0, 0, 0, 0.2], "frame": "drone"}).encode(), ("127.0.0.1", op.port))
+        for msg in ({"toggle": -1}, {"select": True}, {"land": True}, {"gripper": "toggle"}):
+            tx.sendto(json.dumps(msg).encode(), ("127.0.0.1", op.port))
+        time.sleep(0.1)
+        inp = op.poll()
+        assert op.rejected == len(bad)
+        np.testing.assert_allclose(inp.twist, [0.1, 0, 0, 0, 0, 0.2])
+        assert inp.frame == "drone" and inp.actions == ("toggle_prev", "select", "land", "gripper")
+        assert op.poll().actions == ()  # actions fire once
+        time.sleep(1.1)
+        assert not np.any(op.poll().twist)  # a twist without a successor expires: the arm stops
+    finally:
+        tx.close()
+        op.close()

@@ -5,7 +5,9 @@ writes the same ones): ``{"twist": [vx, vy, vz, wx, wy, wz], "frame": "drone"}``
 (m/s, rad/s; frames as in `jaxview.teleop`), ``{"toggle": 1}`` / ``{"toggle": -1}``,
 ``{"select": true}``, ``{"gripper": "toggle"}``, ``{"takeoff": true}``,
 ``{"land": true}``. `UdpOperator.poll()` drains the socket without blocking and
-returns one `OperatorInput` (the newest twist, every action in order). Malformed
+returns one `OperatorInput` (the newest twist, every action in order). A twist
+holds for ``hold_s`` (0.2 s) after its datagram, then is zero: a sender that
+dies stops the arm instead of driving it on. Malformed
 datagrams, non-finite twists, unknown frames and foreign senders are counted in
 ``rejected`` and ignored, never raised.
 """
@@ -61,13 +63,16 @@ def parse_message(data: bytes) -> tuple[np.ndarray | None, str | None, list[str]
 class UdpOperator:
     """Operator datagrams on ``host:port``; ``peer`` (host) is the only sender accepted."""
 
-    def __init__(self, port: int, host: str = "127.0.0.1", peer: str | None = None, clock=time.monotonic):
+    def __init__(
+        self, port: int, host: str = "127.0.0.1", peer: str | None = None, hold_s: float = 0.2, clock=time.monotonic
+    ):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind((host, port))
         self.sock.setblocking(False)
         self.port = self.sock.getsockname()[1]
         self.peer, self.clock = peer, clock
         self.twist, self.frame = np.zeros(6), "base"
+        self.hold_s, self.twist_t = hold_s, None
         self.rejected = 0
         self.last_event_t: float | None = None
 
@@ -87,10 +92,13 @@ class UdpOperator:
                 continue
             twist, frame, acts = parsed
             if twist is not None:
-                self.twist, self.frame = twist, frame
+                self.twist, self.frame, self.twist_t = twist, frame, self.clock()
             actions.extend(acts)
             self.last_event_t = self.clock()
-        return OperatorInput(self.twist, self.frame, tuple(actions), True, True, self.clock())
+        now = self.clock()
+        if self.twist_t is None or now - self.twist_t > self.hold_s:
+            self.twist = np.zeros(6)
+        return OperatorInput(self.twist, self.frame, tuple(actions), True, True, now)
 
     def close(self) -> None:
         self.sock.close()
