@@ -235,7 +235,7 @@ def test_non_finite_pd_output_hovers_then_lands(panel_scene, pilot):
     """Fault: the PD gives NaN (e.g. a NaN gain, a 1e308 pose)."""
 
     def poison(run, twins):
-        def nan_rc(command, pose):
+        def nan_rc(*args):
             run.mark_fault()
             return np.full(4, np.nan)
 

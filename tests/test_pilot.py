@@ -66,12 +66,17 @@ def test_refresh_select_and_transition(pilot, panel_scene):
     assert isinstance(transition, Transition) and pilot.moving
     np.testing.assert_allclose(transition.waypoints[-1], best)
     assert pilot.select(pose) is None  # one transition at a time
+    assert transition.clear  # the move planner found a collision-free path
     res = pilot.tick(pose, q)
-    assert res.status is jv.Status.MOVING and res.ok and res.info is None
-    for waypoint in transition.waypoints:  # the drone arrives at each waypoint in turn
-        res = pilot.tick(waypoint, q)
+    assert res.status is jv.Status.MOVING and res.ok and res.info is not None  # the drone-only solve
+    drone = pose.copy()
+    for _ in range(5000):  # a perfect drone flies each command; the command walks the path
+        res = pilot.tick(drone, q)
+        drone = res.command
+        if not pilot.moving:
+            break
     assert not pilot.moving
-    np.testing.assert_allclose(res.command, best)
+    np.testing.assert_allclose(res.command[:3], best[:3], atol=transition.tolerance + 0.01)
 
 
 def test_refresh_may_run_on_another_thread(pilot, panel_scene):

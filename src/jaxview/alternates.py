@@ -55,7 +55,9 @@ class Transition:
 
     waypoints: np.ndarray
     index: int = 0
-    tolerance: float = 0.05  # m
+    tolerance: float = 0.05  # m, at the last waypoint (the alternate)
+    corner: float = 0.15  # m, at the others: the drone rounds corners instead of stopping at each
+    clear: bool = True  # the path was checked collision-free (False: no clear path was found)
 
     @property
     def target(self) -> np.ndarray:
@@ -69,8 +71,13 @@ class Transition:
 
     def advance(self, drone: np.ndarray) -> np.ndarray:
         """Given the drone's pose, the waypoint to command now."""
-        while np.linalg.norm(np.asarray(drone)[:3] - self.waypoints[self.index, :3]) < self.tolerance:
-            if self.index == len(self.waypoints) - 1:
+        while True:
+            last = self.index == len(self.waypoints) - 1
+            if np.linalg.norm(np.asarray(drone)[:3] - self.waypoints[self.index, :3]) >= (
+                self.tolerance if last else self.corner
+            ):
+                break
+            if last:
                 self._reached_last = True
                 break
             self.index += 1
@@ -178,9 +185,13 @@ class AlternateBank:
     def select(self, drone) -> Transition | None:
         """Choose the highlighted alternate: remove it from the bank and return the
         transition from ``drone`` to it (None if the bank is empty)."""
+        entry = self.take_highlighted()
+        return None if entry is None else Transition(transition_path(drone, entry.pose, self.ceiling))
+
+    def take_highlighted(self) -> Entry | None:
+        """Remove the highlighted alternate from the bank and return it (None if empty)."""
         entry = self.highlighted
-        if entry is None:
-            return None
-        self.entries.remove(entry)
-        self.cursor = 0
-        return Transition(transition_path(drone, entry.pose, self.ceiling))
+        if entry is not None:
+            self.entries.remove(entry)
+            self.cursor = 0
+        return entry

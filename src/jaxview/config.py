@@ -144,6 +144,9 @@ class PDGains:
     max_v_h: float = 0.2  # m/s, horizontal speed at full stick
     max_v_v: float = 0.3  # m/s, vertical
     max_yaw_rate: float = 2.0  # rad/s
+    move_k_h: float = 2.0  # 1/s, horizontal gain while moving to an alternate (tracking's 0.8 creeps in)
+    move_v_h: float = 0.4  # m/s, horizontal limit while moving to an alternate (the reference's)
+    move_v_v: float = 0.4  # m/s, vertical limit while moving
     rc_per_mps_h: float = 100.0  # rc integers per m/s, forward and left
     rc_per_mps_v: float = 100.0  # rc integers per m/s, up
     rc_per_radps: float = 50.0  # rc integers per rad/s, yaw
@@ -167,11 +170,13 @@ class PDGains:
 @dataclasses.dataclass(frozen=True)
 class BankParams:
     """The alternate-viewpoint bank: merge candidates closer than ``merge_radius``
-    (m), keep the ``keep`` best, expire entries older than ``expire_s`` (s)."""
+    (m), keep the ``keep`` best, expire entries older than ``expire_s`` (s); a move
+    to one climbs at least to ``climb_height`` (m) when it climbs (`jaxview.transition`)."""
 
     merge_radius: float = 0.2
     keep: int = 5
     expire_s: float = 5.0
+    climb_height: float = 1.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -439,9 +444,13 @@ BOUNDS: dict[str, dict[str, Any]] = {
     "pd.max_v_v": _positive(5.0),
     "pd.max_yaw_rate": _positive(10.0),
     **{f"pd.{k}": _positive(1000.0) for k in ("rc_per_mps_h", "rc_per_mps_v", "rc_per_radps")},
+    "pd.move_v_h": _positive(5.0),
+    "pd.move_k_h": {"lo": 0.0, "hi": 100.0},
+    "pd.move_v_v": _positive(5.0),
     "bank.merge_radius": {"lo": 0.0, "hi": 10.0},
     "bank.keep": _count(1, 100),
     "bank.expire_s": _positive(3600.0),
+    "bank.climb_height": {"lo": 0.0, "hi": MAX_COORD},
     "rates.local_hz": _RATE,
     "rates.global_hz": _RATE,
     "rates.control_hz": _RATE,

@@ -49,8 +49,10 @@ class TelloPD:
     def reset(self) -> None:
         self.prev_error = None
 
-    def rc(self, command: np.ndarray, measured: np.ndarray) -> np.ndarray:
-        """The rc integers [forward, left, up, yaw] (each -100..100) for this tick."""
+    def rc(self, command: np.ndarray, measured: np.ndarray, moving: bool = False) -> np.ndarray:
+        """The rc integers [forward, left, up, yaw] (each -100..100) for this tick;
+        ``moving``: flying to an alternate, with the move gain and speed limits (``move_k_h``,
+        ``move_v_h``, ``move_v_v``)."""
         g = self.gains
         err = np.asarray(command, float) - np.asarray(measured, float)
         err[3] = wrap_angle(err[3])
@@ -58,20 +60,23 @@ class TelloPD:
         body = np.array([c * err[0] + s * err[1], -s * err[0] + c * err[1], err[2], err[3]])
         d_err = np.zeros(4) if self.prev_error is None else body - self.prev_error
         self.prev_error = body
+        k_h = g.move_k_h if moving else g.k_h
         u = np.array(
             [
-                g.k_h * body[0] + g.d_h * d_err[0],
-                g.k_h * body[1] + g.d_h * d_err[1],
+                k_h * body[0] + g.d_h * d_err[0],
+                k_h * body[1] + g.d_h * d_err[1],
                 g.k_v * body[2] + g.d_v * d_err[2],
                 g.k_yaw * body[3],
             ]
         )
+        v_h, v_v = (g.move_v_h, g.move_v_v) if moving else (g.max_v_h, g.max_v_v)
         h = np.linalg.norm(u[:2])
-        if h > g.max_v_h:
-            u[:2] *= g.max_v_h / h
-        u[2:] = np.clip(u[2:], -g.limits[2:], g.limits[2:])
+        if h > v_h:
+            u[:2] *= v_h / h
+        u[2] = np.clip(u[2], -v_v, v_v)
+        u[3] = np.clip(u[3], -g.max_yaw_rate, g.max_yaw_rate)
         rc = quantise_rc(u, g.rc_scale)
-        if np.linalg.norm(rc[:2] / g.rc_scale[:2]) > g.max_v_h:  # rounding up must not exceed the limit
+        if np.linalg.norm(rc[:2] / g.rc_scale[:2]) > v_h:  # rounding up must not exceed the limit
             rc[:2] = np.trunc(u[:2] * g.rc_scale[:2])
         return rc
 

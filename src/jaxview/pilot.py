@@ -37,7 +37,8 @@ from jaxview.config import Config
 from jaxview.ik import IK
 from jaxview.planner import ViewpointPlanner
 from jaxview.scene import Scene
-from jaxview.types import Alternates, Status, StepResult
+from jaxview.transition import grid_points, plan_move
+from jaxview.types import Alternates, StepResult
 
 
 class Pilot:
@@ -71,6 +72,8 @@ class Pilot:
         self.search_device = search_device
         self.command: np.ndarray | None = None
         self.transition: Transition | None = None
+        self.last_q = None  # the arm state of the last tick (what a move is planned around)
+        self._move_progress = (-1, np.inf, 0)  # (waypoint index, closest approach m, ticks since)
         self.lock = threading.Lock()
 
     # ------------------------------------------------------------------ set-up
@@ -80,6 +83,11 @@ class Pilot:
         t0 = time.perf_counter()
         pose = np.asarray(pose, float)
         self.planner.step(pose, pose, q)
+        self.planner.track(pose, pose, pose, q)
+        search = self.config.search
+        n_grid = len(grid_points(search.workspace_min, search.workspace_max))
+        for n in (2, 64, 256, n_grid):  # the move planner's sample counts (padded to powers of two)
+            self.planner.clearance(np.repeat(pose[None], n, axis=0), q)
         if np.ndim(q) == 1:  # joint angles (not keypoints): the arm's IK tick
             p, R = self.arm.ee_pose(np.asarray(q, np.float32))
             self.ik.solve(q, np.asarray(p, float), np.asarray(R, float))
@@ -102,17 +110,29 @@ class Pilot:
         joint angles ``q``: the local step warm-started on the last command, or,
         while moving, the transition's current waypoint."""
         pose = np.asarray(pose, float)
+        self.last_q = q
         if self.command is None:
             self.command = pose.copy()
         if self.transition is not None:
-            command = self.transition.advance(pose)
-            if self.transition.done:
+            waypoint = self.transition.advance(pose)
+            if self.transition.done or self._move_stalled(pose, waypoint):
                 self.transition = None
-            result = StepResult(command, Status.MOVING)
+            result = self.planner.track(pose, self.command, waypoint, q)
         else:
             result = self.planner.step_result(pose, self.command, q)
         self.command = result.command
         return result
+
+    def _move_stalled(self, pose, waypoint, window_s: float = 3.0) -> bool:
+        """True when the drone has not come 1 cm closer to the waypoint for ``window_s``
+        (s): the move is given up and the local step takes over where the drone is."""
+        d = float(np.linalg.norm(np.asarray(pose)[:3] - np.asarray(waypoint)[:3]))
+        index, best, since = self._move_progress
+        if index != self.transition.index or d < best - 0.01:  # a new waypoint, or progress
+            self._move_progress = (self.transition.index, d, 0)
+            return False
+        self._move_progress = (index, best, since + 1)
+        return since + 1 > window_s * self.config.rates.local_hz
 
     # ------------------------------------------------------------------ the 5 Hz refresh
     def _on_search_device(self, fn, *args):
@@ -145,16 +165,38 @@ class Pilot:
         with self.lock:
             return self.bank.toggle(step)
 
-    def select(self, pose, index: int | None = None) -> Transition | None:
+    def select(self, pose, index: int | None = None, q=None) -> Transition | None:
         """Fly to the highlighted alternate (or the one at ``index``, 0 = best):
-        starts the transition and returns it, or None if the bank is empty or a
-        transition is already under way."""
+        plans a collision-aware path (`jaxview.transition.plan_move`) against the arm at
+        ``q`` (default: the last one ticked), starts the transition and returns it, or
+        None if the bank is empty or a transition is already under way."""
         if self.transition is not None:
             return None
+        pose = np.asarray(pose, float)
+        arm_q = np.asarray(self.scene.q0 if q is None and self.last_q is None else self.last_q if q is None else q)
         with self.lock:
             if index is not None and len(self.bank):
                 self.bank.cursor = int(index) % len(self.bank)
-            self.transition = self.bank.select(np.asarray(pose, float))
+            entry = self.bank.take_highlighted()
+        if entry is None:
+            return None
+        pd, bank = self.config.pd, self.config.bank
+        path, clear = plan_move(
+            pose,
+            entry.pose,
+            lambda poses: self.planner.clearance(poses, arm_q),
+            bank.climb_height,
+            self.config.search.workspace_max[2],
+            pd.move_v_h,
+            pd.move_v_v,
+            margin=2.0 * self.config.cost.sigma,
+            workspace=(self.config.search.workspace_min, self.config.search.workspace_max),
+        )
+        # arrived once within the drone's own wobble (Delta-p) of the alternate, not 5 cm: a
+        # drone that wobbles +-5 cm may never be within 5 cm long enough; the local step refines
+        tolerance = max(0.05, 1.5 * float(np.linalg.norm(self.config.cost.dp)))
+        self.transition = Transition(path, tolerance=tolerance, clear=clear)
+        self._move_progress = (-1, np.inf, 0)
         return self.transition
 
     def best_alternate_cost(self) -> float:

@@ -106,6 +106,53 @@ def global_candidates(
     return x, view_cost
 
 
+GOAL_WEIGHT = 10.0  # pull of a transition waypoint (per m^2), against c1 + c2 (weighted as configured)
+MOVE_TERMS = ("c1", "c2")
+
+
+def track_step(
+    drone,
+    last_command,
+    waypoint,
+    arm_state: ArmState,
+    planes: Planes,
+    cost: CostParams,
+    search: SearchParams,
+    arm: ArmFn,
+):
+    """One step of a move to an alternate: toward ``waypoint`` [x, y, z, yaw] in the local
+    box around the last command, pushed off planes and the arm by c1 + c2 (no view
+    terms: the arm is frozen and the operator is flying to a new view). Returns
+    (command (4,), SolveInfo)."""
+    ctx = ob.Context(planes, arm_points(arm, arm_state), drone)
+    scale = jnp.asarray([search.local_box_xyz] * 3 + [search.local_box_yaw], drone.dtype)
+    ws_lo, ws_hi = _workspace_bounds(search, drone.dtype)
+    center = jnp.clip(last_command, ws_lo, ws_hi)
+    lo = jnp.maximum(-1.0, (ws_lo - center) / scale)
+    hi = jnp.minimum(1.0, (ws_hi - center) / scale)
+
+    def fun(z):
+        x = center + scale * z
+        pull = jnp.sum((x[:3] - waypoint[:3]) ** 2) + 0.1 * wrap_angle(x[3] - waypoint[3]) ** 2
+        return ob.total_cost(x, ctx, cost, MOVE_TERMS) + GOAL_WEIGHT * pull
+
+    z, info = minimize_box(fun, jnp.zeros(4, drone.dtype), lo, hi, search.local_iters)
+    x = center + scale * z
+    return x.at[3].set(wrap_angle(x[3])), info
+
+
+def clearance_points(arm_state: ArmState, planes: Planes, cost: CostParams, poses, *, arm: ArmFn):
+    """(N,) distance (m) of the drone's collision hull at each pose (N, 4) to the nearest
+    plane or arm capsule (negative inside)."""
+    ctx = ob.Context(planes, arm_points(arm, arm_state), jnp.zeros(4, poses.dtype))
+
+    def one(x):
+        d_planes = jnp.min(jnp.where(planes.mask, ob.d_dr_pl(x, ctx, cost), jnp.inf))
+        return jnp.minimum(d_planes, ob.d_dr_mc(x, ctx, cost))
+
+    return jax.vmap(one)(poses)
+
+
 def view_cost_points(arm_state: ArmState, planes: Planes, cost: CostParams, positions, *, arm: ArmFn):
     """View + collision cost (c1..c7, fov) at positions (..., 3) (m), yaw facing the EE."""
     pts = arm_points(arm, arm_state)
@@ -164,6 +211,8 @@ class ViewpointPlanner:
         self._distinct = jax.jit(distinct_best, static_argnames=("k",))
         self._cost = jax.jit(partial(weighted_cost_kernel, arm=self.arm), static_argnames=("terms",))
         self._points_cost = jax.jit(partial(view_cost_points, arm=self.arm))
+        self._track = jax.jit(partial(track_step, arm=self.arm))
+        self._clearance = jax.jit(partial(clearance_points, arm=self.arm))
         self._keypoints = jax.jit(partial(arm_points, self.arm))
 
     # ------------------------------------------------------------ planes at run time
@@ -289,6 +338,35 @@ class ViewpointPlanner:
             if resolution is None
             else _positive_int(resolution, "resolution", MAX_MAP_RESOLUTION)
         )
+
+    def track(self, drone, last_command, waypoint, q=None, *, keypoints=None) -> StepResult:
+        """One step of a move to an alternate (`track_step`): `Status.MOVING` with the
+        solver's info, or the waypoint itself held when the input or the solution is
+        not finite (the move's path was checked clear)."""
+        wp = np.asarray(waypoint, np.float64)
+        held = np.array(last_command, dtype=np.float64)
+        if wp.shape != (4,) or not np.isfinite(wp).all() or held.shape != (4,) or not np.isfinite(held).all():
+            raise ValueError("track needs a finite waypoint and last command, 4 numbers each")
+        drone_a, arm = self._pose(drone, "drone"), self.arm_state(q, keypoints)
+        if not self._finite(drone_a, arm):
+            return StepResult(held, Status.HELD_INPUT)
+        dt = np.dtype(self.dtype)
+        cmd, info = self._track(drone_a, held.astype(dt), wp.astype(dt), arm, self.planes, *self._params())
+        cmd = np.asarray(cmd, np.float64)
+        return (
+            StepResult(cmd, Status.MOVING, info) if np.isfinite(cmd).all() else StepResult(held, Status.HELD_SOLUTION)
+        )
+
+    def clearance(self, poses, q=None, *, keypoints=None) -> np.ndarray:
+        """(N,) distance (m) from the drone's collision hull (box + Delta-p) at poses (N, 4)
+        to the nearest plane or arm capsule; negative inside."""
+        arr = np.asarray(poses, np.dtype(self.dtype)).reshape(-1, 4)
+        if len(arr) == 0 or not np.isfinite(arr).all():
+            raise ValueError("clearance needs one or more finite poses")
+        n = len(arr)
+        padded = np.concatenate([arr, np.repeat(arr[-1:], next_pow2(n) - n, axis=0)])  # few shapes, few compiles
+        d = self._clearance(self.arm_state(q, keypoints), self.planes, self._params()[0], padded)
+        return np.asarray(d)[:n]
 
     def cost_at(self, q, positions, *, keypoints=None) -> np.ndarray:
         """View + collision cost at positions (..., 3), yaw facing the EE."""

@@ -70,6 +70,7 @@ class Stamped:
     value: object = None
     t: float | None = None
     ok: bool = False
+    moving: bool = False  # a command of a move to an alternate (the PD's move speed limits)
 
 
 class HardwareRun:
@@ -176,14 +177,14 @@ class HardwareRun:
             self.shutdown_reason = self.shutdown_reason or self.supervisor.reason
             return False
         with self.lock:
-            command = self.command.value
+            command, moving = self.command.value, self.command.moving
         rc = np.zeros(4)
         if action is Action.HOVER:
             self.pd.reset()
             self.tello.hover()
             self.ticks["hover"] += 1
         else:
-            rc = self.pd.rc(command, h.pose)
+            rc = self.pd.rc(command, h.pose, moving)
             if not safe_rc(rc)[1]:
                 self.tello.hover()
                 self.fault(f"the PD gave a non-finite rc {rc!r} (command {command!r}, pose {h.pose!r})")
@@ -276,7 +277,7 @@ class HardwareRun:
         self.follow_arm()
         result = self.pilot.tick(pose, self.q)
         with self.lock:
-            self.command = Stamped(np.asarray(result.command, float), self.clock(), bool(result.ok))
+            self.command = Stamped(np.asarray(result.command, float), self.clock(), bool(result.ok), self.pilot.moving)
         self.ticks["plan"] += 1
         self.ticks["moving"] += self.pilot.moving
 

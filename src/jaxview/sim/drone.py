@@ -57,14 +57,14 @@ class SimulatedTello:
         out[:3] += self.wobble
         return out
 
-    def tick(self, command: np.ndarray, measured: np.ndarray | None = None) -> np.ndarray:
+    def tick(self, command: np.ndarray, measured: np.ndarray | None = None, moving: bool = False) -> np.ndarray:
         """Advance one controller period (1/rate_hz s) towards ``command``; returns the true pose.
 
         The PD acts on ``measured`` if given, else on the smooth (nominal) pose: the
         wobble stands for fast oscillations the controller cannot follow, which is
-        what bounds the hover error by the disturbance."""
+        what bounds the hover error by the disturbance. ``moving``: the PD's move speed limits."""
         measured = self.nominal if measured is None else measured
-        return self.apply_rc(self.pd.rc(command, measured))
+        return self.apply_rc(self.pd.rc(command, measured, moving))
 
     def apply_rc(self, rc: np.ndarray) -> np.ndarray:
         """Advance one controller period under body-frame rc integers [forward, left,

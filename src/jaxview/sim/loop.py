@@ -165,7 +165,7 @@ def run_sim(
                 search_s.append(time.perf_counter() - s0)
             n_ctrl = int((i + 1) * ctrl_per_tick) - ctrl_done
             for _ in range(n_ctrl):
-                drone.tick(command)
+                drone.tick(command, moving=pilot.moving)
             ctrl_done += n_ctrl
             true_pose = drone.pose
             world.set_state(q, true_pose)
