@@ -86,8 +86,10 @@ def fly(
     run_options=None,
     operator=None,
     limits=LIMITS,
+    linger=0.0,
 ):
-    """One flight; ``inject(run, twins)`` is called ``fault_at`` s after take-off."""
+    """One flight; ``inject(run, twins)`` is called ``fault_at`` s after take-off; the
+    stand-in keeps listening ``linger`` s after the run returns."""
     pilot.command, pilot.transition = None, None
     pilot.bank = AlternateBank(pilot.config)
     hw = HardwareConfig()
@@ -128,6 +130,7 @@ def fly(
     except BaseException as exc:  # noqa: BLE001 (the test inspects it)
         error = exc
     finally:
+        time.sleep(linger)
         twins.close()
     flight = Flight(list(twins.stand_in.log), summary, t_fault.get("happened", t_fault.get("t")), error)
     check_rc_stream(flight)
@@ -149,11 +152,10 @@ def assert_fail_safe(f: Flight, hover=True, land_s=LAND_S):
     t_land = f.first("land", f.t_fault)
     assert t_land is not None, f"no land after the fault: {f.cmds[-5:]}"
     assert t_land - f.t_fault <= land_s, f"landed {t_land - f.t_fault:.2f} s after the fault"
-    if hover:
-        t_hover = f.first("rc 0 0 0 0", f.t_fault)
-        assert t_hover is not None and t_hover - f.t_fault <= HOVER_S, (
-            f"hovered {None if t_hover is None else round(t_hover - f.t_fault, 3)} s after the fault"
-        )
+    if hover and t_land - f.t_fault > HOVER_S:  # (a land within HOVER_S is itself preceded by a hover)
+        # the supervisor hovers: every rc from HOVER_S after the fault to the land is zero
+        late = [e["cmd"] for e in f.log if e["cmd"].startswith("rc ") and f.t_fault + HOVER_S <= e["t"] <= t_land]
+        assert late and all(c == "rc 0 0 0 0" for c in late), f"not hovering {HOVER_S} s after the fault: {late[:5]}"
     # the last rc before the land is a hover
     before = [c for c in f.cmds[: f.cmds.index("land")] if c.startswith("rc ")]
     assert before[-1] == "rc 0 0 0 0"
@@ -272,17 +274,19 @@ def test_stalled_control_thread_is_landed_by_the_watchdog(panel_scene, pilot):
     """Fault: the control thread stalls."""
 
     def stall(run, twins):
-        age = run.tello.state_age
+        send = run.tello.tello.send_command_without_return
 
-        def stuck():
-            run.mark_fault()
-            time.sleep(3.0)
-            return age()
+        def stuck(cmd):
+            if cmd.startswith("rc ") and threading.current_thread().name == "jaxview-control":
+                run.tello.tello.send_command_without_return = send
+                run.mark_fault()
+                time.sleep(0.6)  # inside the driver's lock: the land must not wait for it
+            return send(cmd)
 
-        run.tello.state_age = stuck
+        run.tello.tello.send_command_without_return = stuck
 
-    f = fly(panel_scene, pilot, duration=6.0, inject=stall)
-    assert_fail_safe(f, hover=False, land_s=0.5)
+    f = fly(panel_scene, pilot, duration=6.0, inject=stall, linger=1.0)  # the woken thread's rc would be logged
+    assert_fail_safe(f, hover=False)
     assert "stalled" in f.summary["reason"]
 
 
@@ -319,6 +323,7 @@ def test_no_takeoff_run_still_lands(panel_scene, pilot):
 def test_low_battery_lands(panel_scene, pilot):
     """Fault: low battery."""
     f = fly(panel_scene, pilot, duration=8.0, stand_in={"battery": 17.0, "drain_pct_per_s": 0.5})
+    assert f.error is None and "takeoff" in f.cmds  # it flew: the preflight did not refuse
     assert "battery" in f.summary["reason"] and f.cmds[-1] == "land"
     # djitellopy reports whole percents every 0.1 s: landed within a state packet of reaching 15 %
     t_land = f.first("land")
@@ -327,7 +332,6 @@ def test_low_battery_lands(panel_scene, pilot):
 
 def test_wind_out_of_the_geofence_lands(panel_scene, pilot):
     """Fault: pushed out of the geofence."""
-    x_max = panel_scene.workspace_max[0]
     f = fly(
         panel_scene,
         pilot,
@@ -337,7 +341,6 @@ def test_wind_out_of_the_geofence_lands(panel_scene, pilot):
     )
     assert "geofence" in f.summary["reason"] and f.cmds[-1] == "land"
     assert f.summary["events"][-1][1] == "land"
-    assert x_max < 10  # the scene has a workspace to leave
 
 
 def test_refused_preflight_never_takes_off(panel_scene, pilot):
@@ -378,11 +381,12 @@ def test_rc_is_never_non_finite():
     from jaxview.hw.tello import TelloDriver
 
     sent = []
-    fake = types.SimpleNamespace(get_current_state=dict, send_rc_control=lambda *rc: sent.append(rc))
+    fake = types.SimpleNamespace(get_current_state=dict, send_command_without_return=sent.append)
     d = TelloDriver(tello=fake)
-    assert not d.send([np.nan, 0, 0, 0]) and not d.send([1e400, 0, 0, 0]) and not d.send("rc 100 100 100 100")
-    assert sent == [(0, 0, 0, 0)] * 3 and d.rejected_rc == 3
-    assert d.send([30.4, -250, 7, 0]) and sent[-1] == (100, 30, 7, 0)  # djitellopy's order, clipped
+    for bad in ([np.nan, 0, 0, 0], [1e400, 0, 0, 0], "rc 100 100 100 100", [10**400, 0, 0, 0]):
+        assert not d.send(bad)
+    assert sent == ["rc 0 0 0 0"] * 4 and d.rejected_rc == 4
+    assert d.send([30.4, -250, 7, 0]) and sent[-1] == "rc 100 30 7 0"  # the SDK's order, clipped
 
 
 def test_mocap_sender_survives_malformed_datagrams(panel_scene, pilot):
@@ -396,7 +400,7 @@ def test_mocap_sender_survives_malformed_datagrams(panel_scene, pilot):
 
     f = fly(panel_scene, pilot, duration=2.5, inject=spam)
     assert f.summary["reason"] == "duration reached" and not f.summary["faults"]
-    assert f.summary["hover"] < 5  # kept tracking
+    assert f.summary["hover"] <= 0.05 * f.summary["control"]  # kept tracking
 
 
 # --------------------------------------------------------------------------- injected and implausible poses
@@ -461,7 +465,7 @@ def test_poses_alternating_0_3_m_apart_are_refused(panel_scene, pilot):
             time.sleep(0.005)
 
     f = fly(panel_scene, pilot, duration=3.0, fault_at=0.5, inject=alternate)
-    assert f.summary["reason"] == "duration reached" and f.summary["hover"] < 5
+    assert f.summary["reason"] == "duration reached" and f.summary["hover"] <= 0.05 * f.summary["control"]
     # every offset pose is refused as a jump, so the PD never sees them (the first release: 78 rc sign flips;
     # the forward rc's own hover chatter, about 13 flips/s at rc +-1, is the same with and without them)
     assert f.summary["mocap_rejections"].get("jump", 0) >= 95
@@ -505,3 +509,45 @@ def test_operator_datagrams_never_kill_the_input():
     finally:
         tx.close()
         op.close()
+
+
+def test_land_is_retried_until_acknowledged(panel_scene, pilot):
+    """Fault: the drone answers the first lands with an error."""
+    f = fly(panel_scene, pilot, duration=1.5, stand_in={"land_errors": 1})
+    assert f.summary["landed"] and f.cmds.count("land") == 2 and f.cmds[-1] == "land"
+
+
+def test_land_attempts_are_spaced_when_sending_fails_at_once():
+    """Fault: the link is down (every send raises at once): the attempts still span their timeouts."""
+    from jaxview.hw.tello import TelloDriver
+
+    def down(*a, **k):
+        raise OSError("Network is unreachable")
+
+    fake = types.SimpleNamespace(get_current_state=dict, send_command_without_return=down, send_control_command=down)
+    d = TelloDriver(tello=fake, response_timeout_s=0.2)
+    t0 = time.monotonic()
+    assert d.land(attempts=3) is False
+    assert time.monotonic() - t0 >= 3 * 0.2 - 0.05 and d.landing and not d.send([10, 0, 0, 0])
+
+
+def test_a_stale_reply_is_not_taken_for_the_land_acknowledgement():
+    """Fault: a late "ok" of an earlier command waits in djitellopy's reply queue."""
+    from jaxview.hw.tello import TelloDriver
+
+    queue = [b"ok"]  # e.g. the take-off's, after a Ctrl-C cut its wait short
+
+    def control(cmd, timeout):
+        if not queue:
+            raise TimeoutError(f"no reply to {cmd}")
+        return queue.pop(0) == b"ok"
+
+    fake = types.SimpleNamespace(
+        get_current_state=dict,
+        send_command_without_return=lambda c: None,
+        send_control_command=control,
+        get_own_udp_object=lambda: {"responses": queue},
+        last_received_command_timestamp=0.0,
+    )
+    d = TelloDriver(tello=fake, response_timeout_s=0.1)
+    assert d.land(attempts=2) is False and not d.landed

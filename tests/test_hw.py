@@ -40,6 +40,7 @@ def test_supervisor_fails_safe():
         "fault: plan thread": {"faults": ("plan thread: ValueError()",)},
         "geofence": {"pose": np.array([1.5, 0, 1.0, 0])},
         "battery": {"battery_pct": 14.0},
+        "no usable planner command": {"command_ok": False, "usable_command_age": 1.5},
     }
     for why, change in cases.items():
         s = Supervisor(lim, geofence=((-1, -1, 0), (1, 1, 2)))
@@ -50,6 +51,8 @@ def test_supervisor_fails_safe():
         SafetyLimits(command_hover_s=2.0)
     with pytest.raises(ValueError, match="positive"):
         SafetyLimits(pose_land_s=float("nan"))
+    with pytest.raises(ValueError, match="positive"):
+        SafetyLimits(land_attempts=True)
 
 
 def test_mocap_receiver_keeps_valid_poses_only():

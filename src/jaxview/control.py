@@ -31,7 +31,7 @@ def safe_rc(rc) -> tuple[tuple[int, int, int, int], bool]:
     not four finite numbers becomes hover (0, 0, 0, 0), never an exception."""
     try:
         a = np.asarray(rc, dtype=float).reshape(4)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         return (0, 0, 0, 0), False
     if not np.all(np.isfinite(a)):
         return (0, 0, 0, 0), False

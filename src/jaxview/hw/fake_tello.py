@@ -15,8 +15,9 @@ streams to the client's port 11111.
 
 Faults to inject: ``silent_after`` (s: stop answering and sending state, like
 a drone that drops out), ``ignore`` (commands never acknowledged, e.g.
-``takeoff``), ``battery`` and ``drain_pct_per_s``, ``wind`` (m/s, pushes the
-flying drone), and ``mocap_to = None`` (the mocap falls silent).
+``takeoff``), ``land_errors`` (that many ``land`` answered ``error``), ``battery``
+and ``drain_pct_per_s``, ``wind`` (m/s, pushes the flying drone), and
+``mocap_to = None`` (the mocap falls silent).
 
 As a process, where the drone's address lives (a network namespace in the tests):
 
@@ -69,6 +70,7 @@ class StandInTello:
         drain_pct_per_s: float = 0.0,
         video=None,
         wind=(0.0, 0.0, 0.0),
+        land_errors: int = 0,
         lifetime: float | None = None,
     ):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -81,6 +83,7 @@ class StandInTello:
         self.video_factory, self.video = video, None
         self.lifetime = lifetime
         self.wind = np.asarray(wind, float)  # m/s, world frame: a steady push the PD must fight
+        self.land_errors = land_errors  # answer this many ``land`` commands with "error" first
         self.out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.out.bind((host, 0))  # state and mocap leave from a known address (the mocap's configured peer)
         self.out_address = self.out.getsockname()
@@ -131,6 +134,9 @@ class StandInTello:
             if self.dynamics is not None:
                 with self._lock:
                     self.dynamics.nominal[2] = max(self.dynamics.nominal[2], 0.8)
+        elif cmd == "land" and self.land_errors > 0:
+            self.land_errors -= 1
+            return "error"
         elif cmd in ("land", "emergency"):
             self.flying = False
             self.rc = np.zeros(4)

@@ -17,7 +17,8 @@ Four threads around one `jaxview.pilot.Pilot` (the loop core the simulator runs)
 
 Any exception in any thread is a fault: hover, then land. The landing is done
 in one place (`shutdown`): stop the control thread's rc, hover, ``land`` until
-acknowledged (the driver then sends no rc), with SIGINT ignored, and only then
+acknowledged (the driver then sends no rc), with Ctrl-C, SIGTERM and SIGHUP ignored
+(the first of them stops the flight, `first_stop_signal_only`), and only then
 join the threads with short timeouts.
 """
 
@@ -46,21 +47,51 @@ class PreflightError(RuntimeError):
     """The run refused to take off (nothing was flown)."""
 
 
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)  # Ctrl-C, kill, a closed terminal
+
+
 @contextlib.contextmanager
-def sigint_ignored(why: str):
-    """Ignore Ctrl-C inside the block (main thread only; elsewhere a no-op)."""
+def stop_signals_ignored(why: str):
+    """Ignore Ctrl-C, SIGTERM and SIGHUP inside the block (main thread only; else a no-op)."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
 
     def ignore(signum, frame):
-        log.warning("Ctrl-C ignored: %s", why)
+        log.warning("signal %d ignored: %s", signum, why)
 
-    previous = signal.signal(signal.SIGINT, ignore)
+    previous = {sig: signal.signal(sig, ignore) for sig in STOP_SIGNALS}
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+@contextlib.contextmanager
+def first_stop_signal_only():
+    """The first Ctrl-C, SIGTERM or SIGHUP raises KeyboardInterrupt (so the flight lands);
+    later ones are logged and ignored, so a second one before the landing cannot skip it.
+    Main thread only; elsewhere a no-op. Without it SIGTERM and SIGHUP would end the
+    process without landing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    pressed = []
+
+    def handler(signum, frame):
+        if pressed:
+            log.warning("signal %d ignored: landing first", signum)
+            return
+        pressed.append(signum)
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    previous = {sig: signal.signal(sig, handler) for sig in STOP_SIGNALS}
+    try:
+        yield
+    finally:
+        for sig, h in previous.items():
+            signal.signal(sig, h)
 
 
 @dataclasses.dataclass
@@ -71,6 +102,7 @@ class Stamped:
     t: float | None = None
     ok: bool = False
     moving: bool = False  # a command of a move to an alternate (the PD's move speed limits)
+    t_usable: float | None = None  # when the newest usable command was made
 
 
 class HardwareRun:
@@ -94,6 +126,7 @@ class HardwareRun:
         restarts: int = 128,
         pilot=None,
         video=None,
+        flight_log: bool = False,
         clock: Callable[[], float] = time.monotonic,
     ):
         import jax
@@ -127,7 +160,8 @@ class HardwareRun:
         self.stop_rc = threading.Event()  # the control thread: no more rc
         self.heartbeat: dict[str, float] = {}
         self.threads: dict[str, threading.Thread] = {}
-        self.flight_log: list[tuple] = []  # (t s, rc (4,), pose (4,), command (4,)) per control tick
+        # (t s, rc (4,), pose (4,), command (4,)) per control tick, when asked for (~0.5 kB per tick)
+        self.flight_log: list[tuple] | None = [] if flight_log else None
         self.ticks = {"control": 0, "plan": 0, "search": 0, "hover": 0, "moving": 0, "arm_refused": 0}
 
     # ------------------------------------------------------------------ faults
@@ -153,7 +187,8 @@ class HardwareRun:
             stop.wait(max(0.0, next_t - self.clock()))
 
     # ------------------------------------------------------------------ control (120 Hz)
-    def health(self) -> Health:
+    def health(self) -> tuple[Health, Stamped]:
+        """This tick's `Health` and the command it judged (one snapshot of both)."""
         now = self.clock()
         pose, pose_age = self.mocap.latest()
         with self.lock:
@@ -161,23 +196,23 @@ class HardwareRun:
         return Health(
             command_age=None if cmd.t is None else now - cmd.t,
             command_ok=cmd.ok,
+            usable_command_age=None if cmd.t_usable is None else now - cmd.t_usable,
             pose=None if pose is None else np.asarray(pose, float),
             pose_age=pose_age,
             drone_state_age=self.tello.state_age(),
             battery_pct=self.tello.battery(),
             faults=faults,
             land_requested=self.land_requested,
-        )
+        ), cmd
 
     def control_tick(self) -> bool:
         """One control period; False once the supervisor decided to land."""
-        h = self.health()
+        h, cmd = self.health()
         action = self.supervisor.decide(h, self.clock())
         if action is Action.LAND:
             self.shutdown_reason = self.shutdown_reason or self.supervisor.reason
             return False
-        with self.lock:
-            command, moving = self.command.value, self.command.moving
+        command, moving = cmd.value, cmd.moving
         rc = np.zeros(4)
         if action is Action.HOVER:
             self.pd.reset()
@@ -190,7 +225,7 @@ class HardwareRun:
                 self.fault(f"the PD gave a non-finite rc {rc!r} (command {command!r}, pose {h.pose!r})")
                 return False
             self.tello.send(rc)
-        if h.pose is not None:
+        if self.flight_log is not None and h.pose is not None:
             self.flight_log.append((self.clock(), rc, h.pose, h.pose if command is None else command))
         self.ticks["control"] += 1
         return True
@@ -201,7 +236,7 @@ class HardwareRun:
         and ``--rc`` for the rc calibration)."""
         from jaxview.outputs import atomic_file
 
-        rows = list(self.flight_log)
+        rows = list(self.flight_log or ())
         arrays = {
             "t": np.array([r[0] for r in rows], float),
             **{
@@ -224,14 +259,19 @@ class HardwareRun:
             return
         if inp is None:
             return
-        actions = [a for a in getattr(inp, "actions", ()) if a in ACTIONS]
+        try:
+            actions = [a for a in (getattr(inp, "actions", ()) or ()) if a in ACTIONS]
+            twist = np.asarray(getattr(inp, "twist", np.zeros(6)), float)
+            frame = getattr(inp, "frame", "base") or "base"
+        except (TypeError, ValueError) as exc:
+            log.error("operator input ignored: %r", exc)
+            return
         if "land" in actions:
             self.land_requested = True
-        twist = np.asarray(getattr(inp, "twist", np.zeros(6)), float)
         with self.lock:
             if twist.shape == (6,) and np.all(np.isfinite(twist)):
                 self.twist = Stamped(twist, self.clock(), True)
-                self.twist_frame = getattr(inp, "frame", "base") or "base"
+                self.twist_frame = frame
             self.pending.extend(a for a in actions if a != "land")
 
     # ------------------------------------------------------------------ plan (100 Hz)
@@ -272,12 +312,15 @@ class HardwareRun:
         pose, age = self.mocap.latest()
         if pose is None or age is None or age > self.limits.pose_hover_s:
             return  # no new command: it goes stale, and the supervisor hovers
+        captured = self.clock() - age  # a command is as old as the pose it was made from
         pose = np.asarray(pose, float)
         self.apply_operator(pose)
         self.follow_arm()
         result = self.pilot.tick(pose, self.q)
+        ok = bool(result.ok) and bool(np.all(np.isfinite(result.command)))
         with self.lock:
-            self.command = Stamped(np.asarray(result.command, float), self.clock(), bool(result.ok), self.pilot.moving)
+            t_usable = captured if ok else self.command.t_usable
+            self.command = Stamped(np.asarray(result.command, float), captured, ok, self.pilot.moving, t_usable)
         self.ticks["plan"] += 1
         self.ticks["moving"] += self.pilot.moving
 
@@ -313,6 +356,8 @@ class HardwareRun:
 
     def start_threads(self) -> None:
         now = self.clock()
+        with self.lock:  # a planner that never delivers a usable command ages this placeholder: land
+            self.command = Stamped(None, now, False, False, now)
         specs = {
             "control": (self.control_tick, 1.0 / self.cfg.rates.control_hz, self.stop_rc),
             "plan": (self.plan_tick, 1.0 / self.cfg.rates.local_hz, self.stop),
@@ -350,7 +395,7 @@ class HardwareRun:
 
     def shutdown(self) -> None:
         """Hover, land until acknowledged, then stop and join everything (Ctrl-C ignored)."""
-        with sigint_ignored("landing"):
+        with stop_signals_ignored("landing"):
             self.stop_rc.set()
             control = self.threads.get("control")
             if control is not None:
@@ -367,7 +412,12 @@ class HardwareRun:
 
     def run(self, duration_s: float) -> dict:
         """Preflight, take off (unless ``takeoff=False``), fly until the duration, a land
-        request or a failsafe, then land. Returns the run's summary."""
+        request or a failsafe, then land. Returns the run's summary. The first Ctrl-C (or
+        SIGTERM, SIGHUP) stops the flight; later ones are ignored until the landing is done."""
+        with first_stop_signal_only():
+            return self._run(duration_s)
+
+    def _run(self, duration_s: float) -> dict:
         try:
             self.preflight()
             if self.video is not None:

@@ -212,6 +212,7 @@ def main(argv=None) -> int:
             takeoff=hw.takeoff,
             restarts=hw.restarts,
             video=drivers.video,
+            flight_log=bool(args.flight_log),
         )
         try:
             result = run.run(hw.duration_s)

@@ -22,6 +22,7 @@ logged), so a flight log says why the drone hovered or landed.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import enum
 import logging
@@ -57,7 +58,7 @@ class SafetyLimits:
     def __post_init__(self):
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+            if isinstance(v, bool) or not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ValueError(f"safety: {f.name} must be a positive finite number, got {v!r}")
         if self.command_hover_s >= self.command_land_s or self.pose_hover_s >= self.pose_land_s:
             raise ValueError("safety: each hover threshold must be below its land threshold")
@@ -69,6 +70,7 @@ class Health:
 
     command_age: float | None = None
     command_ok: bool = False
+    usable_command_age: float | None = None  # age of the newest usable command (None: none yet)
     pose: np.ndarray | None = None  # [x, y, z, yaw] of the newest accepted mocap pose
     pose_age: float | None = None
     drone_state_age: float | None = None
@@ -96,6 +98,8 @@ def land_reason(h: Health, limits: SafetyLimits, geofence=None) -> str | None:
         return "no motion-capture pose" if h.pose_age is None else f"mocap pose {h.pose_age:.2f} s old"
     if h.command_age is not None and h.command_age > limits.command_land_s:
         return f"planner command {h.command_age:.2f} s old (planner stalled)"
+    if h.usable_command_age is not None and h.usable_command_age > limits.command_land_s:
+        return f"no usable planner command for {h.usable_command_age:.2f} s"
     if geofence is not None and h.pose is not None and outside_geofence(h.pose, *geofence, limits.geofence_margin_m):
         return f"left the geofence at {np.round(np.asarray(h.pose)[:3], 2).tolist()}"
     if h.battery_pct is not None and h.battery_pct <= limits.min_battery_pct:
@@ -125,7 +129,8 @@ class Supervisor:
     landed: bool = False
     reason: str = ""
     action: Action | None = None
-    events: list = dataclasses.field(default_factory=list)  # (t s, action value, reason)
+    events: collections.deque = dataclasses.field(default_factory=lambda: collections.deque(maxlen=1000))
+    # (t s, action value, reason) of each change of action, the newest 1000
 
     def decide(self, h: Health, now: float = 0.0) -> Action:
         """The action for this tick (``now``, s, only stamps the events)."""

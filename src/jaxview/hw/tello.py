@@ -7,7 +7,8 @@
   anything that is not four finite numbers is replaced by hover and counted in
   ``rejected_rc``: no non-finite or out-of-range rc ever leaves. It never raises.
 * ``land()`` hovers, then sends ``land`` and re-sends it until the drone
-  acknowledges (``attempts`` x ``timeout_s``), whatever ``flying`` says (a
+  acknowledges (``attempts`` attempts of ``timeout_s`` each, spaced even when a
+  send fails at once), whatever ``flying`` says (a
   take-off that was not acknowledged may still have flown). From its first call
   on, ``send`` sends nothing: no rc follows a land. It never raises.
 * ``state_age()`` is the drone's liveness: the age (s) of its newest state
@@ -23,13 +24,20 @@ interleaved with an rc from the control thread.
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import math
 import threading
 import time
 
 from jaxview.control import safe_rc
 
 log = logging.getLogger("jaxview.hw.tello")
+
+
+def sdk_timeout(seconds: float) -> int:
+    """djitellopy takes whole seconds (it type-checks an int): at least 1, rounded up."""
+    return max(1, math.ceil(seconds))
 
 
 class TelloDriver:
@@ -45,7 +53,8 @@ class TelloDriver:
         if tello is None:
             from djitellopy import Tello
 
-            Tello.RESPONSE_TIMEOUT = response_timeout_s
+            # djitellopy logs every rc at INFO through its own handler, while our lock is held
+            logging.getLogger("djitellopy").setLevel(logging.WARNING)
             tello = Tello(host=host, retry_count=1)
             if port is not None:
                 tello.address = (host, int(port))
@@ -86,9 +95,15 @@ class TelloDriver:
             return None
 
     # ------------------------------------------------------------------ commands
-    def connect(self) -> None:
-        """Enter SDK mode (raises if the drone does not answer: nothing is flying yet)."""
-        self.tello.connect()
+    def connect(self, state_wait_s: float = 1.0) -> None:
+        """Enter SDK mode and wait for the first state packet (raises if the drone does not
+        answer: nothing is flying yet). djitellopy's own ``connect`` waits its fixed 7 s."""
+        self.tello.send_control_command("command", timeout=sdk_timeout(self.timeout))
+        deadline = self.clock() + state_wait_s
+        while self.state_age() is None and self.clock() < deadline:
+            time.sleep(0.02)
+        if self.state_age() is None:
+            raise ConnectionError("the Tello answered 'command' but sends no state packets")
 
     def takeoff(self) -> None:
         """Take off (djitellopy waits for the acknowledgement). ``flying`` is set first:
@@ -109,8 +124,10 @@ class TelloDriver:
                 return False
             fwd, left, up, yaw = values
             try:
-                # djitellopy: left_right (right positive), forward_backward, up_down, yaw (clockwise positive)
-                self.tello.send_rc_control(-left, fwd, up, -yaw)
+                # the SDK's rc: left_right (right positive), forward_backward, up_down, yaw (clockwise
+                # positive); sent directly: djitellopy's send_rc_control drops rc within 1 ms of the
+                # last by time.time(), and a wall-clock step backwards would drop them all
+                self.tello.send_command_without_return(f"rc {-left} {fwd} {up} {-yaw}")
                 self.sent_rc += 1
             except Exception as exc:  # socket errors, SDK errors: fail safe, do not crash mid-flight
                 log.error("rc command failed: %s", exc)
@@ -121,39 +138,61 @@ class TelloDriver:
         return self.send((0, 0, 0, 0))
 
     def land(self, attempts: int = 5, timeout_s: float | None = None) -> bool:
-        """Hover, then ``land`` until acknowledged; True once the drone acknowledged. Never raises."""
-        timeout_s = self.timeout if timeout_s is None else timeout_s
-        with self._lock:
+        """Hover, then ``land`` until acknowledged; True once the drone acknowledged. Never raises.
+
+        Each attempt takes its full ``timeout_s`` (s), even when sending fails at once (a
+        link that is down now may be back for the next attempt); djitellopy's reply queue is
+        emptied first, so a late reply to an earlier command is not taken for the land's."""
+        timeout_s = self.timeout if timeout_s is None else float(timeout_s)
+        locked = self._lock.acquire(timeout=0.5)  # a stuck sender must not keep the land from leaving
+        if not locked:
+            log.error("the driver lock is held: landing without it")
+        try:
             if self.landed:
                 return True
             if not self.landing:
+                self.landing = True
                 try:
-                    self.tello.send_rc_control(0, 0, 0, 0)
+                    self.tello.send_command_without_return("rc 0 0 0 0")
                 except Exception as exc:
                     log.error("hover before land failed: %s", exc)
-            self.landing = True
             for attempt in range(1, max(1, int(attempts)) + 1):
-                try:
-                    # djitellopy's land() waits its 7 s default and raises; ask directly
-                    if self.tello.send_control_command("land", timeout=max(1, int(round(timeout_s)))):
-                        self.landed, self.flying = True, False
-                        try:
-                            self.tello.is_flying = False
-                        except Exception:
-                            pass
-                        log.info("land acknowledged (attempt %d)", attempt)
-                        return True
-                    log.error("land not acknowledged (attempt %d of %d)", attempt, attempts)
-                except Exception as exc:
-                    log.error("land attempt %d of %d failed: %s", attempt, attempts, exc)
+                deadline = self.clock() + timeout_s
+                if self._land_once(timeout_s, attempt, attempts):
+                    return True
+                time.sleep(max(0.0, deadline - self.clock()))
             return False
+        finally:
+            if locked:
+                self._lock.release()
+
+    def _land_once(self, timeout_s: float, attempt: int, attempts: int) -> bool:
+        try:
+            with contextlib.suppress(Exception):  # djitellopy: stale replies; a negative sleep after a clock step
+                self.tello.get_own_udp_object()["responses"].clear()
+                t_last = self.tello.last_received_command_timestamp
+                self.tello.last_received_command_timestamp = min(t_last, time.time())
+            # djitellopy's land() waits its 7 s default and raises; ask directly
+            if self.tello.send_control_command("land", timeout=sdk_timeout(timeout_s)):
+                self.landed, self.flying = True, False
+                with contextlib.suppress(Exception):
+                    self.tello.is_flying = False
+                log.info("land acknowledged (attempt %d)", attempt)
+                return True
+            log.error("land not acknowledged (attempt %d of %d)", attempt, attempts)
+        except Exception as exc:
+            log.error("land attempt %d of %d failed: %s", attempt, attempts, exc)
+        return False
 
     def close(self) -> None:
         try:
             self.tello.is_flying = False  # land() already retried; djitellopy's end() would wait 7 s more
+            self.tello.stream_on = False  # the video driver sent its streamoff; end() would wait 7 s more
             self.tello.end()
+        except Exception as exc:
+            log.error("closing the Tello: %r", exc)
+        finally:
             # djitellopy's __del__ calls end() again, which deletes the process-wide entry for this
             # host: a newer Tello on the same address would lose its replies. Point it elsewhere.
-            self.tello.address = (f"closed-{id(self.tello)}", self.tello.address[1])
-        except Exception:
-            pass
+            with contextlib.suppress(Exception):
+                self.tello.address = (f"closed-{id(self.tello)}", self.tello.address[1])
