@@ -27,6 +27,16 @@ def panel_scene() -> jv.Scene:
     return jv.load_scene(PANEL_SCENE)
 
 
+@pytest.fixture(scope="session")
+def flight_pilot(panel_scene) -> jv.Pilot:
+    """One compiled pilot (32 restarts) for every hardware-loop flight (compiling takes ~20 s);
+    callers reset its state with `reset_pilot`."""
+    cfg = jv.Config.for_scene(panel_scene).replace(global_restarts=32)
+    p = jv.Pilot(panel_scene, cfg)
+    p.warm_up(np.asarray(panel_scene.drone_start, float), np.asarray(panel_scene.q0, float))
+    return p
+
+
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(1234)

@@ -30,3 +30,11 @@ def random_plane(rng: np.random.Generator, name: str = "p", spread: float = 0.3)
         tuple(rng.uniform(0.05, 1.0, 2)),
         float(rng.uniform(0.005, 0.05)),
     )
+
+
+def reset_pilot(pilot) -> None:
+    """Forget a shared pilot's last command, transition and alternates (a fresh flight)."""
+    from jaxview.alternates import AlternateBank
+
+    pilot.command, pilot.transition, pilot.last_q = None, None, None
+    pilot.bank = AlternateBank(pilot.config)

@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 import jaxview as jv
-from jaxview.alternates import AlternateBank
+from helpers import reset_pilot
 from jaxview.hw.config import HardwareConfig
 from jaxview.hw.fake_tello import parse_rc
 from jaxview.hw.flight import HardwareRun, PreflightError
@@ -33,13 +33,10 @@ LIMITS = SafetyLimits(land_attempts=2, land_timeout_s=1.0)
 HOVER_S, LAND_S = 0.2, 1.5  # the issue's bounds, from the fault to the stand-in receiving it
 
 
-@pytest.fixture(scope="module")
-def pilot(panel_scene):
-    """One compiled pilot for every flight (compiling takes ~15 s); `fly` resets its state."""
-    cfg = jv.Config.for_scene(panel_scene).replace(global_restarts=32)
-    p = jv.Pilot(panel_scene, cfg)
-    p.warm_up(np.asarray(panel_scene.drone_start, float), np.asarray(panel_scene.q0, float))
-    return p
+@pytest.fixture
+def pilot(flight_pilot):
+    """The session's compiled pilot (conftest); `fly` resets its state."""
+    return flight_pilot
 
 
 @dataclasses.dataclass
@@ -90,8 +87,7 @@ def fly(
 ):
     """One flight; ``inject(run, twins)`` is called ``fault_at`` s after take-off; the
     stand-in keeps listening ``linger`` s after the run returns."""
-    pilot.command, pilot.transition = None, None
-    pilot.bank = AlternateBank(pilot.config)
+    reset_pilot(pilot)
     hw = HardwareConfig()
     twins = simulated_twins(scene, pilot.config, hw, stand_in_options=stand_in)
     run = HardwareRun(

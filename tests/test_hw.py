@@ -14,6 +14,7 @@ import time
 import numpy as np
 import pytest
 
+from helpers import reset_pilot
 from jaxview.hw.franka import FrankaBridge
 from jaxview.hw.mocap import UdpPoseReceiver, parse_pose
 from jaxview.hw.safety import Action, Health, SafetyLimits, Supervisor
@@ -199,7 +200,7 @@ class MocapSender:
         self.sock.close()
 
 
-def _hardware_run(panel_scene, mocap_stop_after=None, duration=4.0, log=None):
+def _hardware_run(panel_scene, pilot, mocap_stop_after=None, duration=4.0, log=None):
     """Run the hardware loop; with mocap_stop_after, the mocap falls silent that long after takeoff."""
     from jaxview.hw.run import HardwareRun
     from jaxview.hw.tello import TelloDriver
@@ -216,16 +217,17 @@ def _hardware_run(panel_scene, mocap_stop_after=None, duration=4.0, log=None):
 
         threading.Thread(target=silence_after_takeoff, daemon=True).start()
     try:
-        run = HardwareRun(panel_scene, TelloDriver(TELLO_IP, response_timeout_s=1.0), mocap, restarts=32)
+        reset_pilot(pilot)
+        run = HardwareRun(panel_scene, TelloDriver(TELLO_IP, response_timeout_s=1.0), mocap, pilot=pilot)
         return run.run(duration)
     finally:
         sender.close()
         mocap.close()
 
 
-def test_djitellopy_flies_the_loop_and_lands(tello_netns, panel_scene):
+def test_djitellopy_flies_the_loop_and_lands(tello_netns, panel_scene, flight_pilot):
     log = tello_netns()
-    result = _hardware_run(panel_scene)
+    result = _hardware_run(panel_scene, flight_pilot)
     cmds = [e["cmd"] for e in read_log(log)]
     assert cmds[0] == "command" and "takeoff" in cmds
     rcs = [c for c in cmds if c.startswith("rc ")]
@@ -235,9 +237,9 @@ def test_djitellopy_flies_the_loop_and_lands(tello_netns, panel_scene):
     assert result["plan"] > 100 and result["search"] >= 5
 
 
-def test_stale_mocap_hovers_then_lands(tello_netns, panel_scene):
+def test_stale_mocap_hovers_then_lands(tello_netns, panel_scene, flight_pilot):
     log = tello_netns()
-    result = _hardware_run(panel_scene, mocap_stop_after=1.0, duration=10.0, log=log)
+    result = _hardware_run(panel_scene, flight_pilot, mocap_stop_after=1.0, duration=10.0, log=log)
     entries = read_log(log)
     cmds = [e["cmd"] for e in entries]
     assert "land" in cmds
@@ -258,6 +260,6 @@ def test_drone_that_stops_answering_is_landed_without_a_crash(tello_netns, panel
     drone.takeoff()
     time.sleep(2.5)
     assert drone.hover()  # rc commands are fire-and-forget: still "sent"
-    assert drone.land() is False  # no acknowledgement: reported, not raised
+    assert drone.land(attempts=2) is False  # no acknowledgement: reported, not raised
     cmds = [e["cmd"] for e in read_log(log)]
     assert cmds.count("land") >= 1 and "takeoff" in cmds
