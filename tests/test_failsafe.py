@@ -441,7 +441,9 @@ def test_replayed_frozen_pose_is_stale(panel_scene, pilot):
     def replay(run, twins):
         twins.stand_in.mocap_to, target = None, twins.stand_in.mocap_to
         pose, t = list(twins.stand_in.pose()), time.monotonic()
-        for _ in range(300):  # 3 s of the same capture replayed at 100 Hz
+        for _ in range(300):  # 3 s of the same capture replayed at 100 Hz, or until the flight ends
+            if run.stop.is_set():
+                return
             twins.stand_in.out.sendto(json.dumps({"t": t, "pose": pose}).encode(), target)
             time.sleep(0.01)
 
