@@ -82,7 +82,7 @@ def test_cost_command_and_bad_inputs(tmp_path, capsys):
     bad.write_text("planes: [{name: w, center: [0, 0, 0], normal: [0, 0, 2], u: [1, 0, 0], size: [1, 1]}]\n")
     assert main(["cost", "--scene", str(bad)]) == 2
     assert "normal" in capsys.readouterr().err
-    assert main(["sim", "--task", str(tmp_path / "missing.yaml"), "--quiet"]) == 2
+    assert main(["sim", "--task", str(tmp_path / "missing.yaml"), "--out", str(tmp_path / "o"), "--quiet"]) == 2
     assert "not found" in capsys.readouterr().err
 
 

@@ -1,18 +1,55 @@
-"""The notebooks run top to bottom (executed with nbclient, a real kernel)."""
+"""The notebooks run top to bottom on a fresh kernel (nbclient, headless), and show what they promise."""
+
+import base64
+import io
 
 import nbformat
+import numpy as np
+import pytest
 from nbclient import NotebookClient
+from PIL import Image
 
 from helpers import ROOT
+from jaxview.viz.figures import image_stats
+
+# notebook -> (least figures drawn, text its outputs must contain)
+NOTEBOOKS = {
+    "cost_maps": (4, ("cheapest cell at EE height", "alternate #1", "arm poses over")),
+    "objectives_tour": (4, ("cheapest distance along the line", "good views", "w_c7")),
+    "mapping": (1, ("planes (the scene has", "median centre error", "wrote mapping.rrd")),
+}
 
 
-def test_cost_map_notebook_executes(tmp_path, monkeypatch):
-    nb = nbformat.read(ROOT / "notebooks" / "cost_maps.ipynb", as_version=4)
+def run(name: str, tmp_path, monkeypatch) -> list:
+    nb = nbformat.read(ROOT / "notebooks" / f"{name}.ipynb", as_version=4)
     monkeypatch.setenv("JAXVIEW_NOTEBOOK_RES", "60")  # the kernel inherits the environment
     NotebookClient(nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}).execute()
-    outputs = [o for cell in nb.cells if cell.cell_type == "code" for o in cell.get("outputs", [])]
+    return [o for cell in nb.cells if cell.cell_type == "code" for o in cell.get("outputs", [])]
+
+
+def pngs(outputs) -> list[np.ndarray]:
+    return [
+        np.asarray(Image.open(io.BytesIO(base64.b64decode(o["data"]["image/png"]))).convert("RGB"))
+        for o in outputs
+        if "image/png" in o.get("data", {})
+    ]
+
+
+@pytest.mark.parametrize("name", NOTEBOOKS)
+def test_notebook_executes(name, tmp_path, monkeypatch):
+    outputs = run(name, tmp_path, monkeypatch)
     assert not [o for o in outputs if o.get("output_type") == "error"]
-    images = [o for o in outputs if "image/png" in o.get("data", {})]
-    assert len(images) >= 2  # the cost map and the slice were drawn
+    least, texts = NOTEBOOKS[name]
+    images = pngs(outputs)
+    assert len(images) >= least
+    for img in images:  # no blank figure (empty axes: ~30 colours, 2 % non-white)
+        stats = image_stats(img)
+        assert stats["colors"] > 100 and stats["nonwhite"] > 0.08, stats
     text = "".join(o.get("text", "") for o in outputs)
-    assert "cheapest cell at EE height" in text
+    for t in texts:
+        assert t in text, t
+    if name == "cost_maps":  # the paper's figure: a log-scaled map fills it; the slider is a widget
+        assert image_stats(images[0])["colors"] > 200
+        assert any("application/vnd.jupyter.widget-view+json" in o.get("data", {}) for o in outputs)
+    if name == "mapping":
+        assert (tmp_path / "mapping.rrd").stat().st_size > 10_000

@@ -67,6 +67,135 @@ def scipy_restarts(planner: ViewpointPlanner, drone, q, starts: np.ndarray, maxi
     return time.perf_counter() - t, best
 
 
+def logger_cpu(run_dir: Path, scene: Scene, ticks: int | None = None) -> dict:
+    """The logging alone, replayed from a run's trajectory.npz into a `jaxview.viz.RunLogger` on this
+    thread (renders, cost maps, columns, all of it, at the default `LogRates`): process CPU ms per
+    tick, every thread counted (the renderer's and XLA's too), and wall ms per tick."""
+    import tempfile
+
+    from jaxview import viz
+    from jaxview.sim.world import GroundTruthWorld
+
+    with np.load(run_dir / "trajectory.npz") as npz:
+        a = {k: npz[k] for k in npz.files}  # an open npz decompresses an array at every access
+    n = len(a["t"]) if ticks is None else min(ticks, len(a["t"]))
+    planner = ViewpointPlanner(scene, Config.for_scene(scene))
+    world = GroundTruthWorld(scene, config=planner.config)
+    qposes = []
+    for i in range(n):
+        world.set_state(a["q"][i], a["drone"][i])
+        qposes.append(world.data.qpos.copy())
+    flags = ("view_cost", "visible", "collision", "gripper_fraction")
+    samples = [
+        viz.TickSample(
+            float(a["t"][i]),
+            a["drone"][i],
+            a["command"][i],
+            a["arm_points"][i],
+            qpos=qposes[i],
+            metrics={k: float(a[k][i]) for k in flags},
+        )
+        for i in range(n)
+    ]
+    with tempfile.TemporaryDirectory() as tmp:
+        rec = viz.recording(Path(tmp) / "replayed.rrd", blueprint=viz.operator_blueprint())
+        logger = viz.RunLogger(rec, planner, renderer=viz.CameraRenderer(world.model), threaded=False)
+        cpu, wall = time.process_time(), time.perf_counter()
+        for sample in samples:
+            logger.tick(sample)
+        logger.close()
+        cpu, wall = time.process_time() - cpu, time.perf_counter() - wall
+    return {"ticks": n, "cpu_ms_per_tick": 1e3 * cpu / n, "wall_ms_per_tick": 1e3 * wall / n}
+
+
+def logging_overhead(task: str = "task1", seconds: float = 4.0, restarts: int = 128, repeats: int = 1) -> dict:
+    """Simulated ticks with and without the rerun recording (`jaxview.viz.RunLogger` at its default
+    `LogRates`), ``repeats`` pairs of ``seconds``-long runs in the order off, on, on, off, ...: the
+    loop's wall ms per tick (the recording's final drain included) and the slowdown in % of a tick
+    (on a shared machine this moves with the other load); the logger's own cost on the loop's
+    thread and in its thread; and `logger_cpu`, the logging alone: its CPU in % of a tick."""
+    import dataclasses
+    import tempfile
+
+    from jaxview.sim.loop import run_sim
+    from jaxview.sim.tasks import load_task
+    from jaxview.viz import LogRates
+
+    job = load_task(task)
+    runs: dict[bool, list] = {False: [], True: []}
+    with tempfile.TemporaryDirectory() as tmp:
+        order = [False, True, True, False] * repeats
+        for k, record in enumerate(order[: 2 * repeats]):
+            m = run_sim(job, Path(tmp) / str(k), restarts=restarts, progress=False, max_seconds=seconds, record=record)
+            n = m["duration_s"] * 100.0  # ticks (100 Hz)
+            wall = m["duration_s"] / m["realtime_factor"] + (m["logging"]["close_s"] if record else 0.0)
+            runs[record].append((1e3 * wall / n, m.get("logging")))
+        alone = logger_cpu(Path(tmp) / "1", job.scene)
+    without = float(np.median([r[0] for r in runs[False]]))
+    with_ = float(np.median([r[0] for r in runs[True]]))
+    stats = [r[1] for r in runs[True]]
+    return {
+        "task": task,
+        "seconds": seconds,
+        "restarts": restarts,
+        "runs": 2 * repeats,
+        "tick_ms_without": without,
+        "tick_ms_with": with_,
+        "overhead_pct": 100.0 * (with_ - without) / without,
+        "main_thread_ms_per_tick": float(np.median([s["main_ms_per_tick"] for s in stats])),
+        "main_thread_pct": 100.0 * float(np.median([s["main_ms_per_tick"] for s in stats])) / without,
+        "worker_cpu_ms_per_tick": float(np.median([s["worker_cpu_ms_per_tick"] for s in stats])),
+        "worker_cpu_ms_per_tick_by_stream": stats[-1]["cpu_ms_per_tick"],
+        "logging_alone": {**alone, "cpu_pct_of_tick": 100.0 * alone["cpu_ms_per_tick"] / without},
+        "frames": {k: stats[0][k] for k in ("ticks", "poses", "images", "maps", "dropped")},
+        "rates": dataclasses.asdict(LogRates()),
+    }
+
+
+def ik_figures(ik, q, quick: bool = False) -> dict:
+    """The IK's costs: ``ik_step``, one `IK.solve` tick following a goal that moves at up to
+    0.1 m/s from q (host call included, no reach check among the samples); ``ik_recovery``,
+    the batched reach check a stalled tick adds (`jaxview.ik_recovery.recover`: every start
+    solved, vmapped) and the offline `IK.reach`; their ratios to the issue's budgets
+    (1 ms per tick, 20 ms per recovery). Compile times apart."""
+    from jaxview import ik_recovery as rec
+
+    p0, R0 = (np.asarray(a, np.float64) for a in ik.arm.ee_pose(jnp.asarray(q, jnp.float32)))
+    t = time.perf_counter()
+    qi = ik.solve(np.asarray(q, float), p0, R0)
+    compile_tick = time.perf_counter() - t
+    samples = []
+    for i in range(100 if quick else 1000):
+        goal = p0 + np.array([0.0, 0.1 * np.sin(i / 100), 0.0])
+        t = time.perf_counter()
+        qi = ik.solve(qi, goal, R0)
+        samples.append(time.perf_counter() - t)
+    state = rec.pack(rec.initial_state(jnp.asarray(qi, ik.dtype)))
+    goal = [jnp.asarray(a, ik.dtype) for a in (p0 + np.array([0.3, 0.2, 0.1]), R0)]
+    t = time.perf_counter()
+    ik._recover(state, *goal, ik.params).block_until_ready()
+    compile_recover = time.perf_counter() - t
+    recover = _timed(lambda: ik._recover(state, *goal, ik.params), 10 if quick else 50)
+    ik.reach(p0, R0)
+    reach = []
+    for _ in range(10 if quick else 50):
+        t = time.perf_counter()
+        ik.reach(p0, R0)
+        reach.append(time.perf_counter() - t)
+    step, recovery = _pcts(samples), _pcts(recover)
+    return {
+        "ik_step": {**step, "iterations": ik.iters, "compile_s": compile_tick},
+        "ik_recovery": {
+            **recovery,
+            "starts": 2 + ik.recovery.n_seeds,
+            "iterations": ik.recovery.iters,
+            "compile_s": compile_recover,
+            "reach_check": _pcts(reach),
+        },
+        "ik_ratios": {"step_p50_vs_1ms": step["p50_ms"] / 1.0, "recovery_p50_vs_20ms": recovery["p50_ms"] / 20.0},
+    }
+
+
 def run_bench(scene: Scene, quick: bool = False) -> dict:
     cache = os.environ.get("JAX_COMPILATION_CACHE_DIR")
     results: dict = {
@@ -127,17 +256,7 @@ def run_bench(scene: Scene, quick: bool = False) -> dict:
         qq = jnp.asarray(q, jnp.float32)
         fk(qq).block_until_ready()
         results["fk"][backend] = _pcts(_timed(lambda fk=fk, qq=qq: fk(qq), 200 if not quick else 50))
-    ik = IK()
-    p0, R0 = (np.asarray(a, np.float64) for a in ik.arm.ee_pose(jnp.asarray(q, jnp.float32)))
-    qi = q.copy()
-    ik.solve(qi, p0, R0)
-    samples = []
-    for i in range(100 if quick else 1000):
-        goal = p0 + np.array([0.0, 0.1 * np.sin(i / 100), 0.0])
-        t = time.perf_counter()
-        qi = ik.solve(qi, goal, R0)
-        samples.append(time.perf_counter() - t)
-    results["ik_step"] = _pcts(samples)
+    results.update(ik_figures(IK(posture=q), q, quick))
 
     # mapping: a 200k-point synthetic scan of the scene
     from jaxview.mapping import extract_planes
@@ -158,6 +277,9 @@ def run_bench(scene: Scene, quick: bool = False) -> dict:
     # cost map
     planner.cost_map(q, resolution=500)
     results["cost_map_500"] = _pcts(_timed(lambda: planner.cost_map(q, resolution=500), 3))
+
+    # rerun logging: simulated ticks with and without the recording
+    results["logging"] = logging_overhead(seconds=2.0 if quick else 5.0, repeats=1 if quick else 2)
 
     # scipy baseline at equal restart counts
     n_cmp = 32 if quick else 64

@@ -1,4 +1,4 @@
-"""Command line: `jaxview sim | evaluate | characterize | planes | cost | costmap | bench`.
+"""Command line: `jaxview sim | evaluate | characterize | planes | cost | costmap | bench | replay`.
 
 Every argument is range-checked by argparse before any work starts (exit 2 with a
 message); every result is written atomically and never over existing results
@@ -9,6 +9,7 @@ naming the file and the field, never a traceback.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 from pathlib import Path
@@ -38,9 +39,15 @@ def _metrics_table(title: str, metrics: dict):
     table = Table(title=title)
     table.add_column("metric")
     table.add_column("value")
+
+    def brief(v) -> str:  # a value of a nested dict
+        if isinstance(v, dict):
+            return "{" + ", ".join(f"{k} {brief(x)}" for k, x in v.items()) + "}"
+        return str(v) if isinstance(v, int) else f"{v:.3g}"
+
     for k, v in metrics.items():
         if isinstance(v, dict):
-            v = ", ".join(f"{kk} {vv:.3g}" for kk, vv in v.items())
+            v = ", ".join(f"{kk} {brief(vv)}" for kk, vv in v.items())
         table.add_row(k, f"{v:.4g}" if isinstance(v, float) else str(v))
     return table
 
@@ -53,9 +60,11 @@ def cmd_sim(args) -> int:
     from jaxview.sim.tasks import load_task
 
     check_new(args.out, args.force)
+    if args.save:
+        check_new(args.save, args.force)
     scene = _scene(args.scene) if args.scene else None
     task = load_task(args.task or DEFAULT_TASK, scene=scene)
-    with atomic_dir(args.out, args.force) as tmp:
+    with atomic_dir(args.out, args.force) as tmp, _saved(args.save, args.force) as save:
         metrics = run_sim(
             task,
             tmp,
@@ -64,6 +73,7 @@ def cmd_sim(args) -> int:
             restarts=args.restarts,
             progress=not args.quiet,
             max_seconds=args.max_seconds,
+            sinks=_sinks(args, save),
         )
     Console().print(
         _metrics_table(f"jaxview sim {task.name} -> {args.out} (run.rrd, trajectory.npz, metrics.json)", metrics)
@@ -186,6 +196,7 @@ def cmd_planes(args) -> int:
     check_new(out, args.force)
     if args.rrd:
         check_new(args.rrd, args.force)
+    viewer = bool(args.rrd or args.spawn or args.connect)
     params = MappingParams(voxel=args.voxel, distance_threshold=args.threshold)
     points = load_cloud(args.cloud)
     with Progress(transient=True) as bar:
@@ -211,16 +222,52 @@ def cmd_planes(args) -> int:
             str(n),
         )
     Console().print(table)
-    if args.rrd:
+    if viewer:
         from jaxview import viz
 
-        with atomic_file(args.rrd, args.force) as tmp:
-            rec = viz.recording(tmp)
+        with _saved(args.rrd, args.force) as tmp:
+            rec = viz.recording(**_sinks(args, tmp), blueprint=viz.mapping_blueprint())
             viz.log_planes_cloud(rec, points, scene.planes)
-            rec.flush()
-            rec.disconnect()
-        print(f"wrote {args.rrd}")
+            viz.close(rec)
+        if args.rrd:
+            print(f"wrote {args.rrd}")
     return 0
+
+
+def cmd_replay(args) -> int:
+    from jaxview.viz import replay
+
+    path = Path(args.file)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such recording")
+    if not args.summary:
+        return replay.open_viewer(path, web=args.web)
+    info = replay.summary(path)
+    span = "" if info["t0"] is None else f", sim_time {info['t0']:.2f}..{info['t1']:.2f} s"
+    print(f"{path}: {len(info['entities'])} entities{span}")
+    width = max(len(name) for name in info["entities"])
+    print(f"{'entity':<{width}}  {'rows':>6}  {'static':>6}  archetypes")
+    for name, e in info["entities"].items():
+        print(f"{name:<{width}}  {e['rows']:>6}  {e['static_rows']:>6}  {', '.join(e['archetypes'])}")
+    print("blueprint views: " + (", ".join(f"{kind} '{name}'" for kind, name in info["views"]) or "none"))
+    return 0
+
+
+@contextlib.contextmanager
+def _saved(path: str | None, force: bool):
+    """A temporary path for ``path`` (renamed into place when the block succeeds), or None."""
+    if path is None:
+        yield None
+        return
+    from jaxview.outputs import atomic_file
+
+    with atomic_file(path, force) as tmp:
+        yield tmp
+
+
+def _sinks(args, save) -> dict:
+    """`jaxview.viz.recording`'s live and saved sinks from --spawn, --connect and a --save path."""
+    return {"save": () if save is None else (save,), "spawn": args.spawn, "connect": args.connect}
 
 
 def cmd_bench(args) -> int:
@@ -263,6 +310,24 @@ def _force(p) -> None:
     p.add_argument("--force", action="store_true", help="replace existing results")
 
 
+def _address(text: str) -> str:
+    """An argparse type: a rerun viewer's address (PORT, HOST:PORT or a rerun+http:// URL)."""
+    from jaxview.viz.stream import grpc_url
+
+    try:
+        return grpc_url(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc).split(": ", 1)[-1]) from None
+
+
+def _viewer_flags(p, save_help: str, rrd: bool = False) -> None:
+    """--spawn, --connect ADDR and --save FILE.rrd (and --rrd, its first name, on ``planes``)."""
+    names = ("--save", "--rrd") if rrd else ("--save",)
+    p.add_argument(*names, dest="rrd" if rrd else "save", metavar="FILE.rrd", help=save_help)
+    p.add_argument("--spawn", action="store_true", help="stream live to a new rerun viewer")
+    p.add_argument("--connect", type=_address, metavar="ADDR", help="stream live to a running viewer (PORT, HOST:PORT)")
+
+
 def main(argv: list[str] | None = None) -> int:
     from jaxview.validate import MAX_MAP_RESOLUTION, MAX_RESTARTS
 
@@ -280,6 +345,7 @@ def main(argv: list[str] | None = None) -> int:
         "--max-seconds", type=_bounded(float, 0.0, MAX_SIM_S, lo_open=True), help="stop after this much simulated time"
     )
     p.add_argument("--quiet", action="store_true")
+    _viewer_flags(p, "also write the recording (besides OUT/run.rrd) to this .rrd file")
     _force(p)
     p.set_defaults(fn=cmd_sim)
     p = sub.add_parser("characterize", help="Delta-p from a log of commanded vs actual poses; --rc: the rc calibration")
@@ -310,7 +376,6 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("planes", help="point cloud -> planes (scene YAML), open3d")
     p.add_argument("cloud", help=".ply .pcd .xyz .pts .npz .npy")
     p.add_argument("-o", "--out", help="scene YAML to write (default: CLOUD.scene.yaml beside the cloud)")
-    p.add_argument("--rrd", help="also write a rerun recording of the cloud coloured by plane")
     p.add_argument("--voxel", type=_bounded(float, 0.0, 10.0, lo_open=True), default=0.01)
     p.add_argument(
         "--threshold", type=_bounded(float, 0.0, 10.0, lo_open=True), default=0.015, help="RANSAC inlier distance (m)"
@@ -318,6 +383,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--sensor", type=_bounded(float, -1000.0, 1000.0), nargs=3, default=(0.0, 0.0, 1.0), help="scan origin (m)"
     )
+    _viewer_flags(p, "write a rerun recording of the cloud coloured by plane (--rrd: the same)", rrd=True)
     _force(p)
     p.set_defaults(fn=cmd_planes)
     p = sub.add_parser("bench", help="benchmark kernels against scipy (JSON)")
@@ -326,6 +392,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quick", action="store_true")
     _force(p)
     p.set_defaults(fn=cmd_bench)
+    p = sub.add_parser("replay", help="open a recording in rerun's viewer, in the layout it was saved with")
+    p.add_argument("file", help="a .rrd file, e.g. out/sim/run.rrd")
+    p.add_argument("--summary", action="store_true", help="print what it holds (entities, archetypes, views) instead")
+    p.add_argument("--web", action="store_true", help="open it in the web viewer (a browser) instead of the native one")
+    p.set_defaults(fn=cmd_replay)
     args = parser.parse_args(argv)
     from jaxview import xla_flags
 

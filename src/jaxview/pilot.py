@@ -66,7 +66,7 @@ class Pilot:
         self.config = config or Config.for_scene(scene)
         self.arm = arm or Arm(scene.arm_model)
         self.planner = ViewpointPlanner(scene, planner_config or self.config, arm=self.arm)
-        self.ik = IK(self.arm, rate_hz=self.config.rates.local_hz)
+        self.ik = IK(self.arm, rate_hz=self.config.rates.local_hz, posture=scene.q0)  # null-space posture: q0
         self.bank = AlternateBank(self.config, clock=clock)
         self.key = jax.random.PRNGKey(seed)
         self.search_device = search_device
@@ -88,9 +88,8 @@ class Pilot:
         n_grid = len(grid_points(search.workspace_min, search.workspace_max))
         for n in (2, 64, 256, n_grid):  # the move planner's sample counts (padded to powers of two)
             self.planner.clearance(np.repeat(pose[None], n, axis=0), q)
-        if np.ndim(q) == 1:  # joint angles (not keypoints): the arm's IK tick
-            p, R = self.arm.ee_pose(np.asarray(q, np.float32))
-            self.ik.solve(q, np.asarray(p, float), np.asarray(R, float))
+        if np.ndim(q) == 1:  # joint angles (not keypoints): the IK tick, its recovery and reach check
+            self.ik.warm_up(q)
         self._search(self.key, pose, q)
         self.planner.cost(pose, q)
         return time.perf_counter() - t0

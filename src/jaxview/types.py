@@ -165,12 +165,15 @@ class Alternates:
 @pytree
 @dataclasses.dataclass(frozen=True)
 class IKWeights:
-    """Weights of the IK objective (`jaxview.ik.ik_cost`)."""
+    """Weights of the IK objective (`jaxview.ik.ik_cost`), its null-space task and its damping."""
 
     position: float = 100.0  # per m^2 of EE position error
-    rotation: float = 10.0  # per unit of |R - R*|_F^2 / 2
-    motion: float = 1.0  # per unit of ((q - q_prev) / joint range)^2
-    barrier: float = 0.001  # joint-limit barrier (the reference used 0.1; see jaxview.ik)
+    rotation: float = 10.0  # per rad^2 of EE rotation error (rotation vector of R* R^T)
+    motion: float = 1.0  # per unit of ((q - q_prev) / joint range)^2: the Gauss-Newton damping
+    barrier: float = 0.1  # rad/s per unit of the joint-limit barrier's gradient, in the null space (see jaxview.ik)
+    posture: float = 1.0  # 1/s: null-space pull towards the comfortable configuration
+    damping: float = 20.0  # extra damping at a singularity (weighted units, added to ``motion``)
+    manipulability: float = 0.005  # sqrt(det J J^T) below which the singularity damping starts
 
 
 # --------------------------------------------------------------------------- step results

@@ -127,6 +127,7 @@ class HardwareRun:
         pilot=None,
         video=None,
         flight_log: bool = False,
+        logger=None,
         clock: Callable[[], float] = time.monotonic,
     ):
         import jax
@@ -137,6 +138,9 @@ class HardwareRun:
         self.cfg = (config or jv.Config.for_scene(scene)).replace(global_restarts=restarts)
         self.scene, self.tello, self.mocap, self.franka = scene, tello, mocap, franka
         self.operator, self.video, self.clock = operator, video, clock
+        self.logger = logger  # a jaxview.viz.RunLogger (its errors are counted, never a fault)
+        self.t0 = clock()
+        self.log_errors = 0
         self.limits = limits or SafetyLimits()
         if pilot is None:
             devices = jax.devices()  # a second XLA CPU device, when there is one, keeps the search off the step
@@ -323,6 +327,21 @@ class HardwareRun:
             self.command = Stamped(np.asarray(result.command, float), captured, ok, self.pilot.moving, t_usable)
         self.ticks["plan"] += 1
         self.ticks["moving"] += self.pilot.moving
+        if self.logger is not None:
+            self.log_tick(pose, result.command)
+
+    def log_tick(self, pose, command) -> None:
+        """Queue this tick for the rerun logger (its own thread does the work); a logging
+        failure is counted, never a fault: the flight does not depend on the views."""
+        try:
+            from jaxview import viz
+
+            keypoints = self.pilot.planner.keypoints(self.q)
+            self.logger.tick(viz.pilot_sample(self.clock() - self.t0, self.pilot, pose, command, keypoints))
+        except Exception as exc:
+            self.log_errors += 1
+            if self.log_errors == 1:
+                log.error("rerun logging failed (counted, not a fault): %r", exc)
 
     # ------------------------------------------------------------------ search (5 Hz)
     def search_tick(self) -> None:
@@ -408,6 +427,9 @@ class HardwareRun:
             if self.video is not None:
                 with contextlib.suppress(Exception):
                     self.video.stop()
+            if self.logger is not None:
+                with contextlib.suppress(Exception):
+                    self.logger.close()
             self.tello.close()
 
     def run(self, duration_s: float) -> dict:
@@ -445,6 +467,7 @@ class HardwareRun:
             "faults": list(self.faults),
             "events": [list(e) for e in self.supervisor.events],
             "rc_rejected": self.tello.rejected_rc,
+            "log_errors": self.log_errors,
             "mocap_rejections": dict(getattr(self.mocap, "rejections", {})),
             "arm_refusals": dict(getattr(self.franka, "refusals", {})),
             **self.ticks,

@@ -110,17 +110,24 @@ def simulated_drivers(hw, scene, cfg) -> Drivers:
     return Drivers(twins.tello, twins.mocap, twins.franka, twins.operator, stand_in=twins.stand_in)
 
 
-def attach_video(drivers: Drivers, save: str | None) -> None:
-    """The Tello's camera to rerun (``save``: an .rrd) as ``drone/camera/image``."""
-    import rerun as rr
+def open_recording(args):
+    """The rerun recording of a flight (``--save``, ``--spawn``, ``--connect``), with the
+    operator's layout, or None when none was asked for."""
+    if not (args.save or args.spawn or args.connect):
+        return None
+    from jaxview import viz
 
+    return viz.recording(
+        save=args.save, spawn=args.spawn, connect=args.connect, blueprint=viz.operator_blueprint(timeline="time")
+    )
+
+
+def attach_video(drivers: Drivers, rec) -> None:
+    """The Tello's camera (to ``rec`` as ``drone/camera/image``, when there is one)."""
     from jaxview.hw.video import RerunSink, TelloVideo
 
-    rec = rr.RecordingStream("jaxview-hw")
-    if save:
-        rec.save(save)
-    drivers.video = TelloVideo(drivers.tello.tello, sinks=[RerunSink(rec)])
-    drivers.parts = (*drivers.parts, rec)
+    sinks = [] if rec is None else [RerunSink(rec, timeline="time")]
+    drivers.video = TelloVideo(drivers.tello.tello, sinks=sinks)
 
 
 def parse_args(argv):
@@ -134,7 +141,9 @@ def parse_args(argv):
     ap.add_argument("--restarts", type=int, help="global-search restarts per call")
     ap.add_argument("--no-takeoff", action="store_true", help="the drone is already flying (it still lands)")
     ap.add_argument("--video", action="store_true", help="stream the Tello's camera (to --save)")
-    ap.add_argument("--save", help="rerun recording of the camera view (.rrd)")
+    ap.add_argument("--save", help="rerun recording of the flight (.rrd): the operator's views and the camera")
+    ap.add_argument("--spawn", action="store_true", help="stream the flight to a new rerun viewer")
+    ap.add_argument("--connect", help="stream the flight to a running rerun viewer (PORT or HOST:PORT)")
     ap.add_argument("--flight-log", help="npz of every control tick (t, rc, drone, command) for jaxview characterize")
     ap.add_argument("--force", action="store_true", help="replace an existing --flight-log or --save file")
     legacy = ap.add_argument_group("the first release's flags (override the config)")
@@ -198,9 +207,11 @@ def main(argv=None) -> int:
     except (ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    rec = logger = None
     try:
+        rec = open_recording(args)
         if hw.tello.video:
-            attach_video(drivers, args.save)
+            attach_video(drivers, rec)
         run = HardwareRun(
             scene,
             drivers.tello,
@@ -214,6 +225,11 @@ def main(argv=None) -> int:
             video=drivers.video,
             flight_log=bool(args.flight_log),
         )
+        if rec is not None:
+            from jaxview import viz
+
+            logger = viz.RunLogger(rec, run.pilot.planner, timeline="time", drop_when_full=True)
+            run.logger = logger
         try:
             result = run.run(hw.duration_s)
         except PreflightError as exc:

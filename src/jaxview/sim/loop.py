@@ -45,18 +45,20 @@ class OperatorPolicy:
 
 
 def check_reachable(task: Task, ik: IK, q0: np.ndarray) -> None:
-    """Solve every step's goal offline; an unreachable one is a TaskError naming it."""
-    fast = IK(ik.arm, rate_hz=5.0, iters=30)
+    """Every step's goal must be reachable from some start: the IK's own reach check (the
+    batched multi-start its recovery runs when the arm is trapped), seeded with the
+    previous step's solution. A goal no start reaches is a TaskError naming the step and
+    how far the closest pose is."""
     q = np.asarray(q0, float)
     for k, step in enumerate(task.steps):
-        for _ in range(150):
-            q = fast.solve(q, step.position, step.rotation)
-        pos_err, rot_err = fast.errors(q, step.position, step.rotation)
-        if pos_err > 0.01 or rot_err > np.radians(5):
+        reach = ik.reach(step.position, step.rotation, q=q)
+        if not reach.reachable:
             raise TaskError(
-                f"{task.source}: step #{k + 1} ({step.name}) is not reachable: closest EE pose is "
-                f"{pos_err * 100:.1f} cm and {np.degrees(rot_err):.1f} deg away"
+                f"{task.source}: step #{k + 1} ({step.name}) is not reachable from any of {reach.starts} starts: "
+                f"closest EE pose is {reach.position_error * 100:.1f} cm and "
+                f"{np.degrees(reach.rotation_error):.1f} deg away"
             )
+        q = reach.q
 
 
 def run_sim(
@@ -71,13 +73,17 @@ def run_sim(
     record: bool = True,
     max_seconds: float | None = None,
     judge_hz: float = JUDGE_HZ,
+    log_rates: viz.LogRates | None = None,
+    sinks: dict | None = None,
 ) -> dict:
     """Run a task; writes trajectory.npz, metrics.json and run.rrd to ``out``. Returns the metrics.
 
     ``uncertainty=False`` sets Delta-p = 0 in the optimizer only (the simulated
     drone still wobbles by Delta-p): the paper's ablation. ``judge_hz``: how often
     (Hz of simulated time) the camera-true judge renders the drone's view; the
-    scripted operator reacts to what it shows."""
+    scripted operator reacts to what it shows. The recording (``record``) holds the operator's
+    views at ``log_rates`` (`jaxview.viz.LogRates`), logged off the loop's thread; ``sinks``
+    (`jaxview.viz.recording`'s ``save``, ``spawn``, ``connect``) also stream it elsewhere."""
     scene = task.scene
     cfg = (config or Config.for_scene(scene)).replace(global_restarts=restarts)
     policy = policy or OperatorPolicy()
@@ -108,13 +114,11 @@ def run_sim(
 
         compile_s = pilot.warm_up(drone.pose, q)
 
-        rec = None
+        logger = None
         if out is not None:
             out.mkdir(parents=True, exist_ok=True)
             if record:
-                rec = viz.recording(out / "run.rrd")
-                viz.log_scene(rec, scene)
-                viz.log_cost_map(rec, pilot.planner.cost_map(q, resolution=100), "cost_map_start")
+                logger = viz.sim_logger(out / "run.rrd", pilot.planner, world, log_rates, sinks)
 
         fields = (
             "t",
@@ -213,25 +217,16 @@ def run_sim(
                 ("judged", judged),
             ):
                 log[k].append(v)
-            if rec is not None and i % 5 == 0:
-                bank = pilot.bank
-                viz.log_tick(
-                    rec,
-                    sim_t,
-                    true_pose,
-                    command,
-                    pts,
-                    cfg.cost.drone_half_size,
-                    None,
-                    bank.poses,
-                    bank.cursor if len(bank) else None,
-                )
-                rec.log("metrics/view_cost", viz.rr.Scalars(float(view_cost)))
-                rec.log("metrics/visible", viz.rr.Scalars(float(visible)))
+            if logger is not None:  # a queue put: the logging thread does the rest at its own rates
+                flags = dict(view_cost=view_cost, visible=visible, collision=collision, moving=moving)
+                flags.update(occluded=view.occluded, gripper_fraction=view.gripper_fraction)
+                flags.update(fingertip_fraction=view.fingertip_fraction, clearance=log["clearance"][-1])
+                at = dict(measured=measured, qpos=world.data.qpos.copy(), metrics=flags)
+                logger.tick(viz.pilot_sample(sim_t, pilot, true_pose, command, pts, **at))
         wall = time.perf_counter() - wall0
-        if rec is not None:  # the recording is complete on disk before the run directory is published
-            rec.flush()
-            rec.disconnect()
+        logging = None
+        if logger is not None:  # the recording is complete on disk before the run directory is published
+            logging = logger.close()
 
         arrays = {k: np.asarray(v) for k, v in log.items()}
         arrays["visible"] = arrays["visible"].astype(bool)
@@ -249,6 +244,8 @@ def run_sim(
                 "compile_s": compile_s,
             }
         )
+        if logging is not None:
+            metrics["logging"] = logging
         if out is not None:
             np.savez_compressed(out / "trajectory.npz", **arrays)
             (out / "metrics.json").write_text(json.dumps(metrics, indent=2))

@@ -1,0 +1,99 @@
+"""Reading a recording back with rerun's own reader (`rerun.chunk.RrdReader`): what it holds,
+and opening it in the viewer (`jaxview replay FILE.rrd`)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+from rerun.chunk import RrdReader
+
+
+def _reader(path) -> RrdReader:
+    """rerun's reader; a stream saved by a viewer (no footer, read whole) is fine here."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="RRD file has no footer")
+        try:
+            return RrdReader(str(path))
+        except RuntimeError as exc:  # not an .rrd, truncated, a future format
+            raise ValueError(f"{path}: cannot read it as a rerun recording: {exc}") from None
+
+
+def _archetype(field) -> str | None:
+    meta = field.metadata or {}
+    name = meta.get(b"rerun:archetype")
+    return name.decode().rsplit(".", 1)[-1] if name else None
+
+
+def summary(path: str | Path, timeline: str = "sim_time") -> dict:
+    """What a .rrd holds: ``entities`` (path -> archetypes, temporal ``rows``, ``static_rows``), the
+    blueprint's ``views`` ((kind, name) pairs, empty without a blueprint) and the span of ``timeline``
+    (``t0``, ``t1`` s, None if absent)."""
+    reader = _reader(path)
+    if not reader.recordings():
+        raise ValueError(f"{path}: no recording in this file")
+    entities: dict[str, dict] = {}
+    times = []
+    for chunk in reader.stream():
+        batch = chunk.to_record_batch()
+        entry = entities.setdefault(chunk.entity_path, {"archetypes": set(), "rows": 0, "static_rows": 0})
+        entry["archetypes"].update(a for a in map(_archetype, batch.schema) if a)
+        entry["static_rows" if chunk.is_static else "rows"] += chunk.num_rows
+        if timeline in batch.schema.names:
+            times.append(np.asarray(batch.column(timeline).cast("int64").to_numpy(zero_copy_only=False)))
+    views = []
+    for bp in reader.blueprints():
+        for chunk in reader.stream(store=bp):
+            batch = chunk.to_record_batch()
+            if "ViewBlueprint:class_identifier" in batch.schema.names:
+                kind = batch.column("ViewBlueprint:class_identifier").to_pylist()[0][0]
+                names = batch.column("ViewBlueprint:display_name").to_pylist()[0] if (
+                    "ViewBlueprint:display_name" in batch.schema.names
+                ) else [None]  # fmt: skip
+                views.append((kind, names[0] if names else None))
+    t = np.concatenate(times) * 1e-9 if times else None
+    return {
+        "entities": {k: {**v, "archetypes": sorted(v["archetypes"])} for k, v in sorted(entities.items())},
+        "views": sorted(views, key=lambda v: (v[0], v[1] or "")),
+        "t0": None if t is None else float(t.min()),
+        "t1": None if t is None else float(t.max()),
+    }
+
+
+def rows(path: str | Path, entity: str, component: str, timeline: str = "sim_time") -> tuple[np.ndarray, list]:
+    """One component of one entity, temporal rows sorted by time: (times (N,) s, values: a list of
+    each row's instances, e.g. ``"Scalars:scalars"`` -> [[v], ...])."""
+    entity = "/" + entity.lstrip("/")
+    times, values = [], []
+    for chunk in _reader(path).stream():
+        if chunk.entity_path != entity or chunk.is_static:
+            continue
+        batch = chunk.to_record_batch()
+        if component not in batch.schema.names or timeline not in batch.schema.names:
+            continue
+        times.append(np.asarray(batch.column(timeline).cast("int64").to_numpy(zero_copy_only=False)) * 1e-9)
+        values += batch.column(component).to_pylist()
+    if not times:
+        return np.zeros(0), []
+    t = np.concatenate(times)
+    order = np.argsort(t, kind="stable")
+    return t[order], [values[i] for i in order]
+
+
+def scalars(path: str | Path, entity: str, timeline: str = "sim_time") -> tuple[np.ndarray, np.ndarray]:
+    """A time series: (times (N,) s, values (N,))."""
+    t, v = rows(path, entity, "Scalars:scalars", timeline)
+    return t, np.array([r[0] if r else np.nan for r in v], float)
+
+
+def viewer_command(path: str | Path, web: bool = False) -> list[str]:
+    """The command that opens ``path`` in rerun's viewer (native, or ``web`` in the browser)."""
+    return [sys.executable, "-m", "rerun", *(["--web-viewer"] if web else []), str(path)]
+
+
+def open_viewer(path: str | Path, web: bool = False) -> int:
+    """Open a recording in the viewer (blocks until it is closed); its exit code."""
+    return subprocess.call(viewer_command(path, web))
