@@ -73,7 +73,7 @@ class Pilot:
         self.command: np.ndarray | None = None
         self.transition: Transition | None = None
         self.last_q = None  # the arm state of the last tick (what a move is planned around)
-        self._move_progress = (-1, np.inf, 0)  # (waypoint index, closest approach m, ticks since)
+        self._move_progress = (-1, (np.inf, 0), (np.inf, 0))  # waypoint, (closest m, ticks since) of command, drone
         self.lock = threading.Lock()
 
     # ------------------------------------------------------------------ set-up
@@ -122,16 +122,30 @@ class Pilot:
         self.command = result.command
         return result
 
-    def _move_stalled(self, pose, waypoint, window_s: float = 3.0) -> bool:
-        """True when the drone has not come 1 cm closer to the waypoint for ``window_s``
-        (s): the move is given up and the local step takes over where the drone is."""
-        d = float(np.linalg.norm(np.asarray(pose)[:3] - np.asarray(waypoint)[:3]))
-        index, best, since = self._move_progress
-        if index != self.transition.index or d < best - 0.01:  # a new waypoint, or progress
-            self._move_progress = (self.transition.index, d, 0)
+    def _move_stalled(self, pose, waypoint) -> bool:
+        """True when the move has stopped making progress, and the local step should take
+        over where the drone is: the command (deterministic, unlike the wobbling drone) has
+        not come 1 cm closer to a waypoint it has not reached for 1 s (the tracking solve
+        settled where c1/c2 balance the pull, e.g. an alternate close to a plane), or the
+        drone has not come 1 cm closer for 5 s."""
+        tr = self.transition
+        tol = tr.tolerance if tr.index == len(tr.waypoints) - 1 else tr.corner
+        cmd = pose if self.command is None else self.command
+        d_cmd = float(np.linalg.norm(np.asarray(cmd)[:3] - np.asarray(waypoint)[:3]))
+        d_drone = float(np.linalg.norm(np.asarray(pose)[:3] - np.asarray(waypoint)[:3]))
+        index, (best_c, since_c), (best_d, since_d) = self._move_progress
+        if index != tr.index:
+            self._move_progress = (tr.index, (d_cmd, 0), (d_drone, 0))
             return False
-        self._move_progress = (index, best, since + 1)
-        return since + 1 > window_s * self.config.rates.local_hz
+        since_c = 0 if d_cmd < best_c - 0.01 or d_cmd <= tol else since_c + 1
+        since_d = 0 if d_drone < best_d - 0.01 else since_d + 1
+        best_c, best_d = (
+            (min(best_c, d_cmd) if since_c == 0 else best_c),
+            (min(best_d, d_drone) if since_d == 0 else best_d),
+        )
+        self._move_progress = (index, (best_c, since_c), (best_d, since_d))
+        hz = self.config.rates.local_hz
+        return since_c > 1.0 * hz or since_d > 5.0 * hz
 
     # ------------------------------------------------------------------ the 5 Hz refresh
     def _on_search_device(self, fn, *args):
@@ -195,7 +209,7 @@ class Pilot:
         # drone that wobbles +-5 cm may never be within 5 cm long enough; the local step refines
         tolerance = max(0.05, 1.5 * float(np.linalg.norm(self.config.cost.dp)))
         self.transition = Transition(path, tolerance=tolerance, clear=clear)
-        self._move_progress = (-1, np.inf, 0)
+        self._move_progress = (-1, (np.inf, 0), (np.inf, 0))
         return self.transition
 
     def best_alternate_cost(self) -> float:
