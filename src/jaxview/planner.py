@@ -54,16 +54,20 @@ def local_step(
     clamped to the workspace; c8 is measured from the drone's current pose.
     Returns (command (4,), SolveInfo)."""
     ctx = ob.Context(planes, arm_points(arm, arm_state), drone)
-    scale = jnp.asarray([search.local_box_xyz] * 3 + [search.local_box_yaw], drone.dtype)
-    ws_lo, ws_hi = _workspace_bounds(search, drone.dtype)
+    return solve_in_local_box(lambda x: ob.total_cost(x, ctx, cost, ob.LOCAL_TERMS), last_command, search)
+
+
+def solve_in_local_box(fun, last_command, search: SearchParams):
+    """Minimise ``fun(x)`` over the box +-local_box_xyz / +-local_box_yaw around
+    ``last_command``, clamped to the workspace; returns (x (4,), yaw wrapped; SolveInfo)."""
+    scale = jnp.asarray([search.local_box_xyz] * 3 + [search.local_box_yaw], last_command.dtype)
+    ws_lo, ws_hi = _workspace_bounds(search, last_command.dtype)
     center = jnp.clip(last_command, ws_lo, ws_hi)
     lo = jnp.maximum(-1.0, (ws_lo - center) / scale)
     hi = jnp.minimum(1.0, (ws_hi - center) / scale)
-
-    def fun(z):
-        return ob.total_cost(center + scale * z, ctx, cost, ob.LOCAL_TERMS)
-
-    z, info = minimize_box(fun, jnp.zeros(4, drone.dtype), lo, hi, search.local_iters)
+    z, info = minimize_box(
+        lambda z: fun(center + scale * z), jnp.zeros(4, last_command.dtype), lo, hi, search.local_iters
+    )
     x = center + scale * z
     return x.at[3].set(wrap_angle(x[3])), info
 
@@ -125,20 +129,12 @@ def track_step(
     terms: the arm is frozen and the operator is flying to a new view). Returns
     (command (4,), SolveInfo)."""
     ctx = ob.Context(planes, arm_points(arm, arm_state), drone)
-    scale = jnp.asarray([search.local_box_xyz] * 3 + [search.local_box_yaw], drone.dtype)
-    ws_lo, ws_hi = _workspace_bounds(search, drone.dtype)
-    center = jnp.clip(last_command, ws_lo, ws_hi)
-    lo = jnp.maximum(-1.0, (ws_lo - center) / scale)
-    hi = jnp.minimum(1.0, (ws_hi - center) / scale)
 
-    def fun(z):
-        x = center + scale * z
+    def fun(x):
         pull = jnp.sum((x[:3] - waypoint[:3]) ** 2) + 0.1 * wrap_angle(x[3] - waypoint[3]) ** 2
         return ob.total_cost(x, ctx, cost, MOVE_TERMS) + GOAL_WEIGHT * pull
 
-    z, info = minimize_box(fun, jnp.zeros(4, drone.dtype), lo, hi, search.local_iters)
-    x = center + scale * z
-    return x.at[3].set(wrap_angle(x[3])), info
+    return solve_in_local_box(fun, last_command, search)
 
 
 def clearance_points(arm_state: ArmState, planes: Planes, cost: CostParams, poses, *, arm: ArmFn):

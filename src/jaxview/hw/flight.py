@@ -51,32 +51,28 @@ STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)  # Ctrl-C, kill, a
 
 
 @contextlib.contextmanager
-def stop_signals_ignored(why: str):
-    """Ignore Ctrl-C, SIGTERM and SIGHUP inside the block (main thread only; else a no-op)."""
+def stop_signals_handled(handler):
+    """``handler`` for Ctrl-C, SIGTERM and SIGHUP inside the block (main thread only; else a no-op)."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-
-    def ignore(signum, frame):
-        log.warning("signal %d ignored: %s", signum, why)
-
-    previous = {sig: signal.signal(sig, ignore) for sig in STOP_SIGNALS}
+    previous = {sig: signal.signal(sig, handler) for sig in STOP_SIGNALS}
     try:
         yield
     finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        for sig, h in previous.items():
+            signal.signal(sig, h)
 
 
-@contextlib.contextmanager
+def stop_signals_ignored(why: str):
+    """Ignore Ctrl-C, SIGTERM and SIGHUP inside the block."""
+    return stop_signals_handled(lambda signum, frame: log.warning("signal %d ignored: %s", signum, why))
+
+
 def first_stop_signal_only():
     """The first Ctrl-C, SIGTERM or SIGHUP raises KeyboardInterrupt (so the flight lands);
     later ones are logged and ignored, so a second one before the landing cannot skip it.
-    Main thread only; elsewhere a no-op. Without it SIGTERM and SIGHUP would end the
-    process without landing."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
+    Without it SIGTERM and SIGHUP would end the process without landing."""
     pressed = []
 
     def handler(signum, frame):
@@ -86,12 +82,7 @@ def first_stop_signal_only():
         pressed.append(signum)
         raise KeyboardInterrupt(f"signal {signum}")
 
-    previous = {sig: signal.signal(sig, handler) for sig in STOP_SIGNALS}
-    try:
-        yield
-    finally:
-        for sig, h in previous.items():
-            signal.signal(sig, h)
+    return stop_signals_handled(handler)
 
 
 @dataclasses.dataclass
