@@ -301,3 +301,71 @@ def test_closest_plane_point(dtype, panel_scene):
     assert bool(any_valid)
     cp, dist, any_valid = geo.closest_plane_point(ee, Planes.empty(8, dtype))
     assert not bool(any_valid) and float(dist) == 0.0
+
+
+# --------------------------------------------------------------------------- exact distances
+def _random_obb(rng):
+    return rng.uniform(-1, 1, 3), Rotation.random(random_state=rng).as_matrix(), rng.uniform(0.005, 0.4, 3)
+
+
+def _obb_sat(ca, Ra, ha, cb, Rb, hb) -> float:
+    """Separation of two oriented boxes over their 15 SAT axes (numpy; > 0: disjoint)."""
+    best = -np.inf
+    for w in [*Ra, *Rb, *(np.cross(a, b) for a in Ra for b in Rb)]:
+        if np.linalg.norm(w) < 1e-9:
+            continue
+        w = w / np.linalg.norm(w)
+        best = max(best, abs(w @ (cb - ca)) - np.abs(Ra @ w) @ ha - np.abs(Rb @ w) @ hb)
+    return best
+
+
+def test_box_box_brute_force_against_scipy(rng):
+    """The feature-pair reference itself against a bound-constrained QP."""
+    for plane in (random_plane(rng) for _ in range(60)):
+        center, half = rng.uniform(-1.5, 1.5, 3), rng.uniform(0.02, 0.3, 3)
+        P, (c, u, v, n, hs, t) = slab_of(plane)
+        d = float(geo.box_box_distance_brute(center, jnp.eye(3), half, c, jnp.stack([u, v, n]), jnp.append(hs, t)))
+        if geo.box_planes_separation(jnp.asarray(center), jnp.asarray(half), P)[0] > 1e-6:
+            assert d == pytest.approx(ref_box_slab_distance(center, half, plane), rel=1e-5, abs=1e-7)
+
+
+def test_box_slabs_distance_equals_brute_force_on_1000_cases(rng):
+    checked = 0
+    for _ in range(1000):
+        plane = random_plane(rng)
+        center, half = rng.uniform(-1.5, 1.5, 3), rng.uniform(0.02, 0.3, 3)
+        P, (c, u, v, n, hs, t) = slab_of(plane)
+        if float(geo.box_planes_separation(jnp.asarray(center), jnp.asarray(half), P)[0]) <= 1e-9:
+            continue
+        fast = float(geo.box_slabs_distance(jnp.asarray(center), jnp.asarray(half), P)[0])
+        brute = geo.box_box_distance_brute(center, jnp.eye(3), half, c, jnp.stack([u, v, n]), jnp.append(hs, t))
+        np.testing.assert_allclose(fast, float(brute), rtol=1e-9, atol=1e-12)
+        checked += 1
+    assert checked > 900
+
+
+def test_segment_box_distance_equals_brute_force(rng):
+    checked = 0
+    for _ in range(1000):
+        p, q = rng.uniform(-1, 1, (2, 3))
+        center, half = rng.uniform(-0.5, 0.5, 3), rng.uniform(0.02, 0.3, 3)
+        args = [jnp.asarray(a) for a in (p, q, center, half)]
+        if float(geo.segment_box_separation(*args)) <= 1e-9:
+            continue
+        starts, ends = geo.box_edges(args[2], jnp.eye(3), args[3])
+        brute = min(
+            float(jnp.min(geo.point_box_distance(jnp.stack(args[:2]), args[2], jnp.eye(3), args[3]))),
+            float(jnp.min(geo.segments_distance(args[0], args[1], starts, ends))),
+        )
+        np.testing.assert_allclose(float(geo.segment_box_distance(*args)), brute, rtol=1e-9, atol=1e-12)
+        checked += 1
+    assert checked > 800
+
+
+def test_obb_reference_sat_agrees_with_brute_force_sign(rng):
+    """Disjoint random box pairs have a positive brute-force distance at least their SAT separation."""
+    for _ in range(200):
+        a, b = _random_obb(rng), _random_obb(rng)
+        sep = _obb_sat(*a, *b)
+        if sep > 1e-6:
+            assert float(geo.box_box_distance_brute(*a, *b)) >= sep - 1e-9

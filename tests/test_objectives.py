@@ -155,9 +155,137 @@ def test_occlusion_hull_reaches_past_joint_7_by_occlusion_reach():
     ctx = ob.make_context(Planes.empty(4, jnp.float64), arm, [0.0, 0.0, 1.0, 0.0])
     drone = np.array([0.3, -1.5, 1.0])  # 2 m behind the EE along the wrist, 0.3 m aside
     x = jnp.asarray([*drone, np.arctan2(ee[1] - drone[1], ee[0] - drone[0])])
-    paper = jv.Config(occlusion_reach=0.0).cost
-    ours = jv.Config(occlusion_reach=0.8).cost
+    paper = jv.CostParams.paper()
+    reach = jv.CostParams.paper(occlusion_reach=0.8)
     np.testing.assert_allclose(ob.occlusion_polyline(ctx, paper)[-1], j7)  # the paper's hull ends at joint 7
-    np.testing.assert_allclose(ob.occlusion_polyline(ctx, ours)[-1], j7 + 0.8 * (ee - j7))
+    np.testing.assert_allclose(ob.occlusion_polyline(ctx, reach)[-1], j7 + 0.8 * (ee - j7))
     assert float(ob.c7_manipulator_occlusion(x, ctx, paper)) == 0.0
-    assert float(ob.c7_manipulator_occlusion(x, ctx, ours)) > 0.0
+    assert float(ob.c7_manipulator_occlusion(x, ctx, reach)) > 0.0
+    # ours: the wrist capsule joint 7 .. flange (occlusion_reach 0.5) lies across the view too
+    starts, ends, _ = ob.occluder_capsules(ctx, CFG)
+    np.testing.assert_allclose(ends[-2], j7 + 0.5 * (ee - j7))
+    assert float(ob.c7_manipulator_occlusion(x, ctx, CFG)) > 0.0
+
+
+# --------------------------------------------------------------------------- the departures from the paper
+PAPER = jv.CostParams.paper()
+
+
+def _wall_context(ee=(0.0, 0.0, 1.0)):
+    wall = jv.Plane("wall", (1.0, 0.0, 1.0), (-1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (2.0, 2.0))
+    arm = np.array([[0, 0, 0.0], [0, 0, 0.3], [0, 0, 0.3], [0, 0, 0.6], [0, 0, 0.8], [0, 0, 0.9], list(ee)])
+    return ob.make_context(jv.Scene("wall", (wall,)).to_planes(dtype=jnp.float64), arm, [0.0, 0.0, 1.0, 0.0])
+
+
+@pytest.mark.parametrize("term", ["c1", "c2"])
+def test_inside_a_collision_the_gradient_pushes_out(term):
+    """The paper's g(d_+) is flat (1) inside a collision; ours adds (d_-/sigma)^2, whose
+    gradient points out of the wall (c1) and off the arm (c2)."""
+    ctx = _wall_context()
+    x = jnp.asarray([0.95, 0.3, 1.0, 0.0]) if term == "c1" else jnp.asarray([0.05, 0.0, 0.7, 0.0])
+    f = ob.TERM_FUNCTIONS[term]
+    assert float(jnp.linalg.norm(jax.grad(f)(x, ctx, PAPER))) == pytest.approx(0.0, abs=1e-9)
+    g = np.asarray(jax.grad(f)(x, ctx, CFG))
+    if term == "c1":
+        assert g[0] > 1.0  # descending -g moves the drone to -x, out of the wall at x = 1
+    else:
+        assert np.hypot(g[0], g[1]) > 1.0 and g[0] < 0.0  # off the arm's axis at x = y = 0, toward +x
+    # deeper costs more: monotone in the depth
+    deeper = x.at[0].add(0.02) if term == "c1" else x.at[0].add(-0.02)
+    assert float(f(deeper, ctx, CFG)) > float(f(x, ctx, CFG))
+
+
+def test_c6_has_no_plateau_when_the_occluding_plane_is_near_the_ee():
+    """A panel 5 cm in front of the EE, the drone 1 m behind the panel: the paper's depth
+    stops at the EE's 5 cm (no gradient for the drone); ours is the drone's way out."""
+    panel = jv.Plane("panel", (0.5, 0.0, 1.0), (-1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.6, 0.6))
+    arm = np.array([[0, 0, 0.0], [0, 0, 0.3], [0, 0, 0.3], [0, 0, 0.6], [0.2, 0, 0.8], [0.35, 0, 1.0], [0.45, 0, 1.0]])
+    ctx = ob.make_context(jv.Scene("p", (panel,)).to_planes(dtype=jnp.float64), arm, [0.0, 0.0, 1.0, 0.0])
+    x = jnp.asarray([1.5, 0.05, 1.15, np.pi])
+    g_paper = jax.grad(ob.c6_environment_occlusion)(x, ctx, PAPER)
+    g_ours = jax.grad(ob.c6_environment_occlusion)(x, ctx, CFG)
+    assert float(jnp.linalg.norm(g_paper[:3])) < 1e-9
+    assert float(jnp.linalg.norm(g_ours[:3])) > 1e-3
+    assert float(ob.c6_environment_occlusion(x, ctx, CFG)) > float(ob.c6_environment_occlusion(x, ctx, PAPER))
+
+
+def test_c6_a_plane_the_ee_touches_occludes_only_a_drone_behind_it():
+    ctx = _wall_context(ee=(0.985, 0.0, 1.0))  # the TCP 5 mm into the wall's 2 cm slab: pressing a button
+    front = jnp.asarray([0.4, 0.2, 1.0, 0.0])
+    assert float(ob.c6_environment_occlusion(front, ctx, CFG)) == 0.0
+
+
+def test_cone_c7_grows_monotonically_as_a_link_crosses_the_line_of_sight():
+    """Slide a forearm across the line of sight: the cone's c7 rises to one peak on the
+    line and falls, with no dip between the paper's rays (whose c7 has one)."""
+    ee = np.array([0.0, 0.0, 1.0])
+    cone = jv.CostParams(occlusion_model="cone", w7=50.0)
+    x = jnp.asarray([-1.0, 0.0, 1.0, 0.0])  # 1 m behind the EE, looking at it along +x
+    values = []
+    for y in np.linspace(-0.3, 0.3, 121):
+        link = np.array([[-0.5, y, 0.0], [-0.5, y, 2.0]])  # a vertical link 0.5 m in front of the camera
+        arm = np.array([link[0], link[0], link[0], link[0], link[0], link[1], ee])
+        arm[5] = [-0.5, y, 2.0]
+        ctx = ob.make_context(Planes.empty(4, jnp.float64), arm, [0.0, 0.0, 1.0, 0.0])
+        values.append(float(ob.c7_manipulator_occlusion(x, ctx, cone)))
+    v = np.asarray(values)
+    peak = int(np.argmax(v))
+    assert abs(np.linspace(-0.3, 0.3, 121)[peak]) < 0.01 and v[peak] > 0.5
+    assert np.all(np.diff(v[: peak + 1]) >= -1e-12) and np.all(np.diff(v[peak:]) <= 1e-12)
+    assert v[0] == 0.0 and v[-1] == 0.0
+
+
+def test_cone_occluders_use_the_mjcf_radii_and_the_fk_hand_axis():
+    """The cone's capsules carry the bundled Panda's collision radii, and the hand lies
+    across the fingers (the EE site's y axis from forward kinematics)."""
+    import mujoco
+
+    arm = jv.Arm()
+    m = arm.mj_model
+    radius = {m.geom(i).name: float(m.geom_size[i, 0]) for i in range(m.ngeom)}
+    expected = [radius[g] for g in ("link0_geom", "link2_geom", "link3_geom", "link4_geom", "link6_geom", "link7_geom")]
+    np.testing.assert_allclose(CFG.link_radii, expected)
+    q = np.array([0.3, -0.5, 0.2, -2.0, 0.4, 1.5, 0.9])
+    d = mujoco.MjData(m)
+    d.qpos[:7] = q
+    mujoco.mj_kinematics(m, d)
+    hand = d.geom_xmat[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "hand_geom")].reshape(3, 3)
+    np.testing.assert_allclose(
+        np.asarray(arm.hand_axis(jnp.asarray(q))), hand[:, 1], atol=1e-5
+    )  # the MJCF quats have 6 digits
+    from jaxview.planner import arm_context
+    from jaxview.types import ArmState
+
+    ctx = arm_context(arm, ArmState(joints=jnp.asarray(q)), Planes.empty(4, jnp.float64), jnp.zeros(4))
+    starts, ends, radii = ob.occluder_capsules(ctx, CFG)
+    np.testing.assert_allclose(np.asarray(radii), [*expected, CFG.hand_radius])
+    np.testing.assert_allclose(
+        np.asarray(ends[-1] - starts[-1]), 2 * CFG.hand_half_width * hand[:, 1], atol=1e-5
+    )  # the MJCF quats have 6 digits
+
+
+@pytest.mark.parametrize("term", ["c1", "c2", "c6", "c7"])
+def test_paper_and_cone_forms_match_central_differences(term, panel_scene, rng):
+    ctx = context(panel_scene)
+    for cfg in (PAPER, jv.CostParams(occlusion_model="cone", w7=50.0)):
+        f = jax.jit(lambda x, cfg=cfg: ob.TERM_FUNCTIONS[term](x, ctx, cfg))
+        g = jax.jit(jax.grad(lambda x, cfg=cfg: ob.TERM_FUNCTIONS[term](x, ctx, cfg)))
+        h, checked = 1e-6, 0
+        for x in random_states(rng, 15):
+            x = jnp.asarray(x)
+            fwd = np.array([(f(x + h * e) - f(x)) / h for e in jnp.eye(4)])
+            bwd = np.array([(f(x) - f(x - h * e)) / h for e in jnp.eye(4)])
+            fd = (fwd + bwd) / 2
+            if np.max(np.abs(fwd - bwd)) > 1e-3 * (1 + np.max(np.abs(fd))):
+                continue  # within h of a kink
+            np.testing.assert_allclose(np.asarray(g(x)), fd, rtol=1e-4, atol=1e-6 * (1 + np.max(np.abs(fd))))
+            checked += 1
+        assert checked >= 10
+
+
+def test_objective_choices_are_validated():
+    with pytest.raises(ValueError, match="objectives"):
+        jv.Config(objectives="mine")
+    with pytest.raises(ValueError, match="occlusion_model"):
+        jv.Config.from_dict({"cost": {"occlusion_model": "voxels"}})
+    assert jv.Config.from_dict({"cost": {"objectives": "paper"}}).cost.objectives == "paper"

@@ -124,6 +124,11 @@ class Arm:
 
     __call__ = keypoints
 
+    def hand_axis(self, q: jax.Array) -> jax.Array:
+        """(3,) unit axis across the gripper: the EE site's y axis, along which the
+        Panda's fingers open (the objectives' hand capsule lies along it)."""
+        return self.site_poses(q)[1][-1][:, 1]
+
     def mujoco_keypoints(self, q: np.ndarray) -> np.ndarray:
         """Reference: the same keypoints from C MuJoCo's mj_kinematics."""
         d = mujoco.MjData(self.mj_model)

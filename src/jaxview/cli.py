@@ -52,6 +52,16 @@ def _metrics_table(title: str, metrics: dict):
     return table
 
 
+def _sim_config(args):
+    """The `Config` of ``--config`` (default: the defaults), with ``--objectives`` applied."""
+    from jaxview.config import Config, CostParams
+
+    cfg = Config.load_yaml(args.config) if args.config else Config()
+    if args.objectives == "paper":
+        cfg = cfg.replace(cost=CostParams.paper(camera=cfg.cost.camera, dp=cfg.cost.dp))
+    return cfg
+
+
 def cmd_sim(args) -> int:
     from rich.console import Console
 
@@ -74,6 +84,7 @@ def cmd_sim(args) -> int:
             progress=not args.quiet,
             max_seconds=args.max_seconds,
             sinks=_sinks(args, save),
+            config=_sim_config(args),
         )
     Console().print(
         _metrics_table(f"jaxview sim {task.name} -> {args.out} (run.rrd, trajectory.npz, metrics.json)", metrics)
@@ -123,7 +134,14 @@ def cmd_evaluate(args) -> int:
     check_new(args.out, args.force)
     tasks = Path(args.tasks) if args.tasks else bundled.data_dir("tasks")
     with atomic_dir(args.out, args.force) as tmp:
-        summary = evaluate(tasks, tmp, seeds=args.seeds, restarts=args.restarts, progress=not args.quiet)
+        summary = evaluate(
+            tasks,
+            tmp,
+            seeds=args.seeds,
+            restarts=args.restarts,
+            progress=not args.quiet,
+            ablation_seeds=args.ablation_seeds,
+        )
     Console().print(markdown_table(summary))
     print(f"wrote {args.out}/results.md, results.json, results.png")
     return 0
@@ -340,6 +358,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=_bounded(int, 0, 2**31 - 1), default=0)
     p.add_argument("--out", default="out/sim")
     p.add_argument("--no-uncertainty", action="store_true", help="Delta-p = 0 in the optimizer (not the drone)")
+    p.add_argument("--config", help="config YAML (nested sections; default: the built-in constants)")
+    p.add_argument(
+        "--objectives",
+        choices=("jaxview", "paper"),
+        help="paper: the paper's c1, c2, c6, c7 and Table I w7 (the ablation); default: the config's",
+    )
     p.add_argument("--restarts", type=restarts, default=128, help="global-search restarts per 5 Hz call")
     p.add_argument(
         "--max-seconds", type=_bounded(float, 0.0, MAX_SIM_S, lo_open=True), help="stop after this much simulated time"
@@ -358,6 +382,12 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("evaluate", help="three tasks x seeds, with and without uncertainty")
     p.add_argument("--tasks")
     p.add_argument("--seeds", type=_bounded(int, 1, 1000), default=10)
+    p.add_argument(
+        "--ablation-seeds",
+        type=_bounded(int, 0, 1000),
+        default=None,
+        help="seeds of the paper's objectives, with and without Delta-p (default: --seeds; 0: no ablation)",
+    )
     p.add_argument("--restarts", type=restarts, default=128)
     p.add_argument("--out", default="out/evaluate")
     p.add_argument("--quiet", action="store_true")

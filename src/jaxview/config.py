@@ -61,13 +61,31 @@ class CostParams:
     leaving the level camera's +-19.8 deg vertical field; 0 turns it off), with
     ``fov_margin`` the fraction of the half field of view the EE may use.
 
-    Arm occlusion, two departures from the paper, measured with the simulator's
+    Arm occlusion (``occlusion_model: rays``), two departures from the paper, measured with the simulator's
     camera-true judge (task 1, seeds 3-5: the gripper under half visible in 52 % of
     tracking frames with the paper's values, 18 % with these): ``w7`` is 2000, not 100,
     because c7 can never exceed w7 * robot_width^2, so at 100 a fully occluded view cost
     at most 1, less than the c4/c5 trade-offs it competes with; and the occlusion hull
     reaches ``occlusion_reach`` (0.5) of the way from joint 7 to the EE, because the
     wrist link and flange hide the hand too (0 and w7 = 100 reproduce the paper).
+
+    ``objectives`` picks the formulation of c1, c2 and c6 (`jaxview.objectives`):
+    ``"jaxview"`` (default: exact distances with a penetration penalty inside, c6
+    measured by drone displacement) or ``"paper"``, the paper's as its reference
+    implementation computes them (exact distances clamped at contact, c6's depth may
+    end at the EE, the occlusion hull ends at joint 7); `CostParams.paper` also sets
+    the paper's ``w7`` and ``occlusion_reach``.
+
+    ``occlusion_model`` picks c7: ``"rays"`` (default), the paper's ray-sampled hull
+    on the polyline to ``occlusion_reach``; or ``"cone"``, `objectives.c7_cone`, a
+    monotone depth of the arm's own capsules in a cone camera -> EE: ``link_radii`` (m)
+    per polyline segment base..joint 7 and joint 7 .. flange (the bundled Panda MJCF's
+    collision radii), and the hand, a capsule of ``hand_radius`` across
+    ``2 hand_half_width`` centred ``hand_reach`` of the way from joint 7 to the EE
+    (across the fingers when the arm is given as joint angles, else its core on the
+    gripper axis), counted from ``occlusion_margin`` (m) before contact; it wants w7
+    about 50. The cone is not the default because the camera-true judge measured it
+    worse on task 1 (README, "Visibility").
 
     View constants: ``f_fov`` (-), ``d_min`` (m), ``sigma`` (m) and ``P`` (-)
     of g(x) = exp(-(x^2/(2 sigma^2))^P), ``theta_ref`` (rad), ``eps`` (m).
@@ -88,6 +106,13 @@ class CostParams:
     w_fov: float = 1000.0
     fov_margin: float = 0.8
     occlusion_reach: float = 0.5
+    link_radii: tuple[float, ...] = (0.07, 0.06, 0.06, 0.06, 0.05, 0.045)
+    hand_reach: float = 0.7
+    hand_half_width: float = 0.07
+    hand_radius: float = 0.03
+    occlusion_margin: float = 0.02
+    objectives: str = static("jaxview")
+    occlusion_model: str = static("rays")
     f_fov: float = 2.0
     d_min: float = 0.3
     sigma: float = 0.1
@@ -95,6 +120,12 @@ class CostParams:
     eps: float = 0.1
     P: int = static(3)
     camera: Camera = Camera()
+
+    @classmethod
+    def paper(cls, **changes: Any) -> CostParams:
+        """The paper's formulation of c1, c2, c6, c7 and its Table I weights (w7 = 100,
+        occlusion hull ending at joint 7); ``changes`` override fields."""
+        return dataclasses.replace(cls(), **{"objectives": "paper", "w7": 100.0, "occlusion_reach": 0.0, **changes})
 
     def weights(self) -> dict[str, float]:
         """The weights keyed by term name ``c1``..``c9`` and ``fov``."""
@@ -385,6 +416,14 @@ def _coerce(section: str | None, name: str, value: Any, source: str) -> Any:
         if unknown:
             raise ValueError(f"{source}: unknown camera key(s) {sorted(unknown)}")
         return Camera(**{k: number(v, source, f"{path}.{k}", **BOUNDS[f"{path}.{k}"]) for k, v in value.items()})
+    if path in CHOICES:
+        if value not in CHOICES[path]:
+            raise ValueError(f"{source}: config key {path!r} must be one of {list(CHOICES[path])}, got {value!r}")
+        return value
+    if path == "cost.link_radii":
+        if not isinstance(value, list | tuple) or not value:
+            raise ValueError(f"{source}: config key {path!r} must be a non-empty list of radii (m)")
+        return numbers(value, len(value), source, path, **BOUNDS[path])
     if isinstance(default, tuple):
         return numbers(value, len(default), source, path, **BOUNDS[path])
     return number(value, source, path, **BOUNDS[path])
@@ -411,6 +450,12 @@ def _count(lo: int, hi: int) -> dict[str, Any]:
     return {"lo": lo, "hi": hi, "integer": True}
 
 
+# The allowed values of the fields that are names, not numbers.
+CHOICES: dict[str, tuple[str, ...]] = {
+    "cost.objectives": ("jaxview", "paper"),
+    "cost.occlusion_model": ("rays", "cone"),
+}
+
 # The allowed range of every field (dotted path -> bounds of `validate.number`; tuples element-wise).
 BOUNDS: dict[str, dict[str, Any]] = {
     "cost.dp": {"lo": 0.0, "hi": 1.0},
@@ -420,6 +465,11 @@ BOUNDS: dict[str, dict[str, Any]] = {
     "cost.w_fov": _WEIGHT,
     "cost.fov_margin": _positive(1.0),
     "cost.occlusion_reach": {"lo": 0.0, "hi": 0.9},
+    "cost.link_radii": {"lo": 0.0, "hi": 1.0},
+    "cost.hand_reach": {"lo": 0.0, "hi": 0.95},
+    "cost.hand_half_width": {"lo": 0.0, "hi": 1.0},
+    "cost.hand_radius": {"lo": 0.0, "hi": 1.0},
+    "cost.occlusion_margin": {"lo": 0.0, "hi": 1.0},
     "cost.f_fov": {"lo": 0.0, "hi": 100.0},
     "cost.d_min": {"lo": 0.0, "hi": 10.0},
     "cost.sigma": _positive(10.0),
@@ -472,6 +522,10 @@ def _validate(cfg: Config) -> None:
     """Reject configurations that would silently produce garbage: every field finite,
     of its kind and within `BOUNDS`; the workspace non-empty; the screening within the restarts."""
     for path, value in _fields(cfg):
+        if path in CHOICES:
+            if value not in CHOICES[path]:
+                raise ValueError(f"config: {path} must be one of {list(CHOICES[path])}, got {value!r}")
+            continue
         for v in value if isinstance(value, tuple) else (value,):
             number(v, "config", path, **BOUNDS[path])
     lo, hi = cfg.search.workspace_min, cfg.search.workspace_max

@@ -44,6 +44,7 @@ from jaxview.types import Planes
 TINY = 1e-20
 AXIS_EPS = 1e-9  # squared norm below which a candidate axis is degenerate
 NEG = -1e6  # separation given to a masked axis (never wins the max)
+EE_CONTACT = 0.02  # m: an EE this close to a plane's surface touches it (c6)
 
 _EYE = np.eye(3)
 _CORNER_SIGNS = np.array(list(itertools.product((-1.0, 1.0), repeat=3)))  # (8, 3)
@@ -201,7 +202,7 @@ def viewing_ray_origins(cam: jax.Array, half: jax.Array) -> jax.Array:
     return jnp.concatenate([cuboid_corners(cam, half), cam[None, :]])
 
 
-def rays_planes_penetration(origins: jax.Array, apex: jax.Array, planes: Planes) -> jax.Array:
+def rays_planes_penetration(origins: jax.Array, apex: jax.Array, planes: Planes, drone_side: bool = False) -> jax.Array:
     """(C,) how deep each plane cuts the viewing hull (m, >= 0), from its rays.
 
     For each ray (origin -> apex) and plane rectangle (mid-surface) this is
@@ -219,6 +220,14 @@ def rays_planes_penetration(origins: jax.Array, apex: jax.Array, planes: Planes)
     only a rectangle corner poking between the rays (tests measure how deep
     such a miss can be). Continuous and piecewise smooth; elementwise math
     over (rays x planes), the hot path of c6.
+
+    ``drone_side``: count only the ways out that move the ray's origin (the
+    drone): its end crossing the plane (|h| of the origin) or the pierce point
+    leaving through an edge, not the apex end crossing it. The apex (the EE) does
+    not move with the drone, so with the plane closer to the EE than to the
+    drone the plain depth is |h| of the EE, a plateau with zero gradient. A plane
+    the EE touches (within its half-thickness + ``EE_CONTACT``: a button the
+    gripper presses) then occludes only a drone behind it.
     """
     o = origins[:, None, :] - planes.center[None, :, :]  # (R, C, 3)
     e = apex[None, :] - planes.center  # (C, 3)
@@ -226,13 +235,16 @@ def rays_planes_penetration(origins: jax.Array, apex: jax.Array, planes: Planes)
     h_o, u_o, v_o = dot3(o, n), dot3(o, u), dot3(o, v)  # (R, C)
     h_e, u_e, v_e = dot3(e, n), dot3(e, u), dot3(e, v)  # (C,)
     crosses = h_o * h_e < 0.0
+    if drone_side:
+        touching = jnp.abs(h_e) <= planes.half_thickness + EE_CONTACT
+        crosses = jnp.where(touching, h_o < 0.0, crosses)
     nd, ud, vd = h_e - h_o, u_e - u_o, v_e - v_o  # ray direction in plane coordinates
     t = h_o / jnp.where(crosses, -nd, 1.0)
     in_u = planes.half_size[:, 0] - jnp.abs(u_o + t * ud)
     in_v = planes.half_size[:, 1] - jnp.abs(v_o + t * vd)
     exit_u = in_u * jnp.abs(nd) * jax.lax.rsqrt(jnp.maximum(nd * nd + ud * ud, TINY))
     exit_v = in_v * jnp.abs(nd) * jax.lax.rsqrt(jnp.maximum(nd * nd + vd * vd, TINY))
-    clear = jnp.minimum(jnp.abs(h_o), jnp.abs(h_e))
+    clear = jnp.abs(h_o) if drone_side else jnp.minimum(jnp.abs(h_o), jnp.abs(h_e))
     pierced = crosses & (in_u > 0.0) & (in_v > 0.0)
     depth = jnp.where(pierced, jnp.minimum(jnp.minimum(exit_u, exit_v), clear), 0.0)
     return jnp.max(depth, axis=0)
@@ -247,6 +259,12 @@ def segments_distance(p1, q1, p2, q2) -> jax.Array:
     """Euclidean distance between segments [p1, q1] and [p2, q2] (broadcasting
     over leading axes); exact, including parallel and zero-length segments
     (closest-point clamping, Ericson 2005, sec. 5.1.9)."""
+    return segments_closest(p1, q1, p2, q2)[2]
+
+
+def segments_closest(p1, q1, p2, q2) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Closest points of segments [p1, q1] and [p2, q2]: their parameters s, t in
+    [0, 1] along each segment and the distance (m), broadcasting over leading axes."""
     small = 1e-12
     d1, d2, r = q1 - p1, q2 - p2, p1 - p2
     a, e, f = dot3(d1, d1), dot3(d2, d2), dot3(d2, r)
@@ -262,7 +280,7 @@ def segments_distance(p1, q1, p2, q2) -> jax.Array:
     s = jnp.where(e > small, s, jnp.clip(_safe_div(-c, a, small), 0.0, 1.0))
     t = jnp.clip(t_free, 0.0, 1.0)
     diff = (p1 + s[..., None] * d1) - (p2 + t[..., None] * d2)
-    return safe_norm(diff)
+    return s, t, safe_norm(diff)
 
 
 def rays_polyline_distance(origins: jax.Array, apex: jax.Array, points: jax.Array) -> jax.Array:
@@ -348,3 +366,135 @@ def closest_plane_point(point: jax.Array, planes: Planes) -> tuple[jax.Array, ja
     any_valid = jnp.any(planes.mask)
     cp = jnp.where(any_valid, cps[k], point)
     return cp, jnp.where(any_valid, dists[k], 0.0), any_valid
+
+
+# --------------------------------------------------------------------------- exact distances (disjoint shapes)
+def point_box_distance(point, center, axes, half) -> jax.Array:
+    """Euclidean distance (m) of points (..., 3) to a solid oriented box (0 inside):
+    ``axes`` (3, 3) holds the box's unit axes as rows, ``half`` its half-extents."""
+    local = jnp.stack([dot3(point - center, axes[k]) for k in range(3)], axis=-1)
+    return safe_norm(jnp.maximum(jnp.abs(local) - half, 0.0))
+
+
+def box_vertices(center, axes, half) -> jax.Array:
+    """(8, 3) corners of an oriented box (axes as rows)."""
+    return center + (jnp.asarray(_CORNER_SIGNS, center.dtype) * half) @ axes
+
+
+def box_edges(center, axes, half) -> tuple[jax.Array, jax.Array]:
+    """The 12 edges of an oriented box as (starts (12, 3), ends (12, 3))."""
+    dirs = jnp.asarray(_EDGE_DIRS, center.dtype) * half  # (12, 3) half-edge, local
+    mids = jnp.asarray(_EDGE_OFFSETS, center.dtype) * half
+    return center + (mids - dirs) @ axes, center + (mids + dirs) @ axes
+
+
+def box_box_distance_brute(center_a, axes_a, half_a, center_b, axes_b, half_b) -> jax.Array:
+    """Exact Euclidean distance (m) between two disjoint oriented boxes by every
+    feature pair: A's 8 vertices to B, B's 8 vertices to A, the 144 edge pairs (the
+    closest features of disjoint polytopes are a vertex and a face or two edges).
+    The reference the fast `box_slabs_distance` is tested against. Overlapping
+    boxes get a positive value that means nothing."""
+    va = point_box_distance(box_vertices(center_a, axes_a, half_a), center_b, axes_b, half_b)
+    vb = point_box_distance(box_vertices(center_b, axes_b, half_b), center_a, axes_a, half_a)
+    pa, qa = box_edges(center_a, axes_a, half_a)
+    pb, qb = box_edges(center_b, axes_b, half_b)
+    ee = segments_distance(pa[:, None], qa[:, None], pb[None], qb[None])
+    return jnp.minimum(jnp.minimum(jnp.min(va), jnp.min(vb)), jnp.min(ee))
+
+
+def _cross_e(k: int, s: jax.Array) -> jax.Array:
+    """e_k x s for a unit basis vector e_k and vectors s (..., 3)."""
+    zero = jnp.zeros_like(s[..., 0])
+    x, y, z = s[..., 0], s[..., 1], s[..., 2]
+    return jnp.stack([(zero, -z, y), (z, zero, -x), (-y, x, zero)][k], axis=-1)
+
+
+def box_slabs_distance(center: jax.Array, half: jax.Array, planes: Planes) -> jax.Array:
+    """(C,) exact Euclidean distance (m) of an axis-aligned box to each disjoint plane slab.
+
+    The closest features of two disjoint boxes are a vertex and the other box, or
+    two edges whose common normal is the cross of their directions. So: the least
+    of the box's 8 corners to the slab, the slab's 8 corners to the box (both exact
+    by clamping) and, for the edge-edge case, the pairs of edges that support the two
+    along each edge-cross axis w = e_k x s (k = x, y, z; s = u, v, n): the closest
+    pair's common normal is one of these axes, and every pair is no closer than the
+    answer. 25 small distances instead of 144 edge pairs, written out per component
+    so that the work is elementwise over planes; tested against the brute force and
+    MuJoCo's `mj_geomDistance`. Overlapping shapes get a positive
+    value that means nothing: `signed_box_planes_distance` takes the sign and the
+    depth from the SAT."""
+    c, u, v, n = planes.center, planes.u, planes.v, planes.normal  # (C, 3)
+    a, b, t = planes.half_size[:, 0], planes.half_size[:, 1], planes.half_thickness  # (C,)
+    slab_axes, slab_half = (u, v, n), (a, b, t)
+    d = c - center  # (C, 3) box centre -> slab centre
+    signs = jnp.asarray(_CORNER_SIGNS, center.dtype)[:, None, :]  # (8, 1, 3)
+    # the box's corners to each slab, clamped in the slab's frame (8, C)
+    r = signs * half - d
+    out = jnp.stack([jnp.abs(dot3(r, ax)) - h for ax, h in zip(slab_axes, slab_half, strict=True)], axis=-1)
+    d_corners = jnp.min(safe_norm(jnp.maximum(out, 0.0)), axis=0)
+    # each slab's corners to the box (8, C)
+    corner = d + (signs[..., 0] * a)[..., None] * u + (signs[..., 1] * b)[..., None] * v
+    corner = corner + (signs[..., 2] * t)[..., None] * n
+    d_slab_corners = jnp.min(safe_norm(jnp.maximum(jnp.abs(corner) - half, 0.0)), axis=0)
+    # the edge-edge case: for each of the 9 axes w = e_k x s, the edges that support the
+    # two along it (all 9, not the one of largest separation: axis-aligned planes tie,
+    # and a tie's supports can be face midlines that miss the contact); one batched call
+    eye = np.eye(3)
+    k_of, s_of = np.divmod(np.arange(9), 3)
+    s_axis = jnp.stack([slab_axes[j] for j in s_of])  # (9, C, 3)
+    s_half = jnp.stack([slab_half[j] for j in s_of])  # (9, C)
+    w = jnp.stack([_cross_e(k, slab_axes[j]) for k, j in zip(k_of, s_of, strict=True)])  # unnormalised
+    w = w * jnp.where(dot3(w, d) < 0.0, -1.0, 1.0)[..., None]  # box -> slab
+    free_k = jnp.asarray(eye[k_of], center.dtype)[:, None, :]  # (9, 1, 3)
+    box_mid = center + (1.0 - free_k) * jnp.sign(w) * half  # the box's edge along e_k extreme along w
+    box_half_edge = free_k * half
+    slab_mid = c  # the slab's edge along s extreme along -w
+    for i, (ax, h) in enumerate(zip(slab_axes, slab_half, strict=True)):
+        other = jnp.asarray(s_of != i, center.dtype)[:, None]  # (9, 1)
+        slab_mid = slab_mid - (other * jnp.sign(dot3(w, ax)) * h)[..., None] * ax
+    slab_half_edge = s_half[..., None] * s_axis
+    d_edges = segments_distance(
+        box_mid - box_half_edge, box_mid + box_half_edge, slab_mid - slab_half_edge, slab_mid + slab_half_edge
+    )
+    return jnp.minimum(jnp.minimum(d_corners, d_slab_corners), jnp.min(d_edges, axis=0))
+
+
+def segment_box_distance(p, q, center, half) -> jax.Array:
+    """Exact Euclidean distance (m) between a segment and a disjoint axis-aligned box:
+    the least of its two ends to the box and of the segment to the box edge that
+    supports the box along the segment-edge cross axis (q - p) x e_k of largest
+    separation (the closest features are an end and the box, or the segment and an
+    edge, whose common normal is then that cross axis)."""
+    ends = safe_norm(jnp.maximum(jnp.abs(jnp.stack([p, q]) - center) - half, 0.0))
+    d = q - p
+    raw = jnp.stack([-_cross_e(k, d) for k in range(3)])  # d x e_k, (3, 3)
+    sq = dot3(raw, raw)
+    ok = sq > AXIS_EPS
+    w = raw / jnp.sqrt(jnp.where(ok, sq, 1.0))[:, None]
+    w = w * jnp.where(dot3(w, center - 0.5 * (p + q)) < 0.0, -1.0, 1.0)[:, None]  # segment -> box
+    gap = dot3(w, center) - jnp.sum(jnp.abs(w) * half, axis=-1) - jnp.maximum(dot3(w, p), dot3(w, q))
+    onehot = (jnp.arange(3) == jnp.argmax(jnp.where(ok, gap, NEG))).astype(center.dtype)  # (3,)
+    eye = jnp.eye(3, dtype=center.dtype)
+    mids = center - (1.0 - eye) * jnp.sign(w) * half  # (3, 3): the supporting edge along e_k
+    mid = jnp.sum(onehot[:, None] * mids, axis=0)
+    half_edge = onehot * half
+    return jnp.minimum(jnp.min(ends), segments_distance(p, q, mid - half_edge, mid + half_edge))
+
+
+def signed_box_planes_distance(center: jax.Array, half: jax.Array, planes: Planes) -> jax.Array:
+    """(C,) signed distance (m) of an axis-aligned box to every plane slab: the exact
+    Euclidean distance when disjoint, minus the exact penetration depth when they
+    overlap (the sign and the depth from the SAT of `box_planes_separation`)."""
+    sat = box_planes_separation(center, half, planes)
+    return jnp.where(sat > 0.0, box_slabs_distance(center, half, planes), sat)
+
+
+def signed_polyline_box_distance(points: jax.Array, center, half) -> jax.Array:
+    """(K-1,) signed distance (m) of each segment of a polyline (K, 3) to an
+    axis-aligned box: exact when disjoint, minus the SAT depth when overlapping."""
+
+    def one(p, q):
+        sat = segment_box_separation(p, q, center, half)
+        return jnp.where(sat > 0.0, segment_box_distance(p, q, center, half), sat)
+
+    return jax.vmap(one)(points[:-1], points[1:])

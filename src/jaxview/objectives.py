@@ -51,16 +51,22 @@ def collision_half_extents(cfg: CostParams, dtype=jnp.float32) -> jax.Array:
 
 
 def d_dr_pl(x, ctx: Context, cfg: CostParams) -> jax.Array:
-    """(C,) distance drone collision hull -> each plane (m, negative when intersecting)."""
-    return geo.box_planes_separation(x[:3], collision_half_extents(cfg, x.dtype), ctx.planes)
+    """(C,) distance drone collision hull -> each plane slab (m): exact when apart,
+    minus the exact penetration depth when intersecting."""
+    return geo.signed_box_planes_distance(x[:3], collision_half_extents(cfg, x.dtype), ctx.planes)
 
 
 def d_dr_mc(x, ctx: Context, cfg: CostParams) -> jax.Array:
-    """Distance drone collision hull -> manipulator collision hull (m)."""
-    return (
-        geo.polyline_box_separation(ctx.collision_polyline, x[:3], collision_half_extents(cfg, x.dtype))
-        - cfg.robot_width
-    )
+    """Distance drone collision hull -> manipulator collision hull (m): the polyline's
+    capsules of radius ``robot_width``; exact when apart, minus the depth inside."""
+    seg = geo.signed_polyline_box_distance(ctx.collision_polyline, x[:3], collision_half_extents(cfg, x.dtype))
+    return jnp.min(seg) - cfg.robot_width
+
+
+def penetration_penalty(d: jax.Array, sigma: float) -> jax.Array:
+    """(d_-/sigma)^2: zero apart, growing with the depth d < 0 (m) of a collision, so
+    that the optimiser is pushed out of it (g alone is flat, 1, inside)."""
+    return (jnp.minimum(d, 0.0) / sigma) ** 2
 
 
 def d_dr_ee(x, ctx: Context, cfg: CostParams) -> jax.Array:
@@ -84,7 +90,8 @@ def d_vh_pl(x, ctx: Context, cfg: CostParams) -> jax.Array:
     Only its negative part enters c6, so this is the penetration side of the
     signed distance, from the hull's spanning rays (`geometry.rays_planes_penetration`)."""
     cam, half, apex = viewing_hull(x, ctx, cfg)
-    return -geo.rays_planes_penetration(geo.viewing_ray_origins(cam, half), apex, ctx.planes)
+    origins = geo.viewing_ray_origins(cam, half)
+    return -geo.rays_planes_penetration(origins, apex, ctx.planes, drone_side=cfg.objectives != "paper")
 
 
 def occlusion_polyline(ctx: Context, cfg: CostParams) -> jax.Array:
@@ -97,9 +104,72 @@ def occlusion_polyline(ctx: Context, cfg: CostParams) -> jax.Array:
     return jnp.concatenate([pts[:-1], reach[None]])
 
 
+def occluder_capsules(ctx: Context, cfg: CostParams) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """The arm's occlusion hull as capsules: (starts (M, 3), ends (M, 3), radii (M,)) m.
+
+    The polyline segments base .. joint 7, then joint 7 .. flange (``occlusion_reach``
+    of the way to the EE), each with its ``link_radii`` entry (``robot_width`` for all
+    when the arm's polyline has another length), then the hand: across the fingers'
+    opening direction ``ctx.hand_axis``, +-``hand_half_width`` around the hand's
+    centre `hand_centre`, radius ``hand_radius``; without a hand axis (an arm given
+    as keypoints), its core on the gripper axis, flange .. hand centre. Every capsule
+    stops short of the EE, which must not occlude itself."""
+    pts = ctx.arm_points
+    j7, ee = pts[-2], pts[-1]
+    flange = j7 + cfg.occlusion_reach * (ee - j7)
+    starts = jnp.concatenate([pts[:-2], j7[None]])
+    ends = jnp.concatenate([pts[1:-1], flange[None]])
+    n = starts.shape[0]
+    link_r = cfg.link_radii if len(cfg.link_radii) == n else (cfg.robot_width,) * n
+    hand = hand_centre(ctx, cfg)
+    if ctx.hand_axis is None:
+        h0, h1 = flange, hand
+    else:
+        h0, h1 = hand - cfg.hand_half_width * ctx.hand_axis, hand + cfg.hand_half_width * ctx.hand_axis
+    radii = jnp.concatenate([jnp.asarray(link_r, pts.dtype), jnp.asarray([cfg.hand_radius], pts.dtype)])
+    return jnp.concatenate([starts, h0[None]]), jnp.concatenate([ends, h1[None]]), radii
+
+
+def hand_centre(ctx: Context, cfg: CostParams) -> jax.Array:
+    """(3,) the hand's centre (m): ``hand_reach`` of the way from joint 7 to the EE."""
+    j7, ee = ctx.arm_points[-2], ctx.arm_points[-1]
+    return j7 + cfg.hand_reach * (ee - j7)
+
+
+def viewing_cone_radius(cfg: CostParams, dtype=jnp.float32) -> jax.Array:
+    """Radius (m) at the camera of the cone that stands for the viewing hull: |Delta-p|,
+    the half-diagonal of the Delta-p cuboid; the cone narrows linearly to the EE."""
+    return geo.safe_norm(jnp.asarray(cfg.dp, dtype))
+
+
+def occlusion_depths(x, ctx: Context, cfg: CostParams) -> jax.Array:
+    """(M,) how deep (m) each occluder capsule (`occluder_capsules`) enters the viewing
+    cone (camera -> EE), counted from ``occlusion_margin`` before contact (negative: clear).
+
+    Depth r + m + rho(s) - dist at the closest points of the cone's axis (parameter s)
+    and the capsule's axis: grows monotonically as a link slides toward the line of
+    sight and peaks on it, with no minima between rays (the paper's hull is sampled by
+    rays, and a link between two of them looks less occluding)."""
+    cam = camera_position(x, cfg.camera.offset)
+    starts, ends, radii = occluder_capsules(ctx, cfg)
+    s, _, dist = geo.segments_closest(cam, ctx.ee, starts, ends)
+    rho = viewing_cone_radius(cfg, x.dtype) * (1.0 - s)
+    return radii + cfg.occlusion_margin + rho - dist
+
+
+def c7_cone(x, ctx: Context, cfg: CostParams) -> jax.Array:
+    """The monotone arm-occlusion term (``occlusion_model: cone``), unweighted: the sum
+    over the occluder capsules of (depth_+ / full depth)^2, where the full depth
+    r + m + rho_0 is a link lying on the line of sight at the camera, so a link fully
+    across the view costs about 1 whatever its radius."""
+    radii = occluder_capsules(ctx, cfg)[2]
+    full = radii + cfg.occlusion_margin + viewing_cone_radius(cfg, x.dtype)
+    return jnp.sum((jnp.maximum(occlusion_depths(x, ctx, cfg), 0.0) / full) ** 2)
+
+
 def d_vh_mo(x, ctx: Context, cfg: CostParams) -> jax.Array:
-    """Distance viewing hull -> manipulator occlusion hull (m): the rays' distance
-    to the occlusion polyline minus the robot width."""
+    """Distance viewing hull -> manipulator occlusion hull (m), the paper's: the rays'
+    distance to the occlusion polyline minus the robot width."""
     cam, half, apex = viewing_hull(x, ctx, cfg)
     return (
         geo.rays_polyline_distance(geo.viewing_ray_origins(cam, half), apex, occlusion_polyline(ctx, cfg))
@@ -125,13 +195,18 @@ def theta_beta(x, ctx: Context, cfg: CostParams) -> jax.Array:
 
 
 # --------------------------------------------------------------------------- the nine terms
+def collision_cost(d: jax.Array, cfg: CostParams) -> jax.Array:
+    """g(d_+), plus the penetration penalty inside a collision unless the paper's."""
+    g = higher_order_gaussian(jnp.maximum(d, 0.0), cfg.sigma, cfg.P)
+    return g if cfg.objectives == "paper" else g + penetration_penalty(d, cfg.sigma)
+
+
 def c1_environment_collision(x, ctx: Context, cfg: CostParams) -> jax.Array:
-    g = higher_order_gaussian(jnp.maximum(d_dr_pl(x, ctx, cfg), 0.0), cfg.sigma, cfg.P)
-    return jnp.sum(jnp.where(ctx.planes.mask, g, 0.0))
+    return jnp.sum(jnp.where(ctx.planes.mask, collision_cost(d_dr_pl(x, ctx, cfg), cfg), 0.0))
 
 
 def c2_manipulator_collision(x, ctx: Context, cfg: CostParams) -> jax.Array:
-    return higher_order_gaussian(jnp.maximum(d_dr_mc(x, ctx, cfg), 0.0), cfg.sigma, cfg.P)
+    return collision_cost(d_dr_mc(x, ctx, cfg), cfg)
 
 
 def c3_visual_target(x, ctx: Context, cfg: CostParams) -> jax.Array:
@@ -154,6 +229,11 @@ def c6_environment_occlusion(x, ctx: Context, cfg: CostParams) -> jax.Array:
 
 
 def c7_manipulator_occlusion(x, ctx: Context, cfg: CostParams) -> jax.Array:
+    """((d_vh->mo)_-)^2, the paper's form, on the occlusion polyline to ``occlusion_reach``
+    (at most robot_width^2 once a ray touches the arm, hence our w7 = 2000); with
+    ``occlusion_model: cone``, `c7_cone` instead (give it w7 of about 50)."""
+    if cfg.occlusion_model == "cone" and cfg.objectives != "paper":
+        return c7_cone(x, ctx, cfg)
     return jnp.minimum(d_vh_mo(x, ctx, cfg), 0.0) ** 2
 
 

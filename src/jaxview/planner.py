@@ -37,6 +37,16 @@ def arm_points(arm: ArmFn, state: ArmState) -> jax.Array:
     return state.keypoints if state.keypoints is not None else arm(state.joints)
 
 
+def arm_context(arm: ArmFn, state: ArmState, planes: Planes, current) -> ob.Context:
+    """The objectives' `Context` of an `ArmState`: its keypoints, and the hand's axis
+    across the fingers when the arm is given as joint angles and ``arm`` has
+    ``hand_axis`` (as `jaxview.Arm` does)."""
+    if state.keypoints is not None:
+        return ob.Context(planes, state.keypoints, current)
+    hand_axis = arm.hand_axis(state.joints) if hasattr(arm, "hand_axis") else None
+    return ob.Context(planes, arm(state.joints), current, hand_axis)
+
+
 def _workspace_bounds(search: SearchParams, dtype):
     """(lo, hi) (4,) of [x, y, z, yaw]: the workspace box, yaw unbounded."""
     lo = jnp.asarray(list(search.workspace_min) + [-jnp.inf], dtype)
@@ -53,7 +63,7 @@ def local_step(
     Box: +-local_box_xyz per axis and +-local_box_yaw around ``last_command``,
     clamped to the workspace; c8 is measured from the drone's current pose.
     Returns (command (4,), SolveInfo)."""
-    ctx = ob.Context(planes, arm_points(arm, arm_state), drone)
+    ctx = arm_context(arm, arm_state, planes, drone)
     return solve_in_local_box(lambda x: ob.total_cost(x, ctx, cost, ob.LOCAL_TERMS), last_command, search)
 
 
@@ -83,8 +93,8 @@ def global_candidates(
     iterations (screening is a forward pass only, so it costs a fraction of an
     iteration). Returns (poses (m, 4), view+collision costs (m,) without c9),
     m = n // global_screen."""
-    pts = arm_points(arm, arm_state)
-    ctx = ob.Context(planes, pts, drone)
+    ctx = arm_context(arm, arm_state, planes, drone)
+    pts = ctx.arm_points
     lo_x = jnp.asarray(search.workspace_min, drone.dtype)
     hi_x = jnp.asarray(search.workspace_max, drone.dtype)
     center = jnp.concatenate([(lo_x + hi_x) / 2, jnp.zeros(1, drone.dtype)])
@@ -128,7 +138,7 @@ def track_step(
     box around the last command, pushed off planes and the arm by c1 + c2 (no view
     terms: the arm is frozen and the operator is flying to a new view). Returns
     (command (4,), SolveInfo)."""
-    ctx = ob.Context(planes, arm_points(arm, arm_state), drone)
+    ctx = arm_context(arm, arm_state, planes, drone)
 
     def fun(x):
         pull = jnp.sum((x[:3] - waypoint[:3]) ** 2) + 0.1 * wrap_angle(x[3] - waypoint[3]) ** 2
@@ -140,7 +150,7 @@ def track_step(
 def clearance_points(arm_state: ArmState, planes: Planes, cost: CostParams, poses, *, arm: ArmFn):
     """(N,) distance (m) of the drone's collision hull at each pose (N, 4) to the nearest
     plane or arm capsule (negative inside)."""
-    ctx = ob.Context(planes, arm_points(arm, arm_state), jnp.zeros(4, poses.dtype))
+    ctx = arm_context(arm, arm_state, planes, jnp.zeros(4, poses.dtype))
 
     def one(x):
         d_planes = jnp.min(jnp.where(planes.mask, ob.d_dr_pl(x, ctx, cost), jnp.inf))
@@ -151,8 +161,8 @@ def clearance_points(arm_state: ArmState, planes: Planes, cost: CostParams, pose
 
 def view_cost_points(arm_state: ArmState, planes: Planes, cost: CostParams, positions, *, arm: ArmFn):
     """View + collision cost (c1..c7, fov) at positions (..., 3) (m), yaw facing the EE."""
-    pts = arm_points(arm, arm_state)
-    ctx = ob.Context(planes, pts, jnp.zeros(4, positions.dtype))
+    ctx = arm_context(arm, arm_state, planes, jnp.zeros(4, positions.dtype))
+    pts = ctx.arm_points
     ee = pts[-1]
     flat = positions.reshape(-1, 3)
     yaw = jnp.arctan2(ee[1] - flat[:, 1], ee[0] - flat[:, 0])
@@ -163,7 +173,7 @@ def view_cost_points(arm_state: ArmState, planes: Planes, cost: CostParams, posi
 
 def weighted_cost_kernel(x, arm_state: ArmState, current, planes: Planes, cost: CostParams, *, arm: ArmFn, terms):
     """Total and per-term weighted cost of one pose (``current`` for c8, c9)."""
-    return ob.weighted_cost(x, ob.Context(planes, arm_points(arm, arm_state), current), cost, terms)
+    return ob.weighted_cost(x, arm_context(arm, arm_state, planes, current), cost, terms)
 
 
 # --------------------------------------------------------------------------- the shell

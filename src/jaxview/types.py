@@ -105,6 +105,7 @@ class Context:
     planes: Planes  # padded planes
     arm_points: jax.Array  # (K, 3) m, arm polyline base .. EE; the last point is the end effector
     current: jax.Array  # (4,) the drone's current pose [x, y, z, yaw] (for c8 and c9)
+    hand_axis: jax.Array | None = None  # (3,) unit, across the gripper's fingers; None when unknown
 
     @property
     def ee(self) -> jax.Array:
@@ -120,10 +121,11 @@ class Context:
         return self.arm_points[:-1]
 
 
-def make_context(planes: Planes, arm_points, current) -> Context:
+def make_context(planes: Planes, arm_points, current, hand_axis=None) -> Context:
     """A `Context` with the arrays cast to the planes' dtype."""
     dtype = planes.center.dtype
-    return Context(planes, jnp.asarray(arm_points, dtype), jnp.asarray(current, dtype))
+    hand = None if hand_axis is None else jnp.asarray(hand_axis, dtype)
+    return Context(planes, jnp.asarray(arm_points, dtype), jnp.asarray(current, dtype), hand)
 
 
 # --------------------------------------------------------------------------- arm input

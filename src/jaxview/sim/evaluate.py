@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxview.config import Config, CostParams
 from jaxview.sim.judge import OCCLUDED_BELOW
 from jaxview.sim.loop import run_sim
 from jaxview.sim.tasks import load_task
@@ -18,24 +19,48 @@ from jaxview.sim.tasks import load_task
 TASKS = ("task1", "task2", "task3")
 
 
-def evaluate(task_dir: Path, out: Path, seeds: int = 10, restarts: int = 128, progress: bool = True) -> dict:
+OBJECTIVES = ("jaxview", "paper")
+
+
+def objectives_config(objectives: str) -> Config:
+    """The configuration of an ablation arm: our objectives (the defaults) or the paper's."""
+    return Config(cost=CostParams.paper()) if objectives == "paper" else Config()
+
+
+def evaluate(
+    task_dir: Path,
+    out: Path,
+    seeds: int = 10,
+    restarts: int = 128,
+    progress: bool = True,
+    ablation_seeds: int | None = None,
+) -> dict:
+    """Each task x (our objectives, the paper's) x (with, without Delta-p) x seeds.
+
+    ``ablation_seeds`` (default ``seeds``; 0 skips them) is the seed count of the
+    paper's objectives. Run directories are ``{task}-{dp|nodp}-{seed}`` for ours and
+    ``{task}-paper-{dp|nodp}-{seed}`` for the paper's."""
     out.mkdir(parents=True, exist_ok=True)
+    n_seeds = {"jaxview": seeds, "paper": seeds if ablation_seeds is None else ablation_seeds}
     rows = []
     for name in TASKS:
         task = load_task(task_dir / f"{name}.yaml")
-        for uncertainty in (True, False):
-            for seed in range(seeds):
-                run_dir = out / f"{name}-{'dp' if uncertainty else 'nodp'}-{seed}"
-                m = run_sim(
-                    task,
-                    run_dir,
-                    seed=seed,
-                    uncertainty=uncertainty,
-                    restarts=restarts,
-                    progress=progress,
-                    record=(seed == 0),
-                )
-                rows.append(m)
+        for objectives in OBJECTIVES:
+            for uncertainty in (True, False):
+                for seed in range(n_seeds[objectives]):
+                    prefix = name if objectives == "jaxview" else f"{name}-paper"
+                    run_dir = out / f"{prefix}-{'dp' if uncertainty else 'nodp'}-{seed}"
+                    m = run_sim(
+                        task,
+                        run_dir,
+                        seed=seed,
+                        uncertainty=uncertainty,
+                        restarts=restarts,
+                        progress=progress,
+                        record=(seed == 0),
+                        config=objectives_config(objectives),
+                    )
+                    rows.append(m)
     summary = summarise_rows(rows)
     (out / "results.json").write_text(json.dumps({"runs": rows, "summary": summary}, indent=2))
     (out / "results.md").write_text(markdown_table(summary))
@@ -46,45 +71,55 @@ def evaluate(task_dir: Path, out: Path, seeds: int = 10, restarts: int = 128, pr
 def summarise_rows(rows: list[dict]) -> list[dict]:
     out = []
     for name in TASKS:
-        for unc in (True, False):
-            sel = [r for r in rows if r["task"] == name and r["uncertainty"] == unc]
-            if not sel:
-                continue
-            out.append(
-                {
-                    "task": name,
-                    "uncertainty": unc,
-                    "runs": len(sel),
-                    "duration_s": float(np.mean([r["duration_s"] for r in sel])),
-                    "camera_occluded_pct": float(np.mean([r["camera_occluded_pct"] for r in sel])),
-                    "camera_occluded_run_pct": float(np.mean([r["camera_occluded_run_pct"] for r in sel])),
-                    "fingertips_seen_pct": float(np.mean([r["fingertips_seen_pct"] for r in sel])),
-                    "ray_occluded_pct": float(100 * np.mean([r["occluded_s"] / r["duration_s"] for r in sel])),
-                    "transition_pct": float(np.mean([r["transition_pct"] for r in sel])),
-                    "move_s_median": float(
-                        np.median([r["move_s_median"] for r in sel if r["alternates_selected"]] or [0.0])
-                    ),
-                    "render_ms_p50": float(np.median([r["render_ms"]["p50"] for r in sel])),
-                    "occlusion_events": float(np.mean([r["occlusion_events"] for r in sel])),
-                    "collisions": int(np.sum([r["collisions"] for r in sel])),
-                    "runs_with_collision": int(np.sum([r["collisions"] > 0 for r in sel])),
-                    "min_clearance_m": float(np.min([r["min_clearance_m"] for r in sel])),
-                    "mean_view_cost": float(np.mean([r["mean_view_cost"] for r in sel])),
-                    "alternates_selected": float(np.mean([r["alternates_selected"] for r in sel])),
-                    "realtime_factor": float(np.mean([r["realtime_factor"] for r in sel])),
-                }
-            )
+        for objectives in OBJECTIVES:
+            for unc in (True, False):
+                sel = [
+                    r
+                    for r in rows
+                    if r["task"] == name and r["uncertainty"] == unc and r.get("objectives", "jaxview") == objectives
+                ]
+                if sel:
+                    out.append(summarise_runs(name, objectives, unc, sel))
     return out
+
+
+def summarise_runs(name: str, objectives: str, unc: bool, sel: list[dict]) -> dict:
+    """One row of the table: the mean (medians, sums where named) over a set of runs."""
+    return {
+        "task": name,
+        "objectives": objectives,
+        "uncertainty": unc,
+        "runs": len(sel),
+        "duration_s": float(np.mean([r["duration_s"] for r in sel])),
+        "camera_occluded_pct": float(np.mean([r["camera_occluded_pct"] for r in sel])),
+        "camera_occluded_worst_pct": float(np.max([r["camera_occluded_pct"] for r in sel])),
+        "camera_occluded_run_pct": float(np.mean([r["camera_occluded_run_pct"] for r in sel])),
+        "fingertips_seen_pct": float(np.mean([r["fingertips_seen_pct"] for r in sel])),
+        "ray_occluded_pct": float(100 * np.mean([r["occluded_s"] / r["duration_s"] for r in sel])),
+        "transition_pct": float(np.mean([r["transition_pct"] for r in sel])),
+        "transition_worst_pct": float(np.max([r["transition_pct"] for r in sel])),
+        "move_s_median": float(np.median([r["move_s_median"] for r in sel if r["alternates_selected"]] or [0.0])),
+        "render_ms_p50": float(np.median([r["render_ms"]["p50"] for r in sel])),
+        "occlusion_events": float(np.mean([r["occlusion_events"] for r in sel])),
+        "collisions": int(np.sum([r["collisions"] for r in sel])),
+        "runs_with_collision": int(np.sum([r["collisions"] > 0 for r in sel])),
+        "min_clearance_m": float(np.min([r["min_clearance_m"] for r in sel])),
+        "mean_view_cost": float(np.mean([r["mean_view_cost"] for r in sel])),
+        "alternates_selected": float(np.mean([r["alternates_selected"] for r in sel])),
+        "realtime_factor": float(np.mean([r["realtime_factor"] for r in sel])),
+    }
 
 
 def markdown_table(summary: list[dict]) -> str:
     """The summary as a Markdown table (camera-judged columns first)."""
     cols = [
         "task",
+        "objectives",
         "uncertainty",
         "runs",
         "duration_s",
         "camera_occluded_pct",
+        "camera_occluded_worst_pct",
         "camera_occluded_run_pct",
         "fingertips_seen_pct",
         "ray_occluded_pct",
@@ -94,6 +129,7 @@ def markdown_table(summary: list[dict]) -> str:
         "min_clearance_m",
         "alternates_selected",
         "transition_pct",
+        "transition_worst_pct",
         "move_s_median",
         "realtime_factor",
         "render_ms_p50",

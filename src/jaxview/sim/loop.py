@@ -85,7 +85,7 @@ def run_sim(
     views at ``log_rates`` (`jaxview.viz.LogRates`), logged off the loop's thread; ``sinks``
     (`jaxview.viz.recording`'s ``save``, ``spawn``, ``connect``) also stream it elsewhere."""
     scene = task.scene
-    cfg = (config or Config.for_scene(scene)).replace(global_restarts=restarts)
+    cfg = Config.for_scene(scene, base=config).replace(global_restarts=restarts)
     policy = policy or OperatorPolicy()
     arm = Arm(scene.arm_model)
     q = np.asarray(scene.q0, float)
@@ -240,6 +240,7 @@ def run_sim(
                 "task": task.name,
                 "seed": seed,
                 "uncertainty": uncertainty,
+                "objectives": cfg.cost.objectives,
                 "global_restarts": restarts,
                 "compile_s": compile_s,
             }
