@@ -386,7 +386,7 @@ def main(argv: list[str] | None = None) -> int:
         "--ablation-seeds",
         type=_bounded(int, 0, 1000),
         default=None,
-        help="seeds of the paper's objectives, with and without Delta-p (default: --seeds; 0: no ablation)",
+        help="seeds of the ablation arms: ours without Delta-p, the paper's with and without (default: --seeds)",
     )
     p.add_argument("--restarts", type=restarts, default=128)
     p.add_argument("--out", default="out/evaluate")

@@ -38,16 +38,18 @@ def evaluate(
     """Each task x (our objectives, the paper's) x (with, without Delta-p) x seeds.
 
     ``ablation_seeds`` (default ``seeds``; 0 skips them) is the seed count of the
-    paper's objectives. Run directories are ``{task}-{dp|nodp}-{seed}`` for ours and
+    ablation arms: ours without Delta-p and the paper's with and without. Run
+    directories are ``{task}-{dp|nodp}-{seed}`` for ours and
     ``{task}-paper-{dp|nodp}-{seed}`` for the paper's."""
     out.mkdir(parents=True, exist_ok=True)
-    n_seeds = {"jaxview": seeds, "paper": seeds if ablation_seeds is None else ablation_seeds}
+    n_ablation = seeds if ablation_seeds is None else ablation_seeds
     rows = []
     for name in TASKS:
         task = load_task(task_dir / f"{name}.yaml")
         for objectives in OBJECTIVES:
             for uncertainty in (True, False):
-                for seed in range(n_seeds[objectives]):
+                n_seeds = seeds if (objectives == "jaxview" and uncertainty) else n_ablation
+                for seed in range(n_seeds):
                     prefix = name if objectives == "jaxview" else f"{name}-paper"
                     run_dir = out / f"{prefix}-{'dp' if uncertainty else 'nodp'}-{seed}"
                     m = run_sim(
