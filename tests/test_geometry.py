@@ -330,36 +330,41 @@ def test_box_box_brute_force_against_scipy(rng):
 
 
 def test_box_slabs_distance_equals_brute_force_on_1000_cases(rng):
-    checked = 0
-    for _ in range(1000):
-        plane = random_plane(rng)
-        center, half = rng.uniform(-1.5, 1.5, 3), rng.uniform(0.02, 0.3, 3)
-        P, (c, u, v, n, hs, t) = slab_of(plane)
-        if float(geo.box_planes_separation(jnp.asarray(center), jnp.asarray(half), P)[0]) <= 1e-9:
-            continue
-        fast = float(geo.box_slabs_distance(jnp.asarray(center), jnp.asarray(half), P)[0])
-        brute = geo.box_box_distance_brute(center, jnp.eye(3), half, c, jnp.stack([u, v, n]), jnp.append(hs, t))
-        np.testing.assert_allclose(fast, float(brute), rtol=1e-9, atol=1e-12)
-        checked += 1
-    assert checked > 900
+    planes = Planes.from_list([random_plane(rng, f"p{i}") for i in range(1000)], capacity=1000, dtype=F64)
+    centers, halves = jnp.asarray(rng.uniform(-1.5, 1.5, (1000, 3))), jnp.asarray(rng.uniform(0.02, 0.3, (1000, 3)))
+    one = jax.tree.map(lambda a: a[:, None], planes)  # 1000 single-plane sets
+
+    def both(c, h, p):
+        sat = geo.box_planes_separation(c, h, p)[0]
+        fast = geo.box_slabs_distance(c, h, p)[0]
+        axes = jnp.stack([p.u[0], p.v[0], p.normal[0]])
+        brute = geo.box_box_distance_brute(
+            c, jnp.eye(3), h, p.center[0], axes, jnp.append(p.half_size[0], p.half_thickness[0])
+        )
+        return sat, fast, brute
+
+    sat, fast, brute = (np.asarray(a) for a in jax.jit(jax.vmap(both))(centers, halves, one))
+    apart = sat > 1e-9
+    assert apart.sum() > 900
+    np.testing.assert_allclose(fast[apart], brute[apart], rtol=1e-9, atol=1e-12)
 
 
 def test_segment_box_distance_equals_brute_force(rng):
-    checked = 0
-    for _ in range(1000):
-        p, q = rng.uniform(-1, 1, (2, 3))
-        center, half = rng.uniform(-0.5, 0.5, 3), rng.uniform(0.02, 0.3, 3)
-        args = [jnp.asarray(a) for a in (p, q, center, half)]
-        if float(geo.segment_box_separation(*args)) <= 1e-9:
-            continue
-        starts, ends = geo.box_edges(args[2], jnp.eye(3), args[3])
-        brute = min(
-            float(jnp.min(geo.point_box_distance(jnp.stack(args[:2]), args[2], jnp.eye(3), args[3]))),
-            float(jnp.min(geo.segments_distance(args[0], args[1], starts, ends))),
+    p, q = jnp.asarray(rng.uniform(-1, 1, (1000, 3))), jnp.asarray(rng.uniform(-1, 1, (1000, 3)))
+    centers, halves = jnp.asarray(rng.uniform(-0.5, 0.5, (1000, 3))), jnp.asarray(rng.uniform(0.02, 0.3, (1000, 3)))
+
+    def both(p, q, c, h):
+        starts, ends = geo.box_edges(c, jnp.eye(3), h)
+        brute = jnp.minimum(
+            jnp.min(geo.point_box_distance(jnp.stack([p, q]), c, jnp.eye(3), h)),
+            jnp.min(geo.segments_distance(p, q, starts, ends)),
         )
-        np.testing.assert_allclose(float(geo.segment_box_distance(*args)), brute, rtol=1e-9, atol=1e-12)
-        checked += 1
-    assert checked > 800
+        return geo.segment_box_separation(p, q, c, h), geo.segment_box_distance(p, q, c, h), brute
+
+    sat, fast, brute = (np.asarray(a) for a in jax.jit(jax.vmap(both))(p, q, centers, halves))
+    apart = sat > 1e-9
+    assert apart.sum() > 800
+    np.testing.assert_allclose(fast[apart], brute[apart], rtol=1e-9, atol=1e-12)
 
 
 def test_obb_reference_sat_agrees_with_brute_force_sign(rng):

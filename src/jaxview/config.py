@@ -85,7 +85,7 @@ class CostParams:
     (across the fingers when the arm is given as joint angles, else its core on the
     gripper axis), counted from ``occlusion_margin`` (m) before contact; it wants w7
     about 50. The cone is not the default because the camera-true judge measured it
-    worse on task 1 (README, "Visibility").
+    worse on task 1 (README, "Evaluation").
 
     View constants: ``f_fov`` (-), ``d_min`` (m), ``sigma`` (m) and ``P`` (-)
     of g(x) = exp(-(x^2/(2 sigma^2))^P), ``theta_ref`` (rad), ``eps`` (m).

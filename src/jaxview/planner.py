@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxview import geometry as geo
 from jaxview import objectives as ob
 from jaxview.alternates import distinct_best
 from jaxview.arm import Arm
@@ -148,13 +149,18 @@ def track_step(
 
 
 def clearance_points(arm_state: ArmState, planes: Planes, cost: CostParams, poses, *, arm: ArmFn):
-    """(N,) distance (m) of the drone's collision hull at each pose (N, 4) to the nearest
-    plane or arm capsule (negative inside)."""
+    """(N,) clearance (m) of the drone's collision hull at each pose (N, 4) from the nearest
+    plane or arm capsule (negative inside): the SAT lower bound of the distance, which is
+    conservative for the move planner's path checks and several times cheaper than the
+    exact distance on its grid of thousands of poses (the plan thread must not stall)."""
     ctx = arm_context(arm, arm_state, planes, jnp.zeros(4, poses.dtype))
+    half = ob.collision_half_extents(cost, poses.dtype)
 
     def one(x):
-        d_planes = jnp.min(jnp.where(planes.mask, ob.d_dr_pl(x, ctx, cost), jnp.inf))
-        return jnp.minimum(d_planes, ob.d_dr_mc(x, ctx, cost))
+        sat = geo.box_planes_separation(x[:3], half, planes)
+        d_planes = jnp.min(jnp.where(planes.mask, sat, jnp.inf))
+        d_arm = geo.polyline_box_separation(ctx.collision_polyline, x[:3], half) - cost.robot_width
+        return jnp.minimum(d_planes, d_arm)
 
     return jax.vmap(one)(poses)
 
