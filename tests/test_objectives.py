@@ -62,14 +62,13 @@ def degenerate_contexts(scene):
 
 
 def test_no_nan_at_degenerate_states(panel_scene):
+    @jax.jit
+    def all_terms(x, ctx, cfg):  # ctx and cfg are PyTrees: one compile per shape
+        return {t: jax.value_and_grad(ob.TERM_FUNCTIONS[t])(x, ctx, cfg) for t in ob.TERMS}
+
     for name, (x, ctx) in degenerate_contexts(panel_scene).items():
         for cfg in (CFG, jv.Config(dp=(0.0, 0.0, 0.0)).cost):
-            for term in ob.TERMS:
-
-                def fn(x, term=term, ctx=ctx, cfg=cfg):
-                    return ob.TERM_FUNCTIONS[term](x, ctx, cfg)
-
-                v, g = jax.value_and_grad(fn)(x)
+            for term, (v, g) in all_terms(x, ctx, cfg).items():
                 assert bool(jnp.isfinite(v)) and bool(jnp.all(jnp.isfinite(g))), (name, term, v, g)
 
 
@@ -86,9 +85,10 @@ def test_jit_equals_eager_and_vmap_equals_loop(panel_scene, rng):
 
 def test_float32_agrees_with_float64(panel_scene, rng):
     X = random_states(rng, 200)
-    f64 = jax.vmap(lambda x: ob.total_cost(x, context(panel_scene), CFG, ob.TERMS))(jnp.asarray(X))
+    ctx64 = context(panel_scene)
+    f64 = jax.jit(jax.vmap(lambda x: ob.total_cost(x, ctx64, CFG, ob.TERMS)))(jnp.asarray(X))
     ctx32 = context(panel_scene, dtype=jnp.float32)
-    f32 = jax.vmap(lambda x: ob.total_cost(x, ctx32, CFG, ob.TERMS))(jnp.asarray(X, jnp.float32))
+    f32 = jax.jit(jax.vmap(lambda x: ob.total_cost(x, ctx32, CFG, ob.TERMS)))(jnp.asarray(X, jnp.float32))
     assert f32.dtype == jnp.float32
     np.testing.assert_allclose(np.asarray(f32, np.float64), np.asarray(f64), rtol=2e-3, atol=2e-3)
 
