@@ -374,3 +374,79 @@ def test_obb_reference_sat_agrees_with_brute_force_sign(rng):
         sep = _obb_sat(*a, *b)
         if sep > 1e-6:
             assert float(geo.box_box_distance_brute(*a, *b)) >= sep - 1e-9
+
+
+def _slab(center, u, normal, size, thickness):
+    u, n = np.asarray(u, float), np.asarray(normal, float)
+    u, n = u / np.linalg.norm(u), n / np.linalg.norm(n)
+    return Planes.from_list([jv.Plane("tie", tuple(center), tuple(n), tuple(u), tuple(size), thickness)], 1, F64)
+
+
+def test_exact_ties_cutting_a_corner_of_a_face():
+    """An edge-cross axis with an exact zero component (a yawed slab whose u is exactly
+    horizontal) and a contact that cuts only a corner of the box's top face: supporting
+    on sign(w) alone picks a face midline and read 0.22 m for 0.1 m (review of issue 10);
+    ties go to the other shape's side."""
+    s = np.sqrt(0.5)
+    u = np.array([s, -s, 0.0])  # exactly horizontal, yawed 45 degrees
+    tilt = np.radians(30)
+    normal = np.cross(u, np.array([s * np.cos(tilt), s * np.cos(tilt), np.sin(tilt)]))
+    normal = normal if normal[2] < 0 else -normal
+    down = np.cross(normal, u)
+    down = down if down[2] < 0 else -down  # along the slab, downhill
+    edge_mid = np.array([0.85, 0.85, 1.1])  # its low edge 0.1 above the top face, over the (1, 1) corner
+    center = edge_mid - down * 0.5
+    planes = _slab(center, u, normal, (1.0, 1.0), 1e-3)
+    box_c, box_h = jnp.zeros(3, F64), jnp.ones(3, F64)
+    P = planes
+    axes = jnp.stack([P.u[0], P.v[0], P.normal[0]])
+    brute = float(
+        geo.box_box_distance_brute(
+            box_c, jnp.eye(3), box_h, P.center[0], axes, jnp.append(P.half_size[0], P.half_thickness[0])
+        )
+    )
+    signed = float(geo.signed_box_planes_distance(box_c, box_h, P)[0])
+    assert signed == pytest.approx(brute, abs=1e-9)
+    assert float(geo.box_slabs_distance(box_c, box_h, P)[0]) == pytest.approx(brute, abs=1e-9)
+
+
+def test_segment_parallel_to_a_face_cutting_its_corner():
+    """A segment parallel to the top face, cutting its corner: the closest pair is the
+    segment and the box's corner-adjacent edges, found by checking all 12 edges."""
+    p, q = jnp.asarray([-0.5, 1.2, 1.1]), jnp.asarray([1.2, 0.3, 1.1])
+    c, h = jnp.zeros(3), jnp.ones(3)
+    assert float(geo.segment_box_distance(p, q, c, h)) == pytest.approx(0.1, abs=1e-9)
+    p2, q2 = jnp.asarray([0.5, 1.6, 1.1]), jnp.asarray([1.6, 0.5, 1.1])  # 0.1 above, 0.1/sqrt 2 beside the corner edge
+    assert float(geo.segment_box_distance(p2, q2, c, h)) == pytest.approx(np.sqrt(0.1**2 + 0.1**2 / 2), abs=1e-9)
+
+
+def test_tie_prone_planes_equal_brute_force(rng):
+    """1000 slabs whose axes make exact zeros in the edge-cross axes (axis-aligned, yawed
+    by 45 degrees, tilted by 30, in-plane rotations of 0 or 45), near a box: exact."""
+    s2 = np.sqrt(0.5)
+    normals = [(1, 0, 0), (0, 1, 0), (0, 0, 1), (s2, s2, 0), (s2, -s2, 0), (0.5 * s2 * 1.0, 0.5 * s2, np.sqrt(3) / 2)]
+    made = []
+    for i in range(1000):
+        n = np.asarray(normals[rng.integers(len(normals))], float)
+        n /= np.linalg.norm(n)
+        a = np.cross(n, [0.0, 0.0, 1.0]) if abs(n[2]) < 0.99 else np.array([1.0, 0.0, 0.0])
+        a /= np.linalg.norm(a)
+        b = np.cross(n, a)
+        u = a if rng.random() < 0.5 else (a + b) * s2  # exactly horizontal, or rotated 45 in-plane
+        center = rng.uniform(-1.6, 1.6, 3)
+        made.append(jv.Plane(f"t{i}", tuple(center), tuple(n), tuple(u), tuple(rng.uniform(0.2, 2.0, 2)), 0.02))
+    planes = Planes.from_list(made, capacity=1000, dtype=F64)
+    one = jax.tree.map(lambda x: x[:, None], planes)
+    box_c, box_h = jnp.zeros(3, F64), jnp.asarray([0.5, 0.4, 0.3], F64)
+
+    def both(p):
+        axes = jnp.stack([p.u[0], p.v[0], p.normal[0]])
+        brute = geo.box_box_distance_brute(
+            box_c, jnp.eye(3), box_h, p.center[0], axes, jnp.append(p.half_size[0], p.half_thickness[0])
+        )
+        return geo.box_planes_separation(box_c, box_h, p)[0], geo.box_slabs_distance(box_c, box_h, p)[0], brute
+
+    sat, fast, brute = (np.asarray(x) for x in jax.jit(jax.vmap(both))(one))
+    apart = sat > 1e-9
+    assert apart.sum() > 300
+    np.testing.assert_allclose(fast[apart], brute[apart], rtol=1e-9, atol=1e-12)

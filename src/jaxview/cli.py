@@ -54,11 +54,15 @@ def _metrics_table(title: str, metrics: dict):
 
 def _sim_config(args):
     """The `Config` of ``--config`` (default: the defaults), with ``--objectives`` applied."""
-    from jaxview.config import Config, CostParams
+    import dataclasses
+
+    from jaxview.config import PAPER_OVERRIDES, Config
 
     cfg = Config.load_yaml(args.config) if args.config else Config()
-    if args.objectives == "paper":
-        cfg = cfg.replace(cost=CostParams.paper(camera=cfg.cost.camera, dp=cfg.cost.dp))
+    if args.objectives == "paper":  # the paper's formulation and Table I w7 over the file's other values
+        cfg = cfg.replace(cost=dataclasses.replace(cfg.cost, **PAPER_OVERRIDES))
+    elif args.objectives:
+        cfg = cfg.replace(objectives=args.objectives)
     return cfg
 
 

@@ -125,7 +125,7 @@ class CostParams:
     def paper(cls, **changes: Any) -> CostParams:
         """The paper's formulation of c1, c2, c6, c7 and its Table I weights (w7 = 100,
         occlusion hull ending at joint 7); ``changes`` override fields."""
-        return dataclasses.replace(cls(), **{"objectives": "paper", "w7": 100.0, "occlusion_reach": 0.0, **changes})
+        return dataclasses.replace(cls(), **{**PAPER_OVERRIDES, **changes})
 
     def weights(self) -> dict[str, float]:
         """The weights keyed by term name ``c1``..``c9`` and ``fov``."""
@@ -449,6 +449,9 @@ def _positive(hi: float) -> dict[str, Any]:
 def _count(lo: int, hi: int) -> dict[str, Any]:
     return {"lo": lo, "hi": hi, "integer": True}
 
+
+# What `CostParams.paper` (and ``jaxview sim --objectives paper``) changes.
+PAPER_OVERRIDES: dict[str, Any] = {"objectives": "paper", "w7": 100.0, "occlusion_reach": 0.0}
 
 # The allowed values of the fields that are names, not numbers.
 CHOICES: dict[str, tuple[str, ...]] = {

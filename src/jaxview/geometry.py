@@ -45,6 +45,7 @@ TINY = 1e-20
 AXIS_EPS = 1e-9  # squared norm below which a candidate axis is degenerate
 NEG = -1e6  # separation given to a masked axis (never wins the max)
 EE_CONTACT = 0.02  # m: an EE this close to a plane's surface touches it (c6)
+TIE_TOL = 1e-6  # relative size of an edge-cross axis component treated as zero (box_slabs_distance)
 
 _EYE = np.eye(3)
 _CORNER_SIGNS = np.array(list(itertools.product((-1.0, 1.0), repeat=3)))  # (8, 3)
@@ -235,10 +236,11 @@ def rays_planes_penetration(origins: jax.Array, apex: jax.Array, planes: Planes,
     h_o, u_o, v_o = dot3(o, n), dot3(o, u), dot3(o, v)  # (R, C)
     h_e, u_e, v_e = dot3(e, n), dot3(e, u), dot3(e, v)  # (C,)
     crosses = h_o * h_e < 0.0
-    if drone_side:
-        touching = jnp.abs(h_e) <= planes.half_thickness + EE_CONTACT
+    if drone_side:  # the EE within the slab or just in front of it: the plane it works on
+        touching = (h_e >= -planes.half_thickness) & (h_e <= planes.half_thickness + EE_CONTACT)
         crosses = jnp.where(touching, h_o < 0.0, crosses)
     nd, ud, vd = h_e - h_o, u_e - u_o, v_e - v_o  # ray direction in plane coordinates
+    crosses = crosses & (nd != 0.0)
     t = h_o / jnp.where(crosses, -nd, 1.0)
     in_u = planes.half_size[:, 0] - jnp.abs(u_o + t * ud)
     in_v = planes.half_size[:, 1] - jnp.abs(v_o + t * vd)
@@ -419,10 +421,12 @@ def box_slabs_distance(center: jax.Array, half: jax.Array, planes: Planes) -> ja
     along each edge-cross axis w = e_k x s (k = x, y, z; s = u, v, n): the closest
     pair's common normal is one of these axes, and every pair is no closer than the
     answer. 25 small distances instead of 144 edge pairs, written out per component
-    so that the work is elementwise over planes; tested against the brute force and
-    MuJoCo's `mj_geomDistance`. Overlapping shapes get a positive
-    value that means nothing: `signed_box_planes_distance` takes the sign and the
-    depth from the SAT."""
+    so that the work is elementwise over planes. Ties (w perpendicular to a box or slab
+    axis: both edges along it are extreme) go to the other shape's side; sign() alone
+    would pick the face midline and miss a contact that cuts a corner of the face (found
+    in review, tested). Overlapping shapes get
+    a positive value that means nothing: `signed_box_planes_distance` takes the sign
+    and the depth from the SAT."""
     c, u, v, n = planes.center, planes.u, planes.v, planes.normal  # (C, 3)
     a, b, t = planes.half_size[:, 0], planes.half_size[:, 1], planes.half_thickness  # (C,)
     slab_axes, slab_half = (u, v, n), (a, b, t)
@@ -446,13 +450,36 @@ def box_slabs_distance(center: jax.Array, half: jax.Array, planes: Planes) -> ja
     w = jnp.stack([_cross_e(k, slab_axes[j]) for k, j in zip(k_of, s_of, strict=True)])  # unnormalised
     w = w * jnp.where(dot3(w, d) < 0.0, -1.0, 1.0)[..., None]  # box -> slab
     free_k = jnp.asarray(eye[k_of], center.dtype)[:, None, :]  # (9, 1, 3)
-    box_mid = center + (1.0 - free_k) * jnp.sign(w) * half  # the box's edge along e_k extreme along w
     box_half_edge = free_k * half
-    slab_mid = c  # the slab's edge along s extreme along -w
-    for i, (ax, h) in enumerate(zip(slab_axes, slab_half, strict=True)):
-        other = jnp.asarray(s_of != i, center.dtype)[:, None]  # (9, 1)
-        slab_mid = slab_mid - (other * jnp.sign(dot3(w, ax)) * h)[..., None] * ax
+    # a component this small is a tie (rounding turns exact zeros into ~1e-17): choosing
+    # either edge then changes the distance by at most 2 half-extents x TIE_TOL
+    tie = TIE_TOL * jnp.sqrt(dot3(w, w))[..., None]
     slab_half_edge = s_half[..., None] * s_axis
+
+    def box_support(toward):
+        """The box's edge along e_k extreme along w; a tie (w perpendicular to an axis: both
+        edges extreme) goes to the side of ``toward``."""
+        side = jnp.where(jnp.abs(w) <= tie, jnp.sign(toward - center), jnp.sign(w))
+        return center + (1.0 - free_k) * side * half
+
+    def slab_support(toward):
+        """The slab's edge along s extreme along -w; a tie goes to the side of ``toward``."""
+        mid = c
+        for i, (ax, h) in enumerate(zip(slab_axes, slab_half, strict=True)):
+            other = jnp.asarray(s_of != i, center.dtype)[:, None]  # (9, 1)
+            wa = dot3(w, ax)
+            side = jnp.where(jnp.abs(wa) <= tie[..., 0], -jnp.sign(dot3(toward - c, ax)), jnp.sign(wa))
+            mid = mid - (other * side * h)[..., None] * ax
+        return mid
+
+    # ties resolved toward the other shape: the box toward the slab's centre, the slab toward
+    # that box edge, then the box again toward that slab edge (in a tie the closest edge is on
+    # the other shape's side; when the other's edge spans the face instead, a corner or another
+    # axis's pair realises the distance)
+    slab_mid = slab_support(box_support(c))
+    box_mid = box_support(slab_mid)
+    slab_mid = slab_support(box_mid)
+    box_mid = box_support(slab_mid)
     d_edges = segments_distance(
         box_mid - box_half_edge, box_mid + box_half_edge, slab_mid - slab_half_edge, slab_mid + slab_half_edge
     )
@@ -461,30 +488,18 @@ def box_slabs_distance(center: jax.Array, half: jax.Array, planes: Planes) -> ja
 
 def segment_box_distance(p, q, center, half) -> jax.Array:
     """Exact Euclidean distance (m) between a segment and a disjoint axis-aligned box:
-    the least of its two ends to the box and of the segment to the box edge that
-    supports the box along the segment-edge cross axis (q - p) x e_k of largest
-    separation (the closest features are an end and the box, or the segment and an
-    edge, whose common normal is then that cross axis)."""
+    the least of its two ends to the box and of the segment to the box's 12 edges (the
+    closest features are an end and the box, or the segment and an edge)."""
     ends = safe_norm(jnp.maximum(jnp.abs(jnp.stack([p, q]) - center) - half, 0.0))
-    d = q - p
-    raw = jnp.stack([-_cross_e(k, d) for k in range(3)])  # d x e_k, (3, 3)
-    sq = dot3(raw, raw)
-    ok = sq > AXIS_EPS
-    w = raw / jnp.sqrt(jnp.where(ok, sq, 1.0))[:, None]
-    w = w * jnp.where(dot3(w, center - 0.5 * (p + q)) < 0.0, -1.0, 1.0)[:, None]  # segment -> box
-    gap = dot3(w, center) - jnp.sum(jnp.abs(w) * half, axis=-1) - jnp.maximum(dot3(w, p), dot3(w, q))
-    onehot = (jnp.arange(3) == jnp.argmax(jnp.where(ok, gap, NEG))).astype(center.dtype)  # (3,)
-    eye = jnp.eye(3, dtype=center.dtype)
-    mids = center - (1.0 - eye) * jnp.sign(w) * half  # (3, 3): the supporting edge along e_k
-    mid = jnp.sum(onehot[:, None] * mids, axis=0)
-    half_edge = onehot * half
-    return jnp.minimum(jnp.min(ends), segments_distance(p, q, mid - half_edge, mid + half_edge))
+    starts, stops = box_edges(center, jnp.eye(3, dtype=center.dtype), half)
+    return jnp.minimum(jnp.min(ends), jnp.min(segments_distance(p, q, starts, stops)))
 
 
 def signed_box_planes_distance(center: jax.Array, half: jax.Array, planes: Planes) -> jax.Array:
     """(C,) signed distance (m) of an axis-aligned box to every plane slab: the exact
-    Euclidean distance when disjoint, minus the exact penetration depth when they
-    overlap (the sign and the depth from the SAT of `box_planes_separation`)."""
+    Euclidean distance when disjoint, minus the exact penetration depth when they overlap
+    (the sign and the depth from the SAT of `box_planes_separation`). Tested against a
+    brute force, scipy and MuJoCo's `mj_geomDistance`."""
     sat = box_planes_separation(center, half, planes)
     return jnp.where(sat > 0.0, box_slabs_distance(center, half, planes), sat)
 

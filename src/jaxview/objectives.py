@@ -163,7 +163,7 @@ def c7_cone(x, ctx: Context, cfg: CostParams) -> jax.Array:
     r + m + rho_0 is a link lying on the line of sight at the camera, so a link fully
     across the view costs about 1 whatever its radius."""
     radii = occluder_capsules(ctx, cfg)[2]
-    full = radii + cfg.occlusion_margin + viewing_cone_radius(cfg, x.dtype)
+    full = jnp.maximum(radii + cfg.occlusion_margin + viewing_cone_radius(cfg, x.dtype), 1e-3)
     return jnp.sum((jnp.maximum(occlusion_depths(x, ctx, cfg), 0.0) / full) ** 2)
 
 
