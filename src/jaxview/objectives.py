@@ -150,8 +150,12 @@ def occlusion_depths(x, ctx: Context, cfg: CostParams) -> jax.Array:
     and the capsule's axis: grows monotonically as a link slides toward the line of
     sight and peaks on it, with no minima between rays (the paper's hull is sampled by
     rays, and a link between two of them looks less occluding)."""
+    return _cone_depths(x, ctx, cfg, occluder_capsules(ctx, cfg))
+
+
+def _cone_depths(x, ctx: Context, cfg: CostParams, capsules) -> jax.Array:
     cam = camera_position(x, cfg.camera.offset)
-    starts, ends, radii = occluder_capsules(ctx, cfg)
+    starts, ends, radii = capsules
     s, _, dist = geo.segments_closest(cam, ctx.ee, starts, ends)
     rho = viewing_cone_radius(cfg, x.dtype) * (1.0 - s)
     return radii + cfg.occlusion_margin + rho - dist
@@ -162,9 +166,9 @@ def c7_cone(x, ctx: Context, cfg: CostParams) -> jax.Array:
     over the occluder capsules of (depth_+ / full depth)^2, where the full depth
     r + m + rho_0 is a link lying on the line of sight at the camera, so a link fully
     across the view costs about 1 whatever its radius."""
-    radii = occluder_capsules(ctx, cfg)[2]
-    full = jnp.maximum(radii + cfg.occlusion_margin + viewing_cone_radius(cfg, x.dtype), 1e-3)
-    return jnp.sum((jnp.maximum(occlusion_depths(x, ctx, cfg), 0.0) / full) ** 2)
+    capsules = occluder_capsules(ctx, cfg)
+    full = jnp.maximum(capsules[2] + cfg.occlusion_margin + viewing_cone_radius(cfg, x.dtype), 1e-3)
+    return jnp.sum((jnp.maximum(_cone_depths(x, ctx, cfg, capsules), 0.0) / full) ** 2)
 
 
 def d_vh_mo(x, ctx: Context, cfg: CostParams) -> jax.Array:

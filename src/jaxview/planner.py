@@ -40,12 +40,14 @@ def arm_points(arm: ArmFn, state: ArmState) -> jax.Array:
 
 def arm_context(arm: ArmFn, state: ArmState, planes: Planes, current) -> ob.Context:
     """The objectives' `Context` of an `ArmState`: its keypoints, and the hand's axis
-    across the fingers when the arm is given as joint angles and ``arm`` has
-    ``hand_axis`` (as `jaxview.Arm` does)."""
+    across the fingers (`Arm.hand_axis`) when the arm is given as joint angles and
+    ``arm`` has ``site_poses`` (as `jaxview.Arm` does)."""
     if state.keypoints is not None:
         return ob.Context(planes, state.keypoints, current)
-    hand_axis = arm.hand_axis(state.joints) if hasattr(arm, "hand_axis") else None
-    return ob.Context(planes, arm(state.joints), current, hand_axis)
+    if not hasattr(arm, "site_poses"):  # a plain keypoint function
+        return ob.Context(planes, arm(state.joints), current)
+    pos, rot = arm.site_poses(state.joints)  # one forward kinematics for both
+    return ob.Context(planes, pos, current, rot[-1][:, 1])  # the EE site's y axis: across the fingers
 
 
 def _workspace_bounds(search: SearchParams, dtype):

@@ -29,7 +29,7 @@ import dataclasses
 import mujoco
 import numpy as np
 
-from jaxview.sim.world import DRONE_GROUP, HAND_GROUP, JUDGE_MARGIN, GroundTruthWorld
+from jaxview.sim.world import DRONE_GROUP, HAND_GROUP, JUDGE_MARGIN, GroundTruthWorld, view_option
 
 OCCLUDED_BELOW = 0.5  # a frame is occluded when under half the gripper is visible
 JUDGE_WIDTH = 256  # px, the judged image's width (height and focal length scaled to match)
@@ -69,14 +69,8 @@ class CameraJudge:
             raise ValueError("the arm model has no gripper geoms (group 2): nothing to judge")
         # every geom group (MuJoCo shows only groups 0-2 by default; the arm links are group 3) but the
         # drone's own box, which the camera sits inside; no sites (keypoint markers are not in the video)
-        self.scene_all = mujoco.MjvOption()
-        self.scene_all.geomgroup[:] = 1
-        self.scene_all.geomgroup[DRONE_GROUP] = 0
-        self.scene_all.sitegroup[:] = 0
-        self.scene_gripper = mujoco.MjvOption()
-        self.scene_gripper.geomgroup[:] = 0
-        self.scene_gripper.geomgroup[HAND_GROUP] = 1
-        self.scene_gripper.sitegroup[:] = 0
+        self.scene_all = view_option(hide=(DRONE_GROUP,))
+        self.scene_gripper = view_option(groups=(HAND_GROUP,))
 
     def _segmentation(self, renderer: mujoco.Renderer, camera: str, option: mujoco.MjvOption) -> np.ndarray:
         """(H, W) geom id of every pixel (-1: background or not a geom)."""

@@ -26,6 +26,19 @@ JUDGE_MARGIN = 3  # the wide camera sees an image 3x larger at the same focal le
 DRONE_GROUP = 4
 
 
+def view_option(groups: tuple[int, ...] | None = None, hide: tuple[int, ...] = ()) -> mujoco.MjvOption:
+    """A render option showing geom ``groups`` (None: every group) except ``hide``, and no
+    sites (keypoint markers are not in the video)."""
+    option = mujoco.MjvOption()
+    option.geomgroup[:] = 1 if groups is None else 0
+    for g in groups or ():
+        option.geomgroup[g] = 1
+    for g in hide:
+        option.geomgroup[g] = 0
+    option.sitegroup[:] = 0
+    return option
+
+
 def plane_quat(p: Plane) -> np.ndarray:
     """MuJoCo quaternion (w, x, y, z) of the frame (u, v, normal)."""
     R = np.stack([p.u, p.v, p.normal], axis=1)

@@ -16,7 +16,7 @@ import mujoco
 import numpy as np
 
 from jaxview.camera import Camera
-from jaxview.sim.world import DRONE_GROUP  # the drone's own box: hidden from its camera
+from jaxview.sim.world import DRONE_GROUP, view_option  # the drone's own box: hidden from its camera
 
 DRONE_CAMERA = "drone_cam"  # the MJCF camera of `jaxview.sim.world` (the design Camera)
 DRONE_BODY = "drone"
@@ -66,13 +66,8 @@ class CameraRenderer:
             else fovy_camera(float(self.model.cam_fovy[self.ee_camera_id]), self.camera.width, self.camera.height)
         )
         self._has_drone = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, DRONE_CAMERA) >= 0
-        self.drone_option = mujoco.MjvOption()
-        self.drone_option.geomgroup[:] = 1
-        self.drone_option.geomgroup[DRONE_GROUP] = 0
-        self.drone_option.sitegroup[:] = 0
-        self.ee_option = mujoco.MjvOption()
-        self.ee_option.geomgroup[:] = 1
-        self.ee_option.sitegroup[:] = 0
+        self.drone_option = view_option(hide=(DRONE_GROUP,))
+        self.ee_option = view_option()
         self._renderer: mujoco.Renderer | None = None
 
     def _render(self, camera, option: mujoco.MjvOption) -> np.ndarray:
