@@ -450,3 +450,68 @@ def test_tie_prone_planes_equal_brute_force(rng):
     apart = sat > 1e-9
     assert apart.sum() > 300
     np.testing.assert_allclose(fast[apart], brute[apart], rtol=1e-9, atol=1e-12)
+
+
+def _refine_case(rng, n=12):
+    bound = jnp.asarray(rng.uniform(0.0, 1.0, n))
+    exact = bound * jnp.asarray(rng.uniform(1.0, 1.7, n))  # the SAT bound is within 1/sqrt(3)
+    return bound, exact
+
+
+@pytest.mark.parametrize("k", [1, 3, 5])
+def test_refine_nearest_is_a_lower_bound_exact_below_the_cap(rng, k):
+    for _ in range(50):
+        bound, exact = _refine_case(rng)
+        got = np.asarray(geo.refine_nearest(bound, lambda idx: exact[idx], k))
+        b, e = np.asarray(bound), np.asarray(exact)
+        cap = np.sort(b)[k]  # the (k+1)-th smallest bound
+        assert np.all(got >= b - 1e-12) and np.all(got <= e + 1e-12)
+        np.testing.assert_allclose(got[e <= cap], e[e <= cap], atol=1e-12)
+        assert np.sum(got != b) <= k  # at most k exact evaluations were used
+
+
+def test_refine_nearest_is_continuous_where_the_ranking_swaps(rng):
+    """Item 0's bound slides past item 1's: the refined values move continuously."""
+    bound, exact = _refine_case(rng, n=4)
+    exact = exact.at[:2].set(jnp.asarray([0.9, 0.8]))
+    k = 1
+
+    def at(b0):
+        b = bound.at[0].set(b0).at[1].set(0.5)
+        return np.asarray(geo.refine_nearest(b, lambda idx: jnp.maximum(exact[idx], b[idx]), k))
+
+    bound = bound.at[2:].set(jnp.asarray([0.7, 0.75]))
+    before, after = at(0.5 - 1e-7), at(0.5 + 1e-7)
+    np.testing.assert_allclose(before, after, atol=1e-6)
+
+
+def test_refine_nearest_skips_invalid_items_and_takes_all_when_k_covers_them(rng):
+    bound, exact = _refine_case(rng, n=6)
+    valid = jnp.asarray([False, True, True, True, True, True])
+    bound = bound.at[0].set(-1.0)  # the nearest, but padding
+    got = np.asarray(geo.refine_nearest(bound, lambda idx: exact[idx], 2, valid))
+    assert got[0] == -1.0  # not refined: left at its bound
+    np.testing.assert_allclose(geo.refine_nearest(bound, lambda idx: exact if idx is None else exact[idx], 6), exact)
+
+
+def test_nearest_plane_distances_match_every_plane_exact(rng, panel_scene):
+    """On the bundled scene, the terms' nearest-4 distances equal the all-exact ones for
+    every plane at most the 5th SAT bound away, and are lower bounds beyond."""
+    planes = panel_scene.to_planes(dtype=jnp.float64)
+    half = jnp.asarray([0.14, 0.14, 0.04])
+    centers = jnp.asarray(rng.uniform([-1.5, -1.5, 0.2], [1.5, 1.5, 1.8], (500, 3)))
+
+    @jax.jit
+    @jax.vmap
+    def distances(c):
+        return (
+            geo.signed_box_planes_distance(c, half, planes),
+            geo.signed_box_planes_distance(c, half, planes, nearest=4),
+            geo.box_planes_separation(c, half, planes),
+        )
+
+    n = planes.count
+    for full, near, sat in zip(*(np.asarray(a)[:, :n] for a in distances(centers)), strict=True):
+        cap = np.sort(sat)[4]
+        assert np.all(near <= full + 1e-9) and np.all(near >= sat - 1e-9)
+        np.testing.assert_allclose(near[full <= cap], full[full <= cap], atol=1e-9)

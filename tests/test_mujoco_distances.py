@@ -1,5 +1,8 @@
 """The collision distance terms d_dr->pl (c1) and d_dr->mc (c2) against MuJoCo's own
-`mj_geomDistance` on 1000 random drone/arm configurations of the bundled scene."""
+`mj_geomDistance` on 1000 random drone/arm configurations of the bundled scene: the exact
+distances for every pair, and the terms' nearest-K refinement where it is exact."""
+
+import dataclasses
 
 import jax
 import jax.numpy as jnp
@@ -57,13 +60,16 @@ def test_distance_terms_match_mj_geom_distance_on_1000_configurations():
     qs = rng.uniform(arm.q_min, arm.q_max, (N, 7))
     drones = np.concatenate([rng.uniform([-1.5, -1.5, 0.2], [1.5, 1.5, 1.8], (N, 3)), np.zeros((N, 1))], axis=1)
 
+    every = dataclasses.replace(cfg, exact_planes=64, exact_segments=64)  # every pair exact
+
     @jax.jit
     def ours(x, q):
         ctx = arm_context(arm, ArmState(joints=q), planes, x)
-        return ob.d_dr_pl(x, ctx, cfg), ob.d_dr_mc(x, ctx, cfg), ctx.arm_points
+        c12 = [ob.c1_environment_collision(x, ctx, c) + ob.c2_manipulator_collision(x, ctx, c) for c in (every, cfg)]
+        return ob.d_dr_pl(x, ctx, every), ob.d_dr_mc(x, ctx, every), ctx.arm_points, ob.d_dr_pl(x, ctx, cfg), c12
 
-    d_pl, d_mc, pts = jax.vmap(ours)(jnp.asarray(drones, jnp.float64), jnp.asarray(qs, jnp.float64))
-    d_pl, d_mc, pts = (np.asarray(a) for a in (d_pl, d_mc, pts))
+    d_pl, d_mc, pts, d_near, c12 = jax.vmap(ours)(jnp.asarray(drones, jnp.float64), jnp.asarray(qs, jnp.float64))
+    d_pl, d_mc, pts, d_near = (np.asarray(a) for a in (d_pl, d_mc, pts, d_near))
     n_seg = pts.shape[1] - 1
     m = mujoco.MjModel.from_xml_string(world_xml(scene, half, n_seg, cfg.robot_width))
     d = mujoco.MjData(m)
@@ -71,7 +77,7 @@ def test_distance_terms_match_mj_geom_distance_on_1000_configurations():
     plane_ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"plane{i}") for i in range(len(scene.planes))]
     seg_ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"seg{i}") for i in range(n_seg)]
     drone = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "drone")
-    compared = {"planes": 0, "arm": 0}
+    compared = {"planes": 0, "arm": 0, "certified": 0}
     for k in range(N):
         d.mocap_pos[m.body_mocapid[m.geom_bodyid[drone]]] = drones[k, :3]
         for i, gid in enumerate(seg_ids):
@@ -82,10 +88,22 @@ def test_distance_terms_match_mj_geom_distance_on_1000_configurations():
             if 1e-4 < ref < DIST_MAX:
                 assert abs(d_pl[k, i] - ref) <= 0.05 * ref, (k, i, d_pl[k, i], ref)
                 compared["planes"] += 1
+                # the terms' refinement: a lower bound, exact for the cfg.exact_planes nearest by SAT
+                assert d_near[k, i] <= ref * 1.0001 + 1e-9, (k, i, d_near[k, i], ref)
+                exact_here = ref <= np.sort(d_near[k])[cfg.exact_planes]  # no other plane is closer
+                if exact_here:
+                    assert abs(d_near[k, i] - ref) <= 0.05 * ref, (k, i, d_near[k, i], ref)
+                compared["certified"] += bool(exact_here)
         ref_arm = min(mujoco.mj_geomDistance(m, d, drone, gid, DIST_MAX, fromto) for gid in seg_ids)
         if 1e-4 < ref_arm < DIST_MAX:
             assert abs(d_mc[k] - ref_arm) <= 0.05 * ref_arm, (k, d_mc[k], ref_arm)
             compared["arm"] += 1
         elif ref_arm < 0:
             assert d_mc[k] < 1e-6  # both call it a collision
-    assert compared["planes"] > 300 and compared["arm"] > 100, compared
+    assert compared["planes"] > 300 and compared["arm"] > 100 and compared["certified"] > 300, compared
+    # the collision terms c1 + c2 on the refined distances against every pair exact: the same
+    # wherever few planes crowd the drone (random poses in this cluttered scene: nearly all)
+    exact, refined = (np.asarray(c) for c in c12)
+    assert np.all(refined >= exact - 1e-9)  # lower-bound distances: never a cheaper collision
+    same = np.abs(refined - exact) <= 0.01 * exact + 1e-6
+    assert same.mean() >= 0.97, same.mean()

@@ -113,6 +113,8 @@ class CostParams:
     occlusion_margin: float = 0.02
     objectives: str = static("jaxview")
     occlusion_model: str = static("rays")
+    exact_planes: int = static(4)
+    exact_segments: int = static(3)
     f_fov: float = 2.0
     d_min: float = 0.3
     sigma: float = 0.1
@@ -479,6 +481,8 @@ BOUNDS: dict[str, dict[str, Any]] = {
     "cost.theta_ref": {"lo": 0.0, "hi": math.pi},
     "cost.eps": _positive(10.0),
     "cost.P": _count(1, 10),
+    "cost.exact_planes": _count(0, 1024),
+    "cost.exact_segments": _count(0, 1024),
     "cost.camera.width": _count(16, 8192),
     "cost.camera.height": _count(16, 8192),
     "cost.camera.fx": _positive(1e5),

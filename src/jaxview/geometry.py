@@ -495,21 +495,63 @@ def segment_box_distance(p, q, center, half) -> jax.Array:
     return jnp.minimum(jnp.min(ends), jnp.min(segments_distance(p, q, starts, stops)))
 
 
-def signed_box_planes_distance(center: jax.Array, half: jax.Array, planes: Planes) -> jax.Array:
+def refine_nearest(bound: jax.Array, exact_at, k: int, valid: jax.Array | None = None) -> jax.Array:
+    """(N,) distances (m) from cheap lower bounds ``bound`` (N,), refined by an exact
+    distance for the ``k`` nearest by bound: ``exact_at(idx)`` gives the exact (signed)
+    distances (k,) of the items ``idx`` (k,), or of all N for ``idx=None``. Invalid items (``valid`` False) are never picked.
+
+    Refined item i: max(bound_i, min(exact_i, cap)), cap = the (k+1)-th smallest bound;
+    the others keep their bound. So the result is a lower bound of the exact distance,
+    *equal* to it for every item whose exact distance is at most cap (no item outside the
+    k is closer than cap), and continuous where the ranking changes (the item leaving and
+    the one entering both read cap there). The collision terms use it because their g
+    vanishes beyond a few sigma: with cap past that reach, they are exact at the cost of k
+    exact distances instead of N. With k >= N, every item is exact."""
+    n = bound.shape[-1]
+    if k >= n:
+        return exact_at(None)
+    key = bound if valid is None else jnp.where(valid, bound, jnp.inf)
+    neg, idx = jax.lax.top_k(-key, k + 1)
+    near, cap = idx[:k], -neg[k]
+    refined = jnp.maximum(bound[near], jnp.minimum(exact_at(near), cap))
+    return bound.at[near].set(refined)
+
+
+def _take_planes(planes: Planes, idx: jax.Array) -> Planes:
+    return jax.tree_util.tree_map(lambda a: a[idx], planes)
+
+
+def signed_box_planes_distance(center: jax.Array, half: jax.Array, planes: Planes, nearest: int | None = None):
     """(C,) signed distance (m) of an axis-aligned box to every plane slab: the exact
     Euclidean distance when disjoint, minus the exact penetration depth when they overlap
     (the sign and the depth from the SAT of `box_planes_separation`). Tested against a
-    brute force, scipy and MuJoCo's `mj_geomDistance`."""
+    brute force, scipy and MuJoCo's `mj_geomDistance`.
+
+    ``nearest``: only the ``nearest`` slabs by SAT bound get the exact distance
+    (`refine_nearest`: exact for every slab closer than the next SAT bound, a lower
+    bound beyond); None: all of them."""
     sat = box_planes_separation(center, half, planes)
-    return jnp.where(sat > 0.0, box_slabs_distance(center, half, planes), sat)
+
+    def exact_at(idx):
+        sub, s = (planes, sat) if idx is None else (_take_planes(planes, idx), sat[idx])
+        return jnp.where(s > 0.0, box_slabs_distance(center, half, sub), s)
+
+    if nearest is None:
+        return exact_at(None)
+    return refine_nearest(sat, exact_at, nearest, planes.mask)
 
 
-def signed_polyline_box_distance(points: jax.Array, center, half) -> jax.Array:
+def signed_polyline_box_distance(points: jax.Array, center, half, nearest: int | None = None) -> jax.Array:
     """(K-1,) signed distance (m) of each segment of a polyline (K, 3) to an
-    axis-aligned box: exact when disjoint, minus the SAT depth when overlapping."""
+    axis-aligned box: exact when disjoint, minus the SAT depth when overlapping;
+    ``nearest`` as in `signed_box_planes_distance` (the segments nearest by SAT exact)."""
+    p, q = points[:-1], points[1:]
+    sat = jax.vmap(lambda a, b: segment_box_separation(a, b, center, half))(p, q)
 
-    def one(p, q):
-        sat = segment_box_separation(p, q, center, half)
-        return jnp.where(sat > 0.0, segment_box_distance(p, q, center, half), sat)
+    def exact_at(idx):
+        a, b, s = (p, q, sat) if idx is None else (p[idx], q[idx], sat[idx])
+        return jnp.where(s > 0.0, jax.vmap(lambda a, b: segment_box_distance(a, b, center, half))(a, b), s)
 
-    return jax.vmap(one)(points[:-1], points[1:])
+    if nearest is None:
+        return exact_at(None)
+    return refine_nearest(sat, exact_at, nearest)

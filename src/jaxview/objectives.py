@@ -53,13 +53,16 @@ def collision_half_extents(cfg: CostParams, dtype=jnp.float32) -> jax.Array:
 def d_dr_pl(x, ctx: Context, cfg: CostParams) -> jax.Array:
     """(C,) distance drone collision hull -> each plane slab (m): exact when apart,
     minus the exact penetration depth when intersecting."""
-    return geo.signed_box_planes_distance(x[:3], collision_half_extents(cfg, x.dtype), ctx.planes)
+    return geo.signed_box_planes_distance(
+        x[:3], collision_half_extents(cfg, x.dtype), ctx.planes, nearest=cfg.exact_planes
+    )
 
 
 def d_dr_mc(x, ctx: Context, cfg: CostParams) -> jax.Array:
     """Distance drone collision hull -> manipulator collision hull (m): the polyline's
     capsules of radius ``robot_width``; exact when apart, minus the depth inside."""
-    seg = geo.signed_polyline_box_distance(ctx.collision_polyline, x[:3], collision_half_extents(cfg, x.dtype))
+    half = collision_half_extents(cfg, x.dtype)
+    seg = geo.signed_polyline_box_distance(ctx.collision_polyline, x[:3], half, nearest=cfg.exact_segments)
     return jnp.min(seg) - cfg.robot_width
 
 
