@@ -462,7 +462,7 @@ def _refine_case(rng, n=12):
 def test_refine_nearest_is_a_lower_bound_exact_below_the_cap(rng, k):
     for _ in range(50):
         bound, exact = _refine_case(rng)
-        got = np.asarray(geo.refine_nearest(bound, lambda idx: exact[idx], k))
+        got = np.asarray(geo.refine_nearest(bound, lambda idx, exact=exact: exact[idx], k))
         b, e = np.asarray(bound), np.asarray(exact)
         cap = np.sort(b)[k]  # the (k+1)-th smallest bound
         assert np.all(got >= b - 1e-12) and np.all(got <= e + 1e-12)
