@@ -515,3 +515,13 @@ def test_nearest_plane_distances_match_every_plane_exact(rng, panel_scene):
         cap = np.sort(sat)[4]
         assert np.all(near <= full + 1e-9) and np.all(near >= sat - 1e-9)
         np.testing.assert_allclose(near[full <= cap], full[full <= cap], atol=1e-9)
+
+
+def test_nearest_refinement_takes_numpy_inputs(panel_scene):
+    """Host arrays (numpy keypoints and planes, as scripts pass them) work under jit."""
+    planes = jax.tree_util.tree_map(np.asarray, panel_scene.to_planes())
+    pts = np.linspace([0.0, 0.0, 0.2], [0.4, 0.1, 1.0], 7).astype(np.float32)
+    c, half = jnp.asarray([0.5, 0.5, 1.0]), jnp.asarray([0.14, 0.14, 0.04])
+    d_pl = jax.jit(lambda c: geo.signed_box_planes_distance(c, half, planes, nearest=4))(c)
+    d_seg = jax.jit(lambda c: geo.signed_polyline_box_distance(pts, c, half, nearest=3))(c)
+    assert np.isfinite(d_pl).all() and np.isfinite(d_seg).all()

@@ -519,7 +519,7 @@ def refine_nearest(bound: jax.Array, exact_at, k: int, valid: jax.Array | None =
 
 
 def _take_planes(planes: Planes, idx: jax.Array) -> Planes:
-    return jax.tree_util.tree_map(lambda a: a[idx], planes)
+    return jax.tree_util.tree_map(lambda a: jnp.asarray(a)[idx], planes)
 
 
 def signed_box_planes_distance(center: jax.Array, half: jax.Array, planes: Planes, nearest: int | None = None):
@@ -546,6 +546,7 @@ def signed_polyline_box_distance(points: jax.Array, center, half, nearest: int |
     """(K-1,) signed distance (m) of each segment of a polyline (K, 3) to an
     axis-aligned box: exact when disjoint, minus the SAT depth when overlapping;
     ``nearest`` as in `signed_box_planes_distance` (the segments nearest by SAT exact)."""
+    points = jnp.asarray(points)
     p, q = points[:-1], points[1:]
     sat = jax.vmap(lambda a, b: segment_box_separation(a, b, center, half))(p, q)
 
