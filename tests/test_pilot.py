@@ -59,7 +59,7 @@ def test_refresh_select_and_transition(pilot, panel_scene):
     assert len(pilot.bank) >= 1 and np.isfinite(pilot.best_alternate_cost())
     # stored costs are re-scored against this arm state
     for e in pilot.bank.entries:
-        assert e.cost == pytest.approx(pilot.planner.cost(e.pose, q)[0], rel=1e-5)
+        assert e.cost == pytest.approx(pilot.planner.cost(e.pose, q)[0], rel=1e-5, abs=1e-6)
     best = pilot.bank.entries[0].pose.copy()
     pilot.toggle(+1)
     transition = pilot.select(pose, index=0)  # index overrides the highlight
@@ -108,3 +108,32 @@ def test_warm_up_stores_nothing(panel_scene):
     seconds = pilot.warm_up(panel_scene.drone_start, np.asarray(panel_scene.q0))
     assert seconds > 0 and len(pilot.bank) == 0 and pilot.command is None
     np.testing.assert_array_equal(np.asarray(pilot.key), key)
+
+
+def test_search_from_then_merge_equals_refresh(pilot, panel_scene):
+    """The simulator's pipelined search (search on a worker, merge a period later) draws
+    the same keys and stores the same bank as `refresh` in the same order."""
+    cfg = jv.Config.for_scene(panel_scene, jv.Config(global_restarts=64))
+    q = np.asarray(panel_scene.q0)
+    pose = np.asarray(panel_scene.drone_start, float)
+    a, b = (jv.Pilot(panel_scene, cfg, clock=FakeClock(), seed=3) for _ in range(2))
+    a.planner = b.planner = pilot.planner  # the compiled planner (the same configuration)
+    for _ in range(2):
+        a.refresh(pose, q)
+        b.merge(b.search_from(pose, q), q)
+    assert np.array_equal(np.asarray(a.key), np.asarray(b.key))
+    assert [e.cost for e in a.bank.entries] == [e.cost for e in b.bank.entries]
+    for ea, eb in zip(a.bank.entries, b.bank.entries, strict=True):
+        np.testing.assert_array_equal(ea.pose, eb.pose)
+
+
+def test_batched_costs_equal_one_pose_at_a_time(pilot, panel_scene):
+    q = np.asarray(panel_scene.q0)
+    rng = np.random.default_rng(0)
+    poses = np.concatenate([rng.uniform([-1, -1, 0.5], [1, 1, 1.8], (5, 3)), rng.uniform(-3, 3, (5, 1))], axis=1)
+    batched = pilot.planner.costs(poses, q)
+    single = [pilot.planner.cost(p, q)[0] for p in poses]
+    np.testing.assert_allclose(batched, single, rtol=1e-5)
+    assert pilot.planner.costs(np.zeros((0, 4)), q).shape == (0,)
+    with pytest.raises(ValueError):
+        pilot.planner.costs(np.full((2, 4), np.nan), q)

@@ -35,7 +35,7 @@ from jaxview.alternates import AlternateBank, Transition
 from jaxview.arm import Arm
 from jaxview.config import Config
 from jaxview.ik import IK
-from jaxview.planner import ViewpointPlanner
+from jaxview.planner import CLEARANCE_MIN_BATCH, ViewpointPlanner
 from jaxview.scene import Scene
 from jaxview.transition import grid_points, plan_move
 from jaxview.types import Alternates, StepResult
@@ -86,12 +86,18 @@ class Pilot:
         self.planner.track(pose, pose, pose, q)
         search = self.config.search
         n_grid = len(grid_points(search.workspace_min, search.workspace_max))
-        for n in (2, 64, 256, n_grid):  # the move planner's sample counts (padded to powers of two)
+        # the move planner's sample counts (padded to powers of two from 256): its ends and path legs
+        # (2 cm samples of paths up to 40 m) and its grid; a compile during a move would stall the loop
+        for n in (CLEARANCE_MIN_BATCH, 512, 1024, 2048, n_grid):
             self.planner.clearance(np.repeat(pose[None], n, axis=0), q)
         if np.ndim(q) == 1:  # joint angles (not keypoints): the IK tick, its recovery and reach check
             self.ik.warm_up(q)
         self._search(self.key, pose, q)
+        jax.random.split(self.key)  # refresh's key split (its result is dropped)
         self.planner.cost(pose, q)
+        # what `refresh` runs on the search device compiles there (a compile in flight stalls the loop)
+        self._on_search_device(self.planner.cost, pose, q)
+        self._on_search_device(self.planner.costs, pose[None], q, pad_to=self.config.bank.keep)
         return time.perf_counter() - t0
 
     # ------------------------------------------------------------------ the 100 Hz tick
@@ -148,11 +154,11 @@ class Pilot:
         return since_c > 1.0 * hz or since_d > 5.0 * hz
 
     # ------------------------------------------------------------------ the 5 Hz refresh
-    def _on_search_device(self, fn, *args):
+    def _on_search_device(self, fn, *args, **kwargs):
         if self.search_device is None:
-            return fn(*args)
+            return fn(*args, **kwargs)
         with jax.default_device(self.search_device):
-            return fn(*args)
+            return fn(*args, **kwargs)
 
     def _search(self, key, pose, q) -> Alternates:
         return self._on_search_device(self.planner.search, key, pose, q)
@@ -161,16 +167,28 @@ class Pilot:
         """Global search from ``pose`` with the arm at ``q``; merge the results into
         the bank and re-score every stored alternate against this arm state. The
         search and the scoring run on the search device, outside the bank's lock."""
+        alts = self.search_from(pose, q)
+        self.merge(alts, q)
+        return alts
+
+    def search_from(self, pose, q) -> Alternates:
+        """The global search alone (pure: the bank is untouched), with the next key of the
+        pilot's PRNG sequence, so that a search started on another thread and merged later
+        (`merge`) gives the same alternates as `refresh` would."""
         self.key, sub = jax.random.split(self.key)
-        alts = self._search(sub, pose, q)
+        return self._search(sub, pose, q)
+
+    def merge(self, alts: Alternates, q) -> None:
+        """Merge a search's alternates into the bank and re-score every stored alternate
+        against the arm at ``q``, in one batched cost call."""
         poses, costs = np.asarray(alts.poses), np.asarray(alts.costs)
         with self.lock:
             self.bank.update(poses, costs)
             entries = list(self.bank.entries)
-        scores = [self._on_search_device(self.planner.cost, e.pose, q)[0] for e in entries]
+        poses = np.array([e.pose for e in entries]).reshape(-1, 4)
+        scores = self._on_search_device(self.planner.costs, poses, q, pad_to=self.config.bank.keep)
         with self.lock:
-            self.bank.set_costs(entries, scores)
-        return alts
+            self.bank.set_costs(entries, list(scores))
 
     # ------------------------------------------------------------------ the operator's choices
     def toggle(self, step: int = 1):

@@ -123,6 +123,7 @@ def global_candidates(
     return x, view_cost
 
 
+CLEARANCE_MIN_BATCH = 256  # poses: `clearance` pads every call to at least this many (a power of two)
 GOAL_WEIGHT = 10.0  # pull of a transition waypoint (per m^2), against c1 + c2 (weighted as configured)
 MOVE_TERMS = ("c1", "c2")
 
@@ -179,6 +180,12 @@ def view_cost_points(arm_state: ArmState, planes: Planes, cost: CostParams, posi
     return costs.reshape(positions.shape[:-1])
 
 
+def view_cost_poses(arm_state: ArmState, planes: Planes, cost: CostParams, poses, *, arm: ArmFn):
+    """(N,) view + collision cost (c1..c7, fov) of poses (N, 4) [x, y, z, yaw]."""
+    ctx = arm_context(arm, arm_state, planes, jnp.zeros(4, poses.dtype))
+    return jax.vmap(lambda x: ob.total_cost(x, ctx, cost, ob.VIEW_COLLISION_TERMS))(poses)
+
+
 def weighted_cost_kernel(x, arm_state: ArmState, current, planes: Planes, cost: CostParams, *, arm: ArmFn, terms):
     """Total and per-term weighted cost of one pose (``current`` for c8, c9)."""
     return ob.weighted_cost(x, arm_context(arm, arm_state, planes, current), cost, terms)
@@ -225,6 +232,7 @@ class ViewpointPlanner:
         self._distinct = jax.jit(distinct_best, static_argnames=("k",))
         self._cost = jax.jit(partial(weighted_cost_kernel, arm=self.arm), static_argnames=("terms",))
         self._points_cost = jax.jit(partial(view_cost_points, arm=self.arm))
+        self._poses_cost = jax.jit(partial(view_cost_poses, arm=self.arm))
         self._track = jax.jit(partial(track_step, arm=self.arm))
         self._clearance = jax.jit(partial(clearance_points, arm=self.arm))
         self._keypoints = jax.jit(partial(arm_points, self.arm))
@@ -340,8 +348,23 @@ class ViewpointPlanner:
         arm = self.arm_state(q, keypoints)
         if not self._finite(x, cur, arm):
             raise ValueError("cost needs a finite drone pose, current pose and arm state")
-        total, br = self._cost(x, arm, cur, self.planes, self._params()[0], terms=terms)
+        # one transfer for the total and the terms (a float() per array is a device sync each)
+        total, br = jax.device_get(self._cost(x, arm, cur, self.planes, self._params()[0], terms=terms))
         return float(total), {k: float(v) for k, v in br.items()}
+
+    def costs(self, poses, q=None, *, keypoints=None, pad_to: int = 1) -> np.ndarray:
+        """(N,) view + collision cost (c1..c7, fov) of each pose (N, 4), in one batched call
+        (padded to a power of two, at least ``pad_to``, so that a varying N compiles a few
+        shapes only)."""
+        arr = np.asarray(poses, dtype=np.dtype(self.dtype)).reshape(-1, 4)
+        n = len(arr)
+        if n == 0:
+            return np.zeros(0)
+        if not self._finite(arr):
+            raise ValueError("costs needs finite poses")
+        padded = np.concatenate([arr, np.repeat(arr[-1:], max(next_pow2(n), next_pow2(pad_to)) - n, axis=0)])
+        out = self._poses_cost(self.arm_state(q, keypoints), self.planes, self._params()[0], padded)
+        return np.asarray(out, dtype=np.float64)[:n]
 
     def _axis(self, i: int, res: int) -> np.ndarray:
         return np.linspace(self.config.search.workspace_min[i], self.config.search.workspace_max[i], res)
@@ -378,7 +401,8 @@ class ViewpointPlanner:
         if len(arr) == 0 or not np.isfinite(arr).all():
             raise ValueError("clearance needs one or more finite poses")
         n = len(arr)
-        padded = np.concatenate([arr, np.repeat(arr[-1:], next_pow2(n) - n, axis=0)])  # few shapes, few compiles
+        size = max(CLEARANCE_MIN_BATCH, next_pow2(n))  # few shapes, each compiled in `Pilot.warm_up`
+        padded = np.concatenate([arr, np.repeat(arr[-1:], size - n, axis=0)])
         d = self._clearance(self.arm_state(q, keypoints), self.planes, self._params()[0], padded)
         return np.asarray(d)[:n]
 

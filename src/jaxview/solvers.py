@@ -40,24 +40,31 @@ def minimize_box(
     """
     value_and_grad = jax.value_and_grad(fun)
     z0 = jnp.clip(z0, lo, hi)
-    v0, g0 = value_and_grad(z0)
-    alpha0 = first_step / jnp.maximum(jnp.max(jnp.abs(g0)), 1e-12)
     tiny, huge = 1e-10, 1e10
 
-    def body(_, state):
-        z, v, g, alpha, accepted = state
-        z_try = jnp.clip(z - alpha * g, lo, hi)
+    def body(i, state):
+        """Iteration 0 evaluates the start (inside the loop: XLA:CPU runs a loop body as one
+        sequence, where straight-line code pays a thread hand-off per op, measured 4x the
+        cost of an iteration); then each iteration tries one projected BB step."""
+        z, v, g, alpha, accepted, v0 = state
+        first = i == 0
+        z_try = jnp.where(first, z, jnp.clip(z - alpha * g, lo, hi))
         v_try, g_try = value_and_grad(z_try)
-        better = jnp.isfinite(v_try) & (v_try < v)
+        better = first | (jnp.isfinite(v_try) & (v_try < v))
         s, y = z_try - z, g_try - g
         sy, ss = jnp.dot(s, y), jnp.dot(s, s)
         bb = jnp.where(sy > tiny * ss, ss / jnp.where(sy > tiny * ss, sy, 1.0), 2.0 * alpha)
         alpha_next = jnp.clip(jnp.where(better, bb, 0.25 * alpha), tiny, huge)
+        alpha_next = jnp.where(first, first_step / jnp.maximum(jnp.max(jnp.abs(g_try)), 1e-12), alpha_next)
 
         def pick(new, old):
             return jnp.where(better, new, old)
 
-        return pick(z_try, z), pick(v_try, v), pick(g_try, g), alpha_next, accepted + better.astype(jnp.int32)
+        counted = better & ~first
+        v0 = jnp.where(first, v_try, v0)
+        return pick(z_try, z), pick(v_try, v), pick(g_try, g), alpha_next, accepted + counted.astype(jnp.int32), v0
 
-    z, v, g, _, accepted = jax.lax.fori_loop(0, iters, body, (z0, v0, g0, alpha0, jnp.zeros((), jnp.int32)))
+    inf = jnp.full((), jnp.inf, z0.dtype)
+    start = (z0, inf, jnp.zeros_like(z0), jnp.ones((), z0.dtype), jnp.zeros((), jnp.int32), inf)
+    z, v, g, _, accepted, v0 = jax.lax.fori_loop(0, iters + 1, body, start)
     return z, SolveInfo(v, v0, projected_gradient_norm(z, g, lo, hi), accepted)

@@ -4,10 +4,14 @@ Per 10 ms tick (100 Hz): the operator's EE goal goes through the IK, the
 planner's local step makes the drone command (or the transition path does,
 while moving to an alternate with the arm frozen), the simulated Tello runs
 its 120 Hz controller, and MuJoCo judges visibility and collision. Every
-200 ms (5 Hz) the global search refreshes the alternate bank. The scripted
+200 ms (5 Hz) the global search refreshes the alternate bank; as on hardware it runs
+on its own thread, started with the tick's pose and arm and merged into the bank one
+search period later (at a fixed tick, so a run stays reproducible). The scripted
 operator does what the paper's operator did: when the EE has been occluded,
 or the view cost has stayed high, for a while, it selects the best
-alternate. Simulated time; seeded and reproducible.
+alternate. The camera judge and the view cost the operator reacts to run at
+``judge_hz`` (10 Hz) of simulated time, held between their ticks. Simulated time;
+seeded and reproducible.
 """
 
 from __future__ import annotations
@@ -15,8 +19,10 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+import jax
 import numpy as np
 
 from jaxview import viz
@@ -75,6 +81,7 @@ def run_sim(
     judge_hz: float = JUDGE_HZ,
     log_rates: viz.LogRates | None = None,
     sinks: dict | None = None,
+    async_search: bool = True,
 ) -> dict:
     """Run a task; writes trajectory.npz, metrics.json and run.rrd to ``out``. Returns the metrics.
 
@@ -83,7 +90,10 @@ def run_sim(
     (Hz of simulated time) the camera-true judge renders the drone's view; the
     scripted operator reacts to what it shows. The recording (``record``) holds the operator's
     views at ``log_rates`` (`jaxview.viz.LogRates`), logged off the loop's thread; ``sinks``
-    (`jaxview.viz.recording`'s ``save``, ``spawn``, ``connect``) also stream it elsewhere."""
+    (`jaxview.viz.recording`'s ``save``, ``spawn``, ``connect``) also stream it elsewhere.
+    ``async_search``: run each global search on a worker thread while the loop ticks on,
+    merging its alternates one search period (200 ms) later; False: search and merge in
+    the tick that starts it (the loop waits)."""
     scene = task.scene
     cfg = Config.for_scene(scene, base=config).replace(global_restarts=restarts)
     policy = policy or OperatorPolicy()
@@ -148,6 +158,15 @@ def run_sim(
             from rich.progress import track
 
             ticks = track(ticks, description=f"{task.name} seed {seed}", total=n_ticks)
+        searcher = ThreadPoolExecutor(1, thread_name_prefix="search") if async_search else None
+        pending = None  # the search under way: a future of (alternates, seconds)
+
+        def timed_search(pose, arm_q):
+            s0 = time.perf_counter()
+            alts = pilot.search_from(pose, arm_q)
+            jax.block_until_ready(alts)
+            return alts, time.perf_counter() - s0
+
         wall0 = time.perf_counter()
         ctrl_done = 0
         for i in ticks:
@@ -164,9 +183,16 @@ def run_sim(
             elif not pilot.moving:  # the transition ended this tick
                 last_switch = sim_t
             if i % search_every == 0:
-                s0 = time.perf_counter()
-                pilot.refresh(measured, q)
-                search_s.append(time.perf_counter() - s0)
+                if pending is not None:  # the search started one period ago: merge it now
+                    alts, seconds = pending.result()
+                    pilot.merge(alts, q)
+                    search_s.append(seconds)
+                if searcher is None:
+                    s0 = time.perf_counter()
+                    pilot.refresh(measured, q)
+                    search_s.append(time.perf_counter() - s0)
+                else:
+                    pending = searcher.submit(timed_search, measured.copy(), q.copy())
             n_ctrl = int((i + 1) * ctrl_per_tick) - ctrl_done
             for _ in range(n_ctrl):
                 drone.tick(command, moving=pilot.moving)
@@ -175,9 +201,9 @@ def run_sim(
             world.set_state(q, true_pose)
             visible = world.visible(true_pose)
             collision = world.in_collision()
-            view_cost = pilot.planner.cost(measured, q)[0]
             judged = i % judge_every == 0
-            if judged:
+            if judged:  # the view cost and the camera at the judge's rate, held in between
+                view_cost = pilot.planner.cost(measured, q)[0]
                 s0 = time.perf_counter()
                 view = judge.judge()
                 render_ms.append((time.perf_counter() - s0) * 1e3)
@@ -224,6 +250,8 @@ def run_sim(
                 at = dict(measured=measured, qpos=world.data.qpos.copy(), metrics=flags)
                 logger.tick(viz.pilot_sample(sim_t, pilot, true_pose, command, pts, **at))
         wall = time.perf_counter() - wall0
+        if searcher is not None:  # the last search is not merged: the run is over
+            searcher.shutdown(wait=True)
         logging = None
         if logger is not None:  # the recording is complete on disk before the run directory is published
             logging = logger.close()
