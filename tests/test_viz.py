@@ -146,14 +146,18 @@ def test_recording_reads_back_with_rerun(sim_run):
 
 def test_logged_terms_are_the_planners(sim_run, panel_scene):
     """cost/* hold the weighted terms of the drone's measured pose (the previous tick's true pose),
-    with c8 and c9 of the step to the command; metrics/view_cost is c1..c7 + fov."""
+    with c8 and c9 of the step to the command; metrics/view_cost is c1..c7 + fov, computed at the
+    judge's ticks (10 Hz: every 10th) and held in between."""
     out, _, _ = sim_run
     a = np.load(out / "trajectory.npz")
     planner = jv.ViewpointPlanner(panel_scene, jv.Config.for_scene(panel_scene))
     terms = {k: replay.scalars(out / "run.rrd", P.term(k))[1] for k in ob.TERMS}
     _, view_cost = replay.scalars(out / "run.rrd", P.VIEW_COST)
     np.testing.assert_allclose(view_cost, a["view_cost"], rtol=1e-6)
-    for i in (1, 57, 150):
+    judged = np.flatnonzero(a["judged"])
+    assert np.all(a["view_cost"][judged[0] : judged[1]] == a["view_cost"][judged[0]])  # held between
+    for i in (10, 60, 150):
+        assert a["judged"][i]
         _, expected = planner.cost(a["drone"][i - 1], a["q"][i], current=a["command"][i])
         for k in ob.TERMS:
             assert terms[k][i] == pytest.approx(expected[k], rel=2e-3, abs=1e-4), (i, k)

@@ -67,6 +67,132 @@ def scipy_restarts(planner: ViewpointPlanner, drone, q, starts: np.ndarray, maxi
     return time.perf_counter() - t, best
 
 
+def alternate_objective(planner: ViewpointPlanner, drone, poses: np.ndarray, view_cost: np.ndarray) -> np.ndarray:
+    """The global search's own objective at ``poses`` (N, 4): view + collision cost plus
+    w9 c9 = w9 / (eps + distance from the current ``drone`` position)."""
+    cost = planner.config.cost
+    d = np.linalg.norm(np.asarray(poses)[..., :3] - np.asarray(drone)[:3], axis=-1)
+    return np.asarray(view_cost) + cost.w9 / (cost.eps + d)
+
+
+def dense_reference(planner: ViewpointPlanner, drone, q, resolution: int, refine: int = 16) -> dict:
+    """The optimum of the global search's objective (c1..c7, fov, c9) that a search is
+    measured against: the least value over a ``resolution``^3 grid of the workspace (yaw
+    facing the EE), and the ``refine`` best grid points polished by scipy's L-BFGS-B (yaw
+    free). Returns the grid and polished minima (the polished one is the reference), the
+    grid's median (a typical pose) and its spacing (m)."""
+    vol = planner.cost_volume(q, resolution=resolution)
+    axes = [planner._axis(i, resolution) for i in range(3)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
+    objective = alternate_objective(planner, drone, grid, vol)
+    flat = np.argsort(objective, axis=None)[:refine]
+    ee = planner.keypoints(q)[-1]
+    cost = planner.config.cost
+    ctx = ob.Context(planner.planes, planner.keypoints(q).astype(np.float32), jnp.asarray(drone, jnp.float32))
+    vg = jax.jit(jax.value_and_grad(lambda x: ob.total_cost(x, ctx, cost, ob.GLOBAL_TERMS)))
+    search = planner.config.search
+    bounds = list(zip(search.workspace_min, search.workspace_max, strict=True)) + [(-np.pi, np.pi)]
+
+    def f(x):
+        v, g = vg(jnp.asarray(x, jnp.float32))
+        return float(v), np.asarray(g, np.float64)
+
+    best = float(objective.min())
+    for i, j, k in zip(*np.unravel_index(flat, vol.shape), strict=True):
+        p = grid[i, j, k]
+        x0 = np.r_[p, np.arctan2(ee[1] - p[1], ee[0] - p[0])]
+        res = minimize(f, x0, jac=True, method="L-BFGS-B", bounds=bounds, options={"maxiter": 200})
+        best = min(best, float(res.fun))
+    return {
+        "grid_min": float(objective.min()),
+        "reference": best,
+        "grid_median": float(np.median(objective)),
+        "grid_points": int(vol.size),
+        "spacing_m": [float(a[1] - a[0]) for a in axes],
+    }
+
+
+def search_quality(planner: ViewpointPlanner, drone, arms: dict, quick: bool = False) -> dict:
+    """The global search's best value of its own objective (view + collision + w9 c9)
+    against `dense_reference`, per restart count and per time budget. For each arm pose:
+    at each restart count, the median over 3 PRNG keys of the best candidate's value and
+    its gap to the reference (% of the reference), with the median time; then at each budget
+    (10, 30, 100 ms) the smallest gap among the counts that fit in it (None: none fits)."""
+    counts = (64, 256, 1024) if quick else (32, 64, 128, 256, 512, 1024, 2048, 4096)
+    budgets_ms = (10.0, 30.0, 100.0)
+    out: dict = {"restarts": list(counts), "budgets_ms": list(budgets_ms), "arms": {}}
+    for name, q in arms.items():
+        ref = dense_reference(planner, drone, q, resolution=40 if quick else 64)
+        rows = []
+        for n in counts:
+            planner.search_candidates(jax.random.PRNGKey(0), drone, q, n=n)[1].block_until_ready()  # compile
+            times, bests = [], []
+            for seed in (1, 2, 3):
+                t = time.perf_counter()
+                poses, costs = planner.search_candidates(jax.random.PRNGKey(seed), drone, q, n=n)
+                costs = np.asarray(costs)
+                times.append(time.perf_counter() - t)
+                bests.append(float(np.nanmin(alternate_objective(planner, drone, np.asarray(poses), costs))))
+            best = float(np.median(bests))
+            gap = 100.0 * (best - ref["reference"]) / abs(ref["reference"])
+            rows.append({"restarts": n, "ms": 1e3 * float(np.median(times)), "best": best, "gap_pct": gap})
+        at_budget = {f"{b:g}": min((r["gap_pct"] for r in rows if r["ms"] <= b), default=None) for b in budgets_ms}
+        out["arms"][name] = {**ref, "by_restarts": rows, "gap_pct_at_budget_ms": at_budget}
+    return out
+
+
+SHARDING_SCRIPT = """
+import json, sys, time
+import jax, numpy as np
+from jaxview.bench import sharded_search_times
+print(json.dumps(sharded_search_times(sys.argv[1], [int(n) for n in sys.argv[2:]])))
+"""
+
+
+def sharded_search_times(scene_path: str, counts: list[int]) -> dict:
+    """In this process: the global search's median time (ms) at each restart count, on one
+    device and sharded over all of this process's XLA devices, and the largest difference
+    of their best costs (the same starts, so the same answer up to rounding)."""
+    from jaxview.scene import load_scene
+
+    scene = load_scene(scene_path)
+    cfg = Config.for_scene(scene)
+    q, drone = np.asarray(scene.q0), np.asarray(scene.drone_start, float)
+    planners = {
+        1: ViewpointPlanner(scene, cfg),
+        jax.device_count(): ViewpointPlanner(scene, cfg, search_devices=jax.devices()),
+    }
+    out: dict = {"devices": jax.device_count(), "ms": {}, "best_cost_diff": 0.0}
+    for n in counts:
+        best = {}
+        for d, planner in planners.items():
+            run = lambda planner=planner, n=n: planner.search_candidates(jax.random.PRNGKey(5), drone, q, n=n)[1]  # noqa: E731
+            run().block_until_ready()
+            out["ms"].setdefault(str(n), {})[str(d)] = 1e3 * float(np.median(_timed(run, 5)))
+            best[d] = float(np.nanmin(np.asarray(run())))
+        out["best_cost_diff"] = max(out["best_cost_diff"], abs(best[1] - best[max(best)]))
+    return out
+
+
+def sharding_scaling(scene: Scene, counts=(1024, 4096), devices: int = 2) -> dict:
+    """`sharded_search_times` in a fresh process with ``devices`` host XLA devices (the
+    device count is fixed when XLA starts): the search's speed-up from sharding its restarts."""
+    import subprocess
+    import sys
+
+    if not Path(scene.source).is_file():
+        return {"skipped": f"the scene ({scene.source}) is not a file a fresh process can load"}
+    env = {
+        **os.environ,
+        "XLA_FLAGS": (os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={devices}").strip(),
+    }
+    cmd = [sys.executable, "-c", SHARDING_SCRIPT, str(scene.source), *map(str, counts)]
+    res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900, check=True)
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    out["speedup"] = {n: t["1"] / t[str(devices)] for n, t in out["ms"].items()}
+    return out
+
+
 def logger_cpu(run_dir: Path, scene: Scene, ticks: int | None = None) -> dict:
     """The logging alone, replayed from a run's trajectory.npz into a `jaxview.viz.RunLogger` on this
     thread (renders, cost maps, columns, all of it, at the default `LogRates`): process CPU ms per
@@ -245,6 +371,13 @@ def run_bench(scene: Scene, quick: bool = False) -> dict:
             "restarts_per_s": n / float(np.median(times)),
             "best_cost": float(np.nanmin(np.asarray(costs))),
         }
+
+    # search quality: the best cost found against a dense grid's optimum, per restart count and budget
+    q_arms = {"q0": q, "reached": q + np.array([0.4, 0.3, -0.2, -0.3, 0.2, 0.3, 0.0])}
+    results["search_quality"] = search_quality(planner, drone, q_arms, quick)
+
+    # sharding the restarts over 2 host devices (a fresh process: the device count is set at start)
+    results["sharding"] = sharding_scaling(scene, (1024,) if quick else (1024, 4096))
 
     # arm: forward kinematics (both backends) and the IK step
     from jaxview.arm import Arm

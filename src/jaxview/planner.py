@@ -85,8 +85,31 @@ def solve_in_local_box(fun, last_command, search: SearchParams):
     return x.at[3].set(wrap_angle(x[3])), info
 
 
+def shard_batch(x: jax.Array, mesh) -> jax.Array:
+    """``x`` with its leading (restart) axis split over the ``mesh``'s ``batch`` axis; as is
+    without a mesh. The vmapped solves then run on every device of the mesh in parallel."""
+    if mesh is None:
+        return x
+    spec = jax.sharding.PartitionSpec("batch", *([None] * (x.ndim - 1)))
+    return jax.lax.with_sharding_constraint(x, jax.sharding.NamedSharding(mesh, spec))
+
+
+def restart_mesh(devices) -> jax.sharding.Mesh | None:
+    """A one-axis (``batch``) mesh over ``devices`` for `global_candidates`, or None for one device."""
+    devices = list(devices or [])
+    return jax.sharding.Mesh(np.array(devices), ("batch",)) if len(devices) > 1 else None
+
+
 def global_candidates(
-    key, drone, arm_state: ArmState, planes: Planes, cost: CostParams, search: SearchParams, arm: ArmFn, n: int
+    key,
+    drone,
+    arm_state: ArmState,
+    planes: Planes,
+    cost: CostParams,
+    search: SearchParams,
+    arm: ArmFn,
+    n: int,
+    mesh=None,
 ):
     """``n`` random starts over the workspace, screened, then optimised in one vmapped batch
     (terms c1..c7, fov and c9).
@@ -94,7 +117,8 @@ def global_candidates(
     Each start faces the EE (yaw is otherwise a free guess that c3 punishes); the
     cheapest n // global_screen of them are optimised for ``global_iters``
     iterations (screening is a forward pass only, so it costs a fraction of an
-    iteration). Returns (poses (m, 4), view+collision costs (m,) without c9),
+    iteration). ``mesh`` (`restart_mesh`): split the restarts over its devices.
+    Returns (poses (m, 4), view+collision costs (m,) without c9),
     m = n // global_screen."""
     ctx = arm_context(arm, arm_state, planes, drone)
     pts = ctx.arm_points
@@ -104,7 +128,7 @@ def global_candidates(
     scale = jnp.concatenate([(hi_x - lo_x) / 2, jnp.full(1, jnp.pi, drone.dtype)])
     lo = jnp.asarray([-1.0, -1.0, -1.0, -jnp.inf], drone.dtype)
     hi = -lo
-    z_pos = jax.random.uniform(key, (n, 3), drone.dtype, -1.0, 1.0)
+    z_pos = shard_batch(jax.random.uniform(key, (n, 3), drone.dtype, -1.0, 1.0), mesh)
     p0 = center[:3] + scale[:3] * z_pos
     yaw0 = jnp.arctan2(pts[-1, 1] - p0[:, 1], pts[-1, 0] - p0[:, 0]) / jnp.pi
     z0 = jnp.concatenate([z_pos, yaw0[:, None]], axis=1)
@@ -115,7 +139,7 @@ def global_candidates(
     m = max(1, n // search.global_screen)
     if m < n:
         _, best = jax.lax.top_k(-jax.vmap(fun)(z0), m)
-        z0 = z0[best]
+        z0 = shard_batch(z0[best], mesh)
     z, _ = jax.vmap(lambda z: minimize_box(fun, z, lo, hi, search.global_iters, first_step=0.05))(z0)
     x = center + scale * z
     x = x.at[:, 3].set(wrap_angle(x[:, 3]))
@@ -214,6 +238,7 @@ class ViewpointPlanner:
         arm: ArmFn | None = None,
         capacity: int | None = None,
         dtype=jnp.float32,
+        search_devices=None,
     ):
         self.scene = scene
         self.config = config or Config.for_scene(scene)
@@ -228,7 +253,9 @@ class ViewpointPlanner:
         self._params_src: Config | None = None
         self._params_dev: tuple[CostParams, SearchParams] | None = None
         self._step = jax.jit(partial(local_step, arm=self.arm))
-        self._search = jax.jit(partial(global_candidates, arm=self.arm), static_argnames=("n",))
+        # search_devices: shard the global search's restarts over these XLA devices (None: one device)
+        self.mesh = restart_mesh(search_devices)
+        self._search = jax.jit(partial(global_candidates, arm=self.arm, mesh=self.mesh), static_argnames=("n",))
         self._distinct = jax.jit(distinct_best, static_argnames=("k",))
         self._cost = jax.jit(partial(weighted_cost_kernel, arm=self.arm), static_argnames=("terms",))
         self._points_cost = jax.jit(partial(view_cost_points, arm=self.arm))
