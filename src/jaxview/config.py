@@ -87,6 +87,11 @@ class CostParams:
     about 50. The cone is not the default because the camera-true judge measured it
     worse on task 1 (README, "Evaluation").
 
+    ``exact_planes`` and ``exact_segments`` (static): how many plane slabs and arm
+    segments, nearest by their SAT lower bound, get the exact distance in c1 and c2
+    (`geometry.refine_nearest`; the others keep the bound, which g only sees when that
+    many pairs lie within its reach of 3 sigma). A large value makes every pair exact.
+
     View constants: ``f_fov`` (-), ``d_min`` (m), ``sigma`` (m) and ``P`` (-)
     of g(x) = exp(-(x^2/(2 sigma^2))^P), ``theta_ref`` (rad), ``eps`` (m).
     """

@@ -4,8 +4,11 @@ Every term takes ``(x, ctx, cfg)``: the drone state ``x = [x, y, z, yaw]``
 (m, rad), a `Context` (planes, arm keypoints, current pose) and a `Config`.
 All are pure, differentiable, jit- and vmap-able.
 
-Distances come from `jaxview.geometry` (SAT separations, exact sign, exact
-penetration depth when overlapping, lower bound on the gap when disjoint).
+Distances come from `jaxview.geometry`: for c1 and c2 the exact Euclidean
+distance when apart and minus the exact penetration depth when overlapping, for the
+``exact_planes`` slabs and ``exact_segments`` arm segments nearest by their SAT lower
+bound (`geometry.refine_nearest`: exact for every pair closer than the next bound, the
+bound beyond, where g has vanished); c6 and c7 from the viewing hull's rays.
 Terms follow the paper's equations:
 
     c1 = sum_k g(d_dr->pl_k)_+          c2 = g(d_dr->mc)_+
@@ -52,7 +55,8 @@ def collision_half_extents(cfg: CostParams, dtype=jnp.float32) -> jax.Array:
 
 def d_dr_pl(x, ctx: Context, cfg: CostParams) -> jax.Array:
     """(C,) distance drone collision hull -> each plane slab (m): exact when apart,
-    minus the exact penetration depth when intersecting."""
+    minus the exact penetration depth when intersecting, for the ``exact_planes`` nearest
+    slabs by SAT bound; for the others (farther than the next bound) their SAT lower bound."""
     return geo.signed_box_planes_distance(
         x[:3], collision_half_extents(cfg, x.dtype), ctx.planes, nearest=cfg.exact_planes
     )
@@ -60,7 +64,8 @@ def d_dr_pl(x, ctx: Context, cfg: CostParams) -> jax.Array:
 
 def d_dr_mc(x, ctx: Context, cfg: CostParams) -> jax.Array:
     """Distance drone collision hull -> manipulator collision hull (m): the polyline's
-    capsules of radius ``robot_width``; exact when apart, minus the depth inside."""
+    capsules of radius ``robot_width``; exact when apart, minus the depth inside (the
+    ``exact_segments`` segments nearest by SAT bound exact, as in `d_dr_pl`)."""
     half = collision_half_extents(cfg, x.dtype)
     seg = geo.signed_polyline_box_distance(ctx.collision_polyline, x[:3], half, nearest=cfg.exact_segments)
     return jnp.min(seg) - cfg.robot_width
