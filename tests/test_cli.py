@@ -60,6 +60,22 @@ def test_sim_outputs_exist_parse_and_agree(sim_run):
     assert np.all(np.isfinite(a["command"]))
 
 
+def test_a_seeded_run_is_reproducible_with_the_search_on_its_worker(sim_run, tmp_path):
+    """The global search runs on a worker thread and is merged at a fixed tick, so the same seed
+    gives the same run, tick for tick, whatever the threads' timing."""
+    again = tmp_path / "again"
+    assert main(["sim", "--max-seconds", "3", "--out", str(again), "--restarts", "32", "--quiet"]) == 0
+    a, b = np.load(sim_run / "trajectory.npz"), np.load(again / "trajectory.npz")
+    assert set(a.files) == set(b.files)
+    for k in a.files:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    # shorter than one search period: no search merged, and still strict JSON metrics
+    short = tmp_path / "short"
+    assert main(["sim", "--max-seconds", "0.1", "--out", str(short), "--restarts", "32", "--quiet"]) == 0
+    metrics = json.loads((short / "metrics.json").read_text(), parse_constant=lambda c: pytest.fail(f"{c} in JSON"))
+    assert metrics["global_search_hz"] > 0
+
+
 def test_recording_reads_back_with_rerun(sim_run):
     rrd = sim_run / "run.rrd"
     printed = subprocess.run(

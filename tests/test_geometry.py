@@ -525,3 +525,19 @@ def test_nearest_refinement_takes_numpy_inputs(panel_scene):
     d_pl = jax.jit(lambda c: geo.signed_box_planes_distance(c, half, planes, nearest=4))(c)
     d_seg = jax.jit(lambda c: geo.signed_polyline_box_distance(pts, c, half, nearest=3))(c)
     assert np.isfinite(d_pl).all() and np.isfinite(d_seg).all()
+
+
+def test_refine_nearest_with_few_valid_items_k0_and_its_gradient(rng):
+    bound, exact = _refine_case(rng, n=6)
+    valid = jnp.asarray([True, True, False, False, False, False])
+    got = np.asarray(geo.refine_nearest(bound, lambda idx: exact[idx], 4, valid))
+    np.testing.assert_allclose(got[:2], np.asarray(exact)[:2])  # both valid items refined, exact
+    np.testing.assert_array_equal(geo.refine_nearest(bound, lambda idx: exact[idx], 0), bound)  # k = 0: the bounds
+
+    def f(scale):  # a smooth path through the refinement: its gradient against central differences
+        b = bound * scale
+        return jnp.sum(geo.refine_nearest(b, lambda idx: b[idx] * 1.3, 3))
+
+    g = jax.grad(f)(1.0)
+    fd = (f(1.0 + 1e-6) - f(1.0 - 1e-6)) / 2e-6
+    np.testing.assert_allclose(g, fd, rtol=1e-5)

@@ -137,3 +137,13 @@ def test_batched_costs_equal_one_pose_at_a_time(pilot, panel_scene):
     assert pilot.planner.costs(np.zeros((0, 4)), q).shape == (0,)
     with pytest.raises(ValueError):
         pilot.planner.costs(np.full((2, 4), np.nan), q)
+
+
+def test_batched_costs_reject_a_non_finite_arm_and_bad_shapes(pilot, panel_scene):
+    pose = np.asarray(panel_scene.drone_start, float)[None]
+    with pytest.raises(ValueError):
+        pilot.planner.costs(pose, np.full(7, np.nan))
+    with pytest.raises(ValueError):
+        pilot.planner.costs(pose[0], np.asarray(panel_scene.q0))  # (4,) is one pose, not (N, 4)
+    padded = pilot.planner.costs(np.repeat(pose, 3, axis=0), np.asarray(panel_scene.q0), pad_to=5)
+    assert padded.shape == (3,) and np.allclose(padded, padded[0])

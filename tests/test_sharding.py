@@ -24,6 +24,8 @@ def test_search_sharded_over_two_host_devices_equals_one_device():
     )
     assert res.returncode == 0, res.stderr[-2000:]
     out = json.loads(res.stdout.strip().splitlines()[-1])
+    if out.get("skipped"):  # a platform where the host-device flag does not apply (e.g. a GPU)
+        pytest.skip(out["skipped"])
     assert out["devices"] == 2
     assert set(out["ms"]) == {"64", "100"} and all(set(t) == {"1", "2"} for t in out["ms"].values())
-    assert out["best_cost_diff"] < 1e-4  # the same starts: the same best view, to rounding
+    assert out["best_cost_diff"] < 1e-3  # relative: the same starts give the same best view, to rounding

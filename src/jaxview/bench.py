@@ -22,7 +22,7 @@ from scipy.optimize import minimize
 
 from jaxview import objectives as ob
 from jaxview.config import Config
-from jaxview.planner import ViewpointPlanner
+from jaxview.planner import ViewpointPlanner, arm_context
 from jaxview.scene import Scene
 
 
@@ -45,10 +45,15 @@ def _pcts(samples_s: list[float]) -> dict:
     }
 
 
+def _context(planner: ViewpointPlanner, drone, q) -> ob.Context:
+    """The objectives' context the planner's kernels build (keypoints and the hand's axis)."""
+    return arm_context(planner.arm, planner.arm_state(q), planner.planes, jnp.asarray(drone, planner.dtype))
+
+
 def scipy_restarts(planner: ViewpointPlanner, drone, q, starts: np.ndarray, maxiter: int) -> tuple[float, float]:
     """Run L-BFGS-B from each start; returns (seconds, best view+collision cost)."""
     cost, search = planner.config.cost, planner.config.search
-    ctx = ob.Context(planner.planes, planner.keypoints(q).astype(np.float32), jnp.asarray(drone, jnp.float32))
+    ctx = _context(planner, drone, q)
     vg = jax.jit(jax.value_and_grad(lambda x: ob.total_cost(x, ctx, cost, ob.GLOBAL_TERMS)))
     view = jax.jit(lambda x: ob.total_cost(x, ctx, cost, ob.VIEW_COLLISION_TERMS))
     vg(jnp.zeros(4, jnp.float32))
@@ -88,7 +93,7 @@ def dense_reference(planner: ViewpointPlanner, drone, q, resolution: int, refine
     flat = np.argsort(objective, axis=None)[:refine]
     ee = planner.keypoints(q)[-1]
     cost = planner.config.cost
-    ctx = ob.Context(planner.planes, planner.keypoints(q).astype(np.float32), jnp.asarray(drone, jnp.float32))
+    ctx = _context(planner, drone, q)
     vg = jax.jit(jax.value_and_grad(lambda x: ob.total_cost(x, ctx, cost, ob.GLOBAL_TERMS)))
     search = planner.config.search
     bounds = list(zip(search.workspace_min, search.workspace_max, strict=True)) + [(-np.pi, np.pi)]
@@ -152,17 +157,18 @@ print(json.dumps(sharded_search_times(sys.argv[1], [int(n) for n in sys.argv[2:]
 def sharded_search_times(scene_path: str, counts: list[int]) -> dict:
     """In this process: the global search's median time (ms) at each restart count, on one
     device and sharded over all of this process's XLA devices, and the largest difference
-    of their best costs (the same starts, so the same answer up to rounding)."""
+    of their best costs relative to the one-device cost (the same starts, so the same answer
+    up to rounding)."""
     from jaxview.scene import load_scene
 
     scene = load_scene(scene_path)
     cfg = Config.for_scene(scene)
     q, drone = np.asarray(scene.q0), np.asarray(scene.drone_start, float)
-    planners = {
-        1: ViewpointPlanner(scene, cfg),
-        jax.device_count(): ViewpointPlanner(scene, cfg, search_devices=jax.devices()),
-    }
     out: dict = {"devices": jax.device_count(), "ms": {}, "best_cost_diff": 0.0}
+    if jax.device_count() < 2:
+        return {**out, "skipped": "one XLA device: nothing to shard over"}
+    sharded = ViewpointPlanner(scene, cfg, search_devices=jax.devices())
+    planners = {1: ViewpointPlanner(scene, cfg), jax.device_count(): sharded}
     for n in counts:
         best = {}
         for d, planner in planners.items():
@@ -170,7 +176,8 @@ def sharded_search_times(scene_path: str, counts: list[int]) -> dict:
             run().block_until_ready()
             out["ms"].setdefault(str(n), {})[str(d)] = 1e3 * float(np.median(_timed(run, 5)))
             best[d] = float(np.nanmin(np.asarray(run())))
-        out["best_cost_diff"] = max(out["best_cost_diff"], abs(best[1] - best[max(best)]))
+        diff = abs(best[1] - best[max(best)]) / max(abs(best[1]), 1e-9)
+        out["best_cost_diff"] = max(out["best_cost_diff"], diff)
     return out
 
 
@@ -187,9 +194,12 @@ def sharding_scaling(scene: Scene, counts=(1024, 4096), devices: int = 2) -> dic
         "XLA_FLAGS": (os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={devices}").strip(),
     }
     cmd = [sys.executable, "-c", SHARDING_SCRIPT, str(scene.source), *map(str, counts)]
-    res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900, check=True)
+    res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
+    if res.returncode != 0:  # reported, not fatal: the other figures stand on their own
+        return {"error": res.stderr.strip().splitlines()[-1] if res.stderr.strip() else f"exit {res.returncode}"}
     out = json.loads(res.stdout.strip().splitlines()[-1])
-    out["speedup"] = {n: t["1"] / t[str(devices)] for n, t in out["ms"].items()}
+    if "skipped" not in out:
+        out["speedup"] = {n: t["1"] / t[str(out["devices"])] for n, t in out["ms"].items()}
     return out
 
 

@@ -156,7 +156,7 @@ class SearchParams:
     workspace_min: Vec3 = (-2.0, -2.0, 0.2)
     workspace_max: Vec3 = (2.0, 2.0, 2.0)
     local_iters: int = static(10)
-    global_restarts: int = static(256)  # jaxview bench: within 0.1 % of a dense grid optimum in ~70 ms
+    global_restarts: int = static(256)  # jaxview bench: about 0.1 % from a dense grid's optimum, in ~70 ms
     global_iters: int = static(30)
     global_screen: int = static(4)
 

@@ -499,7 +499,8 @@ def refine_nearest(bound: jax.Array, exact_at, k: int, valid: jax.Array | None =
     """(N,) distances (m) from cheap lower bounds ``bound`` (N,), refined by an exact
     distance for the ``k`` nearest by bound: ``exact_at(idx)`` gives the exact (signed)
     distances (k,) of the items ``idx`` (k,), or of all N for ``idx=None``. Invalid items
-    (``valid`` False) are never picked.
+    (``valid`` False) rank last: they are picked only when fewer than k + 1 items are valid,
+    and their values are then whatever ``exact_at`` gives (callers mask them).
 
     Refined item i: max(bound_i, min(exact_i, cap)), cap = the (k+1)-th smallest bound;
     the others keep their bound. So the result is a lower bound of the exact distance,

@@ -96,7 +96,6 @@ class Pilot:
         jax.random.split(self.key)  # refresh's key split (its result is dropped)
         self.planner.cost(pose, q)
         # what `refresh` runs on the search device compiles there (a compile in flight stalls the loop)
-        self._on_search_device(self.planner.cost, pose, q)
         self._on_search_device(self.planner.costs, pose[None], q, pad_to=self.config.bank.keep)
         return time.perf_counter() - t0
 

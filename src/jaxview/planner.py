@@ -96,7 +96,7 @@ def shard_batch(x: jax.Array, mesh) -> jax.Array:
 
 def restart_mesh(devices) -> jax.sharding.Mesh | None:
     """A one-axis (``batch``) mesh over ``devices`` for `global_candidates`, or None for one device."""
-    devices = list(devices or [])
+    devices = [] if devices is None else list(devices)
     return jax.sharding.Mesh(np.array(devices), ("batch",)) if len(devices) > 1 else None
 
 
@@ -383,14 +383,17 @@ class ViewpointPlanner:
         """(N,) view + collision cost (c1..c7, fov) of each pose (N, 4), in one batched call
         (padded to a power of two, at least ``pad_to``, so that a varying N compiles a few
         shapes only)."""
-        arr = np.asarray(poses, dtype=np.dtype(self.dtype)).reshape(-1, 4)
+        arr = np.asarray(poses, dtype=np.dtype(self.dtype))
+        if arr.ndim != 2 or arr.shape[1] != 4:
+            raise ValueError(f"poses must be (N, 4) [x, y, z, yaw], got shape {arr.shape}")
+        arm = self.arm_state(q, keypoints)
         n = len(arr)
         if n == 0:
             return np.zeros(0)
-        if not self._finite(arr):
-            raise ValueError("costs needs finite poses")
+        if not self._finite(arr, arm):
+            raise ValueError("costs needs finite poses and a finite arm state")
         padded = np.concatenate([arr, np.repeat(arr[-1:], max(next_pow2(n), next_pow2(pad_to)) - n, axis=0)])
-        out = self._poses_cost(self.arm_state(q, keypoints), self.planes, self._params()[0], padded)
+        out = self._poses_cost(arm, self.planes, self._params()[0], padded)
         return np.asarray(out, dtype=np.float64)[:n]
 
     def _axis(self, i: int, res: int) -> np.ndarray:

@@ -20,6 +20,7 @@ import dataclasses
 import json
 import time
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import nullcontext
 from pathlib import Path
 
 import jax
@@ -110,7 +111,10 @@ def run_sim(
     )
     check_reachable(task, pilot.ik, q)
     world = GroundTruthWorld(scene, arm, cfg)
-    with CameraJudge(world) as judge:  # the OSMesa renderer is released before the process exits
+    # the OSMesa renderer is released before the process exits; the search worker is joined
+    # however the loop ends
+    searching = ThreadPoolExecutor(1, thread_name_prefix="search") if async_search else nullcontext()
+    with CameraJudge(world) as judge, searching as searcher:
         drone = SimulatedTello(scene.drone_start, TelloParams.from_config(cfg), seed=seed)
 
         p0, R0 = (np.asarray(a, float) for a in arm.ee_pose(np.asarray(q, np.float32)))
@@ -158,7 +162,6 @@ def run_sim(
             from rich.progress import track
 
             ticks = track(ticks, description=f"{task.name} seed {seed}", total=n_ticks)
-        searcher = ThreadPoolExecutor(1, thread_name_prefix="search") if async_search else None
         pending = None  # the search under way: a future of (alternates, seconds)
 
         def timed_search(pose, arm_q):
@@ -250,8 +253,8 @@ def run_sim(
                 at = dict(measured=measured, qpos=world.data.qpos.copy(), metrics=flags)
                 logger.tick(viz.pilot_sample(sim_t, pilot, true_pose, command, pts, **at))
         wall = time.perf_counter() - wall0
-        if searcher is not None:  # the last search is not merged: the run is over
-            searcher.shutdown(wait=True)
+        if pending is not None:  # the last search is timed (and its errors raised), not merged: the run is over
+            search_s.append(pending.result()[1])
         logging = None
         if logger is not None:  # the recording is complete on disk before the run directory is published
             logging = logger.close()
@@ -345,7 +348,7 @@ def summarise(a: dict, dt: float, step_ms, search_s, wall: float, selected: int)
         "min_clearance_m": float(a["clearance"].min()),
         "mean_view_cost": float(a["view_cost"][tracking].mean()) if tracking.any() else float("nan"),
         "local_step_ms": {"p50": float(np.percentile(step_ms, 50)), "p99": float(np.percentile(step_ms, 99))},
-        "global_search_hz": float(1.0 / np.median(search_s)),
+        "global_search_hz": float(1.0 / np.median(search_s)) if search_s else None,
         "realtime_factor": duration / wall,
         "alternates_selected": selected,
     }
