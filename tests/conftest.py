@@ -2,19 +2,10 @@
 the library itself creates float32 arrays unless asked otherwise
 (tests/test_float32.py runs with x64 off, as production does)."""
 
-import atexit
 import os
-import shutil
-import tempfile
 
 # Process-wide, before MuJoCo or JAX start: CPU offscreen rendering and fast MJX kinematics.
 os.environ.setdefault("MUJOCO_GL", "osmesa")
-# One persistent compilation cache for the session, its subprocesses (the CLI runs) included:
-# every test that builds its own planner or pilot compiles the same programs, and XLA's compile
-# is most of a simulation test's time. Fresh per session, so nothing stale carries over.
-if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
-    os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="jaxview-test-xla-cache-")
-    atexit.register(shutil.rmtree, os.environ["JAX_COMPILATION_CACHE_DIR"], ignore_errors=True)
 
 from jaxview import xla_flags  # noqa: E402
 
@@ -23,8 +14,6 @@ xla_flags.configure()
 import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
-jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402

@@ -127,6 +127,7 @@ def test_first_release_names_still_work_with_a_warning():
 
 
 def test_objectives_accept_a_whole_config(panel_scene):
+    import jax
     import jax.numpy as jnp
 
     from helpers import ARM_POINTS
@@ -134,4 +135,6 @@ def test_objectives_accept_a_whole_config(panel_scene):
 
     ctx = ob.make_context(panel_scene.to_planes(dtype=jnp.float64), ARM_POINTS, [0.5, 0.5, 1.0, 0.0])
     x = jnp.asarray([0.2, -0.6, 0.8, 0.9])
-    assert float(ob.total_cost(x, ctx, jv.Config())) == float(ob.total_cost(x, ctx, jv.Config().cost))
+    whole = jax.jit(lambda x: ob.total_cost(x, ctx, jv.Config()))  # jitted: eager dispatch of every op is slow
+    section = jax.jit(lambda x: ob.total_cost(x, ctx, jv.Config().cost))
+    assert float(whole(x)) == float(section(x))

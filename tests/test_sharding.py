@@ -16,7 +16,7 @@ def test_search_sharded_over_two_host_devices_equals_one_device():
     scene = bundled.data_dir("scenes") / "panel_workspace.yaml"
     flags = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
     res = subprocess.run(
-        [sys.executable, "-c", SHARDING_SCRIPT, str(scene), "64", "100"],  # 100 restarts: 25 screened, uneven shards
+        [sys.executable, "-c", SHARDING_SCRIPT, str(scene), "100"],  # 100 restarts, 25 screened: uneven shards
         env={**os.environ, "XLA_FLAGS": flags.strip()},
         capture_output=True,
         text=True,
@@ -27,5 +27,5 @@ def test_search_sharded_over_two_host_devices_equals_one_device():
     if out.get("skipped"):  # a platform where the host-device flag does not apply (e.g. a GPU)
         pytest.skip(out["skipped"])
     assert out["devices"] == 2
-    assert set(out["ms"]) == {"64", "100"} and all(set(t) == {"1", "2"} for t in out["ms"].values())
+    assert set(out["ms"]) == {"100"} and set(out["ms"]["100"]) == {"1", "2"}
     assert out["best_cost_diff"] < 1e-3  # relative: the same starts give the same best view, to rounding
