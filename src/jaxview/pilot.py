@@ -35,7 +35,7 @@ from jaxview.alternates import AlternateBank, Transition
 from jaxview.arm import Arm
 from jaxview.config import Config
 from jaxview.ik import IK
-from jaxview.planner import CLEARANCE_MIN_BATCH, ViewpointPlanner
+from jaxview.planner import CLEARANCE_MIN_BATCH, ViewpointPlanner, shared_arm
 from jaxview.scene import Scene
 from jaxview.transition import grid_points, plan_move
 from jaxview.types import Alternates, StepResult
@@ -64,7 +64,7 @@ class Pilot:
     ):
         self.scene = scene
         self.config = config or Config.for_scene(scene)
-        self.arm = arm or Arm(scene.arm_model)
+        self.arm = arm or shared_arm(scene.arm_model)
         self.planner = ViewpointPlanner(scene, planner_config or self.config, arm=self.arm)
         self.ik = IK(self.arm, rate_hz=self.config.rates.local_hz, posture=scene.q0)  # null-space posture: q0
         self.bank = AlternateBank(self.config, clock=clock)

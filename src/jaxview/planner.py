@@ -10,8 +10,10 @@ keypoints. Kernels receive only the config sections they read: `CostParams`
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from functools import partial
+from types import SimpleNamespace
 
 import jax
 import jax.numpy as jnp
@@ -216,6 +218,32 @@ def weighted_cost_kernel(x, arm_state: ArmState, current, planes: Planes, cost: 
 
 
 # --------------------------------------------------------------------------- the shell
+@functools.cache
+def shared_arm(model=None) -> Arm:
+    """One `Arm` per model (MJCF path, or None for the bundled Panda) in this process, so that
+    planners of the same arm share their compiled kernels (`compiled_kernels`)."""
+    return Arm(model)
+
+
+@functools.lru_cache(maxsize=32)
+def compiled_kernels(arm: ArmFn, mesh=None) -> SimpleNamespace:
+    """The jitted kernels of one arm (and search mesh), shared by every planner that uses it:
+    jit specialises on the arguments' shapes and the configs' static fields, so planners with
+    other configs or plane capacities get their own executables from the same cache, and a
+    new planner of a known arm compiles nothing it has compiled before."""
+    return SimpleNamespace(
+        step=jax.jit(partial(local_step, arm=arm)),
+        search=jax.jit(partial(global_candidates, arm=arm, mesh=mesh), static_argnames=("n",)),
+        distinct=jax.jit(distinct_best, static_argnames=("k",)),
+        cost=jax.jit(partial(weighted_cost_kernel, arm=arm), static_argnames=("terms",)),
+        points_cost=jax.jit(partial(view_cost_points, arm=arm)),
+        poses_cost=jax.jit(partial(view_cost_poses, arm=arm)),
+        track=jax.jit(partial(track_step, arm=arm)),
+        clearance=jax.jit(partial(clearance_points, arm=arm)),
+        keypoints=jax.jit(partial(arm_points, arm)),
+    )
+
+
 class ViewpointPlanner:
     """Local-global drone viewpoint optimisation for one scene.
 
@@ -242,7 +270,7 @@ class ViewpointPlanner:
     ):
         self.scene = scene
         self.config = config or Config.for_scene(scene)
-        self.arm = arm if arm is not None else Arm(scene.arm_model)
+        self.arm = arm if arm is not None else shared_arm(scene.arm_model)
         if isinstance(self.arm, Arm):
             self.arm.check_joints(scene.q0, f"{scene.source}: arm")
         self.dtype = dtype
@@ -252,17 +280,12 @@ class ViewpointPlanner:
         self.last_result: StepResult | None = None
         self._params_src: Config | None = None
         self._params_dev: tuple[CostParams, SearchParams] | None = None
-        self._step = jax.jit(partial(local_step, arm=self.arm))
         # search_devices: shard the global search's restarts over these XLA devices (None: one device)
         self.mesh = restart_mesh(search_devices)
-        self._search = jax.jit(partial(global_candidates, arm=self.arm, mesh=self.mesh), static_argnames=("n",))
-        self._distinct = jax.jit(distinct_best, static_argnames=("k",))
-        self._cost = jax.jit(partial(weighted_cost_kernel, arm=self.arm), static_argnames=("terms",))
-        self._points_cost = jax.jit(partial(view_cost_points, arm=self.arm))
-        self._poses_cost = jax.jit(partial(view_cost_poses, arm=self.arm))
-        self._track = jax.jit(partial(track_step, arm=self.arm))
-        self._clearance = jax.jit(partial(clearance_points, arm=self.arm))
-        self._keypoints = jax.jit(partial(arm_points, self.arm))
+        k = compiled_kernels(self.arm, self.mesh)
+        self._step, self._search, self._distinct, self._cost = k.step, k.search, k.distinct, k.cost
+        self._points_cost, self._poses_cost, self._track = k.points_cost, k.poses_cost, k.track
+        self._clearance, self._keypoints = k.clearance, k.keypoints
 
     # ------------------------------------------------------------ planes at run time
     def set_planes(self, planes: Planes | Scene) -> None:

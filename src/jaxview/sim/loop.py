@@ -27,10 +27,10 @@ import jax
 import numpy as np
 
 from jaxview import viz
-from jaxview.arm import Arm
 from jaxview.config import Config
 from jaxview.ik import IK
 from jaxview.pilot import Pilot
+from jaxview.planner import shared_arm
 from jaxview.sim.drone import SimulatedTello, TelloParams
 from jaxview.sim.judge import OCCLUDED_BELOW, CameraJudge
 from jaxview.sim.tasks import Task, TaskError, plan_goals
@@ -98,7 +98,7 @@ def run_sim(
     scene = task.scene
     cfg = Config.for_scene(scene, base=config).replace(global_restarts=restarts)
     policy = policy or OperatorPolicy()
-    arm = Arm(scene.arm_model)
+    arm = shared_arm(scene.arm_model)
     q = np.asarray(scene.q0, float)
     clock = SimClock()
     pilot = Pilot(
