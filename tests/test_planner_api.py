@@ -71,3 +71,16 @@ def test_budgets_and_resolutions_must_be_positive_integers(planner, panel_scene,
         planner.search(jax.random.PRNGKey(0), x, q, k=bad)
     with pytest.raises(ValueError, match="positive integer"):
         planner.cost_map(q, resolution=bad)
+
+
+def test_planners_of_one_arm_share_compiled_kernels(panel_scene):
+    """A second planner of the bundled arm reuses the first one's jitted kernels (its
+    compiles); a planner given its own Arm object gets its own."""
+    from jaxview.planner import shared_arm
+
+    a = jv.ViewpointPlanner(panel_scene)
+    b = jv.ViewpointPlanner(panel_scene, jv.Config.for_scene(panel_scene).replace(local_iters=3))
+    assert a.arm is b.arm is shared_arm(panel_scene.arm_model)
+    assert a._step is b._step and a._search is b._search
+    own = jv.ViewpointPlanner(panel_scene, arm=jv.Arm())
+    assert own._step is not a._step
