@@ -45,25 +45,28 @@ def _pcts(samples_s: list[float]) -> dict:
     }
 
 
-def _context(planner: ViewpointPlanner, drone, q) -> ob.Context:
-    """The objectives' context the planner's kernels build (keypoints and the hand's axis)."""
-    return arm_context(planner.arm, planner.arm_state(q), planner.planes, jnp.asarray(drone, planner.dtype))
-
-
-def scipy_restarts(planner: ViewpointPlanner, drone, q, starts: np.ndarray, maxiter: int) -> tuple[float, float]:
-    """Run L-BFGS-B from each start; returns (seconds, best view+collision cost)."""
+def _global_objective_lbfgsb(planner: ViewpointPlanner, drone, q):
+    """The global search's objective (c1..c7, fov, c9) as scipy's L-BFGS-B wants it, on the
+    context the planner's kernels build (keypoints and the hand's axis): (fun returning
+    value and float64 gradient, the workspace bounds with yaw in [-pi, pi], the context)."""
     cost, search = planner.config.cost, planner.config.search
-    ctx = _context(planner, drone, q)
+    ctx = arm_context(planner.arm, planner.arm_state(q), planner.planes, jnp.asarray(drone, planner.dtype))
     vg = jax.jit(jax.value_and_grad(lambda x: ob.total_cost(x, ctx, cost, ob.GLOBAL_TERMS)))
-    view = jax.jit(lambda x: ob.total_cost(x, ctx, cost, ob.VIEW_COLLISION_TERMS))
-    vg(jnp.zeros(4, jnp.float32))
-    view(jnp.zeros(4, jnp.float32))
-    bounds = list(zip(search.workspace_min, search.workspace_max, strict=True)) + [(-np.pi, np.pi)]
 
     def f(x):
         v, g = vg(jnp.asarray(x, jnp.float32))
         return float(v), np.asarray(g, np.float64)
 
+    bounds = list(zip(search.workspace_min, search.workspace_max, strict=True)) + [(-np.pi, np.pi)]
+    return f, bounds, ctx
+
+
+def scipy_restarts(planner: ViewpointPlanner, drone, q, starts: np.ndarray, maxiter: int) -> tuple[float, float]:
+    """Run L-BFGS-B from each start; returns (seconds, best view+collision cost)."""
+    f, bounds, ctx = _global_objective_lbfgsb(planner, drone, q)
+    view = jax.jit(lambda x: ob.total_cost(x, ctx, planner.config.cost, ob.VIEW_COLLISION_TERMS))
+    f(np.zeros(4))  # compile before the clock starts
+    view(jnp.zeros(4, jnp.float32))
     best = np.inf
     t = time.perf_counter()
     for x0 in starts:
@@ -92,16 +95,7 @@ def dense_reference(planner: ViewpointPlanner, drone, q, resolution: int, refine
     objective = alternate_objective(planner, drone, grid, vol)
     flat = np.argsort(objective, axis=None)[:refine]
     ee = planner.keypoints(q)[-1]
-    cost = planner.config.cost
-    ctx = _context(planner, drone, q)
-    vg = jax.jit(jax.value_and_grad(lambda x: ob.total_cost(x, ctx, cost, ob.GLOBAL_TERMS)))
-    search = planner.config.search
-    bounds = list(zip(search.workspace_min, search.workspace_max, strict=True)) + [(-np.pi, np.pi)]
-
-    def f(x):
-        v, g = vg(jnp.asarray(x, jnp.float32))
-        return float(v), np.asarray(g, np.float64)
-
+    f, bounds, _ = _global_objective_lbfgsb(planner, drone, q)
     best = float(objective.min())
     for i, j, k in zip(*np.unravel_index(flat, vol.shape), strict=True):
         p = grid[i, j, k]

@@ -194,22 +194,24 @@ def clearance_points(arm_state: ArmState, planes: Planes, cost: CostParams, pose
     return jax.vmap(one)(poses)
 
 
+def _view_costs(ctx: ob.Context, cost: CostParams, states: jax.Array) -> jax.Array:
+    """(N,) view + collision cost (c1..c7, fov) of states (N, 4), vmapped in chunks of 4096."""
+    return jax.lax.map(lambda x: ob.total_cost(x, ctx, cost, ob.VIEW_COLLISION_TERMS), states, batch_size=4096)
+
+
 def view_cost_points(arm_state: ArmState, planes: Planes, cost: CostParams, positions, *, arm: ArmFn):
     """View + collision cost (c1..c7, fov) at positions (..., 3) (m), yaw facing the EE."""
     ctx = arm_context(arm, arm_state, planes, jnp.zeros(4, positions.dtype))
-    pts = ctx.arm_points
-    ee = pts[-1]
+    ee = ctx.arm_points[-1]
     flat = positions.reshape(-1, 3)
     yaw = jnp.arctan2(ee[1] - flat[:, 1], ee[0] - flat[:, 0])
     states = jnp.concatenate([flat, yaw[:, None]], axis=1)
-    costs = jax.lax.map(lambda x: ob.total_cost(x, ctx, cost, ob.VIEW_COLLISION_TERMS), states, batch_size=4096)
-    return costs.reshape(positions.shape[:-1])
+    return _view_costs(ctx, cost, states).reshape(positions.shape[:-1])
 
 
 def view_cost_poses(arm_state: ArmState, planes: Planes, cost: CostParams, poses, *, arm: ArmFn):
     """(N,) view + collision cost (c1..c7, fov) of poses (N, 4) [x, y, z, yaw]."""
-    ctx = arm_context(arm, arm_state, planes, jnp.zeros(4, poses.dtype))
-    return jax.vmap(lambda x: ob.total_cost(x, ctx, cost, ob.VIEW_COLLISION_TERMS))(poses)
+    return _view_costs(arm_context(arm, arm_state, planes, jnp.zeros(4, poses.dtype)), cost, poses)
 
 
 def weighted_cost_kernel(x, arm_state: ArmState, current, planes: Planes, cost: CostParams, *, arm: ArmFn, terms):
@@ -218,6 +220,12 @@ def weighted_cost_kernel(x, arm_state: ArmState, current, planes: Planes, cost: 
 
 
 # --------------------------------------------------------------------------- the shell
+def pad_rows(arr: np.ndarray, size: int) -> np.ndarray:
+    """``arr`` (N, ...) padded to ``size`` rows with copies of its last row (batched kernels
+    see a few shapes, so a varying N compiles a few times only)."""
+    return np.concatenate([arr, np.repeat(arr[-1:], size - len(arr), axis=0)])
+
+
 @functools.cache
 def shared_arm(model=None) -> Arm:
     """One `Arm` per model (MJCF path, or None for the bundled Panda) in this process, so that
@@ -415,7 +423,7 @@ class ViewpointPlanner:
             return np.zeros(0)
         if not self._finite(arr, arm):
             raise ValueError("costs needs finite poses and a finite arm state")
-        padded = np.concatenate([arr, np.repeat(arr[-1:], max(next_pow2(n), next_pow2(pad_to)) - n, axis=0)])
+        padded = pad_rows(arr, max(next_pow2(n), next_pow2(pad_to)))
         out = self._poses_cost(arm, self.planes, self._params()[0], padded)
         return np.asarray(out, dtype=np.float64)[:n]
 
@@ -454,8 +462,7 @@ class ViewpointPlanner:
         if len(arr) == 0 or not np.isfinite(arr).all():
             raise ValueError("clearance needs one or more finite poses")
         n = len(arr)
-        size = max(CLEARANCE_MIN_BATCH, next_pow2(n))  # few shapes, each compiled in `Pilot.warm_up`
-        padded = np.concatenate([arr, np.repeat(arr[-1:], size - n, axis=0)])
+        padded = pad_rows(arr, max(CLEARANCE_MIN_BATCH, next_pow2(n)))  # few shapes, each warmed up
         d = self._clearance(self.arm_state(q, keypoints), self.planes, self._params()[0], padded)
         return np.asarray(d)[:n]
 

@@ -20,7 +20,6 @@ import dataclasses
 import json
 import time
 from concurrent.futures import ThreadPoolExecutor
-from contextlib import nullcontext
 from pathlib import Path
 
 import jax
@@ -82,7 +81,6 @@ def run_sim(
     judge_hz: float = JUDGE_HZ,
     log_rates: viz.LogRates | None = None,
     sinks: dict | None = None,
-    async_search: bool = True,
 ) -> dict:
     """Run a task; writes trajectory.npz, metrics.json and run.rrd to ``out``. Returns the metrics.
 
@@ -92,9 +90,8 @@ def run_sim(
     scripted operator reacts to what it shows. The recording (``record``) holds the operator's
     views at ``log_rates`` (`jaxview.viz.LogRates`), logged off the loop's thread; ``sinks``
     (`jaxview.viz.recording`'s ``save``, ``spawn``, ``connect``) also stream it elsewhere.
-    ``async_search``: run each global search on a worker thread while the loop ticks on,
-    merging its alternates one search period (200 ms) later; False: search and merge in
-    the tick that starts it (the loop waits)."""
+    Each global search runs on a worker thread while the loop ticks on; its alternates are
+    merged one search period (200 ms) later."""
     scene = task.scene
     cfg = Config.for_scene(scene, base=config).replace(global_restarts=restarts)
     policy = policy or OperatorPolicy()
@@ -113,8 +110,7 @@ def run_sim(
     world = GroundTruthWorld(scene, arm, cfg)
     # the OSMesa renderer is released before the process exits; the search worker is joined
     # however the loop ends
-    searching = ThreadPoolExecutor(1, thread_name_prefix="search") if async_search else nullcontext()
-    with CameraJudge(world) as judge, searching as searcher:
+    with CameraJudge(world) as judge, ThreadPoolExecutor(1, thread_name_prefix="search") as searcher:
         drone = SimulatedTello(scene.drone_start, TelloParams.from_config(cfg), seed=seed)
 
         p0, R0 = (np.asarray(a, float) for a in arm.ee_pose(np.asarray(q, np.float32)))
@@ -190,12 +186,7 @@ def run_sim(
                     alts, seconds = pending.result()
                     pilot.merge(alts, q)
                     search_s.append(seconds)
-                if searcher is None:
-                    s0 = time.perf_counter()
-                    pilot.refresh(measured, q)
-                    search_s.append(time.perf_counter() - s0)
-                else:
-                    pending = searcher.submit(timed_search, measured.copy(), q.copy())
+                pending = searcher.submit(timed_search, measured.copy(), q.copy())
             n_ctrl = int((i + 1) * ctrl_per_tick) - ctrl_done
             for _ in range(n_ctrl):
                 drone.tick(command, moving=pilot.moving)

@@ -1,0 +1,20 @@
+"""The search-quality reference of `jaxview bench`."""
+
+import numpy as np
+
+import jaxview as jv
+from jaxview.bench import alternate_objective, dense_reference
+
+
+def test_dense_reference_is_at_most_the_grid_minimum_and_reachable(panel_scene):
+    planner = jv.ViewpointPlanner(panel_scene)
+    q, drone = np.asarray(panel_scene.q0), np.asarray(panel_scene.drone_start, float)
+    ref = dense_reference(planner, drone, q, resolution=10, refine=3)
+    assert ref["reference"] <= ref["grid_min"] <= ref["grid_median"]
+    assert ref["grid_points"] == 1000 and len(ref["spacing_m"]) == 3
+    # the objective is the view cost plus w9 c9 of the distance from the drone
+    pose = np.array([[drone[0] + 1.0, drone[1], drone[2], 0.0]])
+    cost = planner.config.cost
+    np.testing.assert_allclose(
+        alternate_objective(planner, drone, pose, np.array([2.0])), 2.0 + cost.w9 / (cost.eps + 1.0)
+    )
