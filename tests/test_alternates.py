@@ -66,3 +66,18 @@ def test_transition_climbs_traverses_descends_and_reports_done():
     tr.advance(np.array([1, 1, 0.81, 1]))
     assert tr.done
     assert AlternateBank(jv.Config(), FakeClock()).select([0, 0, 1, 0]) is None
+
+
+def test_select_skips_the_view_the_drone_already_has():
+    """An entry within merge_radius of the drone is its current view: a move there would end
+    at once. It is skipped (and kept), the next entry after the highlight is taken."""
+    bank = AlternateBank(jv.Config(), FakeClock())
+    bank.update([[0.1, 0.0, 1.0, 0.0], [1.0, 0.0, 1.0, 0.0], [0.0, 1.0, 1.0, 0.0]], [1.0, 2.0, 3.0])
+    drone = [0.0, 0.0, 1.05, 0.3]  # 0.11 m from the best entry (merge_radius 0.2 m)
+    tr = bank.select(drone)
+    np.testing.assert_allclose(tr.waypoints[-1], [1.0, 0.0, 1.0, 0.0])
+    assert len(bank) == 2 and bank.costs.tolist() == [1.0, 3.0]  # the near one stays for later
+    bank.toggle(+1)  # highlight the far one: taken directly
+    np.testing.assert_allclose(bank.select(drone).waypoints[-1], [0.0, 1.0, 1.0, 0.0])
+    assert bank.select(drone) is None and len(bank) == 1  # only the current view is left
+    assert bank.select([2.0, 0.0, 1.0, 0.0]) is not None  # from elsewhere it is an alternate

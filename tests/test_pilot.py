@@ -60,7 +60,9 @@ def test_refresh_select_and_transition(pilot, panel_scene):
     # stored costs are re-scored against this arm state
     for e in pilot.bank.entries:
         assert e.cost == pytest.approx(pilot.planner.cost(e.pose, q)[0], rel=1e-5, abs=1e-6)
-    best = pilot.bank.entries[0].pose.copy()
+    away = [e for e in pilot.bank.entries if not pilot.bank.is_current_view(e, pose)]
+    best = away[0].pose.copy()  # the best entry that is not the drone's own view
+    assert pilot.best_alternate_cost(pose) == away[0].cost
     pilot.toggle(+1)
     transition = pilot.select(pose, index=0)  # index overrides the highlight
     assert isinstance(transition, Transition) and pilot.moving

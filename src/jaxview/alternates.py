@@ -183,15 +183,29 @@ class AlternateBank:
         return self.highlighted
 
     def select(self, drone) -> Transition | None:
-        """Choose the highlighted alternate: remove it from the bank and return the
-        transition from ``drone`` to it (None if the bank is empty)."""
-        entry = self.take_highlighted()
+        """Choose the highlighted alternate (skipping any at the drone's own view, see
+        `take_highlighted`): remove it from the bank and return the transition from
+        ``drone`` to it (None if no alternate is left)."""
+        entry = self.take_highlighted(away_from=drone)
         return None if entry is None else Transition(transition_path(drone, entry.pose, self.ceiling))
 
-    def take_highlighted(self) -> Entry | None:
-        """Remove the highlighted alternate from the bank and return it (None if empty)."""
-        entry = self.highlighted
-        if entry is not None:
+    def take_highlighted(self, away_from=None) -> Entry | None:
+        """Remove the highlighted alternate from the bank and return it (None if empty).
+
+        With ``away_from`` (a pose, m): an entry closer than ``merge_radius`` to it is the
+        view the drone already has (the bank's own rule for "the same viewpoint"), not an
+        alternate; it is skipped (and kept) and the next one after the highlight is taken.
+        None if every entry is that close."""
+        n = len(self.entries)
+        for k in range(n):
+            entry = self.entries[(self.cursor + k) % n]
+            if away_from is not None and self.is_current_view(entry, away_from):
+                continue
             self.entries.remove(entry)
             self.cursor = 0
-        return entry
+            return entry
+        return None
+
+    def is_current_view(self, entry: Entry, drone) -> bool:
+        """True when ``entry`` lies within ``merge_radius`` (m) of the ``drone`` pose."""
+        return bool(np.linalg.norm(entry.pose[:3] - np.asarray(drone, float)[:3]) < self.params.merge_radius)

@@ -199,7 +199,9 @@ class Pilot:
         """Fly to the highlighted alternate (or the one at ``index``, 0 = best):
         plans a collision-aware path (`jaxview.transition.plan_move`) against the arm at
         ``q`` (default: the last one ticked), starts the transition and returns it, or
-        None if the bank is empty or a transition is already under way."""
+        None if the bank is empty or a transition is already under way. An alternate within
+        the bank's ``merge_radius`` of ``pose`` is the view the drone already has: it is
+        skipped for the next one (a move there would end at once)."""
         if self.transition is not None:
             return None
         pose = np.asarray(pose, float)
@@ -207,7 +209,7 @@ class Pilot:
         with self.lock:
             if index is not None and len(self.bank):
                 self.bank.cursor = int(index) % len(self.bank)
-            entry = self.bank.take_highlighted()
+            entry = self.bank.take_highlighted(away_from=pose)  # not one at the drone's own view
         if entry is None:
             return None
         pd, bank = self.config.pd, self.config.bank
@@ -229,7 +231,11 @@ class Pilot:
         self._move_progress = (-1, (np.inf, 0), (np.inf, 0))
         return self.transition
 
-    def best_alternate_cost(self) -> float:
-        """Cost of the best stored alternate (+inf when the bank is empty)."""
+    def best_alternate_cost(self, pose=None) -> float:
+        """Cost of the best stored alternate (+inf when the bank is empty); with ``pose``,
+        of the best one `select` would fly to from there (not at the drone's own view)."""
         with self.lock:
-            return self.bank.entries[0].cost if len(self.bank) else float("inf")
+            for e in self.bank.entries:
+                if pose is None or not self.bank.is_current_view(e, pose):
+                    return e.cost
+            return float("inf")

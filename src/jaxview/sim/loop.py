@@ -205,7 +205,7 @@ def run_sim(
             # the scripted operator, watching the drone's video (the latest judged frame)
             occluded_for = occluded_for + dt if view.occluded else 0.0
             high_for = high_for + dt if view_cost > policy.high_cost else 0.0
-            best = pilot.best_alternate_cost()
+            best = pilot.best_alternate_cost(measured)
             unhappy = (
                 occluded_for >= policy.occluded_s or high_for >= policy.high_cost_s
             ) and best < policy.improvement * view_cost
