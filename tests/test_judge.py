@@ -44,6 +44,27 @@ def _judge(world, judge, drone, q=Q0):
     return judge.judge()
 
 
+def test_no_arm_link_reaches_into_the_gripper():
+    """The gripper is mounted on the flange: a wrist link's geom inside a gripper geom is a
+    modelling error that the judge would count as the arm hiding the hand (the old link7
+    capsule's cap reached 3.5 cm into the hand box). link6 and link7 are the links whose gap
+    to the gripper no joint but joint 7 changes; checked over random joint angles with
+    MuJoCo's own distance."""
+    import mujoco
+
+    world = GroundTruthWorld(jv.Scene("open", ()))
+    m = world.model
+    gripper = np.flatnonzero(m.geom_group == 2)
+    links = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"link{k}_geom") for k in (6, 7)]
+    assert len(gripper) == 3 and min(links) >= 0
+    lo, hi = world.arm.q_min, world.arm.q_max
+    fromto = np.zeros(6)
+    for q in np.random.default_rng(0).uniform(lo, hi, (20, 7)):
+        world.set_state(q, np.array([5.0, 5.0, 1.0, 0.0]))
+        gaps = [mujoco.mj_geomDistance(m, world.data, a, g, 0.5, fromto) for a in links for g in gripper]
+        assert min(gaps) > 0.005, min(gaps)
+
+
 def test_gripper_in_the_open_is_visible(open_world):
     world, judge = open_world
     world.set_state(Q0, np.zeros(4))

@@ -2,7 +2,9 @@
   <!-- Franka Emika Panda from Franka's published modified-DH parameters and joint limits
        (FCI docs, "Robot and interface specifications"). Body i carries joint i; its frame is
        parent * RotX(alpha_i) * Trans(a_i, 0, 0) * Trans(0, 0, d_i), so pos = (a, -d sin alpha,
-       d cos alpha), quat = RotX(alpha). Collision geoms are primitives (no meshes). Hand and finger geoms are in
+       d cos alpha), quat = RotX(alpha). Collision geoms are primitives (no meshes); link7 is a cylinder that ends
+       at the flange, as the real link does (a capsule's cap reached 4.5 cm into the hand, and the camera judge
+       counted it as hiding the hand). No link geom intersects a gripper geom. Hand and finger geoms are in
        group 2 (the simulator's view rays ignore them). Sites kp_* are the polyline keypoints the planner uses; ee is the Franka Hand TCP. -->
   <compiler angle="radian" autolimits="true"/>
   <option timestep="0.002" gravity="0 0 0"/>
@@ -39,7 +41,7 @@
                   <site name="kp_joint6" pos="0 0 0"/>
                   <body name="link7" pos="0.088 0 0" quat="0.707107 0.707107 0 0">
                     <joint name="joint7" range="-2.8973 2.8973"/>
-                    <geom name="link7_geom" fromto="0 0 0 0 0 0.107" size="0.045"/>
+                    <geom name="link7_geom" type="cylinder" fromto="0 0 0 0 0 0.107" size="0.045"/>
                     <site name="kp_joint7" pos="0 0 0"/>
                     <body name="hand" pos="0 0 0.107" quat="0.92388 0 0 -0.382683">
                       <geom name="hand_geom" group="2" type="box" size="0.03 0.1 0.03" pos="0 0 0.04"/>
