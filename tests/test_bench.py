@@ -3,7 +3,7 @@
 import numpy as np
 
 import jaxview as jv
-from jaxview.bench import alternate_objective, dense_reference
+from jaxview.bench import alternate_objective, dense_reference, local_budget
 
 
 def test_dense_reference_is_at_most_the_grid_minimum_and_reachable(panel_scene):
@@ -18,3 +18,12 @@ def test_dense_reference_is_at_most_the_grid_minimum_and_reachable(panel_scene):
     np.testing.assert_allclose(
         alternate_objective(planner, drone, pose, np.array([2.0])), 2.0 + cost.w9 / (cost.eps + 1.0)
     )
+
+
+def test_local_budget_measures_the_gap_to_the_long_solve(panel_scene):
+    """The reference budget's own gap is zero (same ticks, same start); a smaller one is
+    measured, not zero by construction, and every budget is timed."""
+    out = local_budget(panel_scene, budgets=(1, 12), ticks=6, reference_iters=12)
+    assert set(out) == {"1", "12"} and all(v["n"] == 6 and v["p50_ms"] > 0 for v in out.values())
+    assert out["12"]["gap_mm_p99"] == 0.0
+    assert out["1"]["gap_mm_p99"] > 0.0

@@ -111,6 +111,32 @@ def dense_reference(planner: ViewpointPlanner, drone, q, resolution: int, refine
     }
 
 
+def local_budget(scene: Scene, budgets=(3, 5, 10), ticks: int = 200, reference_iters: int = 40) -> dict:
+    """The local step's iteration budget against its tracking quality: per budget, the step's
+    time (ms) and how far (mm, max over x, y, z) its command lands from a ``reference_iters``
+    solve of the same tick, along a tracking run where the arm's joints random-walk (2 mm-ish
+    EE steps per tick) and the command follows its own output, the way the 100 Hz loop runs."""
+    rng = np.random.default_rng(0)
+    q0 = np.asarray(scene.q0, float)
+    qs = q0 + np.cumsum(rng.normal(0.0, 0.004, (ticks, len(q0))), axis=0)
+    base = Config.for_scene(scene)
+    ref = ViewpointPlanner(scene, base.replace(local_iters=reference_iters))
+    out = {}
+    for iters in budgets:
+        planner = ViewpointPlanner(scene, base.replace(local_iters=iters))
+        cmd = np.asarray(scene.drone_start, float)
+        planner.step(cmd, cmd, q0)  # compile
+        times, gaps = [], []
+        for q in qs:
+            t = time.perf_counter()
+            new = planner.step(cmd, cmd, q)
+            times.append(time.perf_counter() - t)
+            gaps.append(float(np.abs(new - ref.step(cmd, cmd, q))[:3].max()) * 1e3)
+            cmd = new
+        out[str(iters)] = {**_pcts(times), "gap_mm_p50": float(np.median(gaps)), "gap_mm_p99": float(np.percentile(gaps, 99))}
+    return out
+
+
 def search_quality(planner: ViewpointPlanner, drone, arms: dict, quick: bool = False) -> dict:
     """The global search's best value of its own objective (view + collision + w9 c9)
     against `dense_reference`, per restart count and per time budget. For each arm pose:
@@ -358,6 +384,9 @@ def run_bench(scene: Scene, quick: bool = False) -> dict:
         "iterations": cfg.search.local_iters,
         "projected_gradient": float(planner.last_info.projected_gradient),
     }
+
+    # the iteration budget: step time against the gap to a long solve, tracking a moving arm
+    results["local_budget"] = local_budget(scene, ticks=60 if quick else 200)
 
     # global search
     results["global_search"] = {}

@@ -155,7 +155,7 @@ class SearchParams:
     local_box_yaw: float = 0.1
     workspace_min: Vec3 = (-2.0, -2.0, 0.2)
     workspace_max: Vec3 = (2.0, 2.0, 2.0)
-    local_iters: int = static(10)
+    local_iters: int = static(5)  # jaxview bench's local_budget: within 0.1 mm of a 40-iteration solve at p50
     global_restarts: int = static(256)  # jaxview bench: about 0.1 % from a dense grid's optimum, in ~70 ms
     global_iters: int = static(30)
     global_screen: int = static(4)
