@@ -71,6 +71,16 @@ def test_ground_truth_ignores_hand_but_not_links(wall_world):
     assert wall_world.in_fov(pose) and not wall_world.ray_clear(pose)
 
 
+def test_world_keypoints_match_the_planners_forward_kinematics(wall_world):
+    """The simulator logs MuJoCo's keypoints; the planner plans on its own FK of the same sites."""
+    planner = jv.ViewpointPlanner(jv.Scene("wall", ()))
+    arm = wall_world.arm
+    for q in np.random.default_rng(1).uniform(arm.q_min, arm.q_max, (10, 7)):
+        wall_world.set_state(q, np.array([3.0, 3.0, 1.0, 0.0]))
+        np.testing.assert_allclose(wall_world.keypoints, planner.keypoints(q), atol=2e-5)
+        np.testing.assert_allclose(wall_world.keypoints[-1], wall_world.ee)
+
+
 def test_tello_hover_error_is_bounded_by_the_disturbance():
     p = TelloParams()
     drone = SimulatedTello([0.0, 0.0, 1.0, 0.0], p, seed=3)

@@ -84,9 +84,10 @@ class CameraJudge:
     def judge(self) -> ViewJudgement:
         """The gripper's visible fraction in the current state's drone-camera image.
 
-        Three renders at most: the scene and the gripper alone from the drone camera;
-        if the gripper alone touches the image border, also the gripper alone from the
-        wide camera, for the part outside the frame."""
+        Four renders at most: the scene and the gripper alone from the drone camera; if
+        the gripper alone touches the image border, also the gripper alone from the wide
+        camera, for the part outside the frame; and the fingers alone, unless no finger
+        pixel is visible (then their fraction is 0 without it)."""
         m, d = self.world.model, self.world.data
         mujoco.mj_camlight(m, d)  # camera poses (mj_kinematics leaves them)
         visible = self._counts(self._segmentation(self.view, "drone_cam", self.scene_all))
@@ -97,7 +98,9 @@ class CameraJudge:
         else:
             alone = self._counts(alone_ids)
 
-        fingers_alone = self._fingers_alone(wide=(border >= 0).any()) if self.fingers.size else alone
+        # no finger pixel visible: the fingertip fraction is 0 whatever the fingers-alone count (no render)
+        fingers_seen = self.fingers.size and visible[self.fingers].sum() > 0
+        fingers_alone = self._fingers_alone(wide=(border >= 0).any()) if fingers_seen else alone
 
         def fraction(geoms: np.ndarray, whole: np.ndarray) -> float:
             total = int(whole[geoms].sum())
@@ -105,7 +108,7 @@ class CameraJudge:
 
         return ViewJudgement(
             fraction(self.gripper, alone),
-            fraction(self.fingers, fingers_alone) if self.fingers.size else 0.0,
+            fraction(self.fingers, fingers_alone) if fingers_seen else 0.0,
             int(visible[self.gripper].sum()),
             int(alone[self.gripper].sum()),
         )

@@ -219,7 +219,7 @@ def run_sim(
                 selected += 1
                 occluded_for = high_for = 0.0
 
-            pts = pilot.planner.keypoints(q)
+            pts = world.keypoints  # MuJoCo's, already computed by set_state (no FK call per tick)
             for k, v in (
                 ("t", sim_t),
                 ("drone", true_pose),

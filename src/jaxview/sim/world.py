@@ -94,6 +94,8 @@ class GroundTruthWorld:
         self.drone_qpos = m.jnt_qposadr[jnt]
         self.obstacles = [g for g in range(m.ngeom) if g != self.drone_geom]
         self.ee_site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "ee")
+        site_names = [self.arm.mj_model.site(int(i)).name for i in self.arm.site_ids]
+        self.keypoint_sites = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, n) for n in site_names])
         self.ray_groups = np.array([1 if g not in (HAND_GROUP, DRONE_GROUP) else 0 for g in range(6)], np.uint8)
         self.half_fov_h, self.half_fov_v = self.camera_model.half_fov()
 
@@ -104,6 +106,12 @@ class GroundTruthWorld:
         d.qpos[self.drone_qpos + 3 : self.drone_qpos + 7] = [math.cos(drone[3] / 2), 0, 0, math.sin(drone[3] / 2)]
         mujoco.mj_kinematics(self.model, d)
         mujoco.mj_collision(self.model, d)
+
+    @property
+    def keypoints(self) -> np.ndarray:
+        """(K, 3) the arm's keypoint polyline (m) in the current state, from MuJoCo's own
+        kinematics (the same sites the planner's forward kinematics computes)."""
+        return self.data.site_xpos[self.keypoint_sites].copy()
 
     @property
     def ee(self) -> np.ndarray:
