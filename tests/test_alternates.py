@@ -81,3 +81,8 @@ def test_select_skips_the_view_the_drone_already_has():
     np.testing.assert_allclose(bank.select(drone).waypoints[-1], [0.0, 1.0, 1.0, 0.0])
     assert bank.select(drone) is None and len(bank) == 1  # only the current view is left
     assert bank.select([2.0, 0.0, 1.0, 0.0]) is not None  # from elsewhere it is an alternate
+    # the skip wraps round: the highlight on the last entry, which is the drone's view, takes the first
+    bank.update([[1.0, 0.0, 1.0, 0.0], [0.0, 1.0, 1.0, 0.0], [3.0, 0.0, 1.0, 0.0]], [1.0, 2.0, 3.0])
+    bank.toggle(-1)
+    assert bank.highlighted.pose[0] == 3.0
+    np.testing.assert_allclose(bank.select([3.05, 0.0, 1.0, 0.0]).waypoints[-1], [1.0, 0.0, 1.0, 0.0])

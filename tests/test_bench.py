@@ -25,5 +25,5 @@ def test_local_budget_measures_the_gap_to_the_long_solve(panel_scene):
     measured, not zero by construction, and every budget is timed."""
     out = local_budget(panel_scene, budgets=(1, 12), ticks=6, reference_iters=12)
     assert set(out) == {"1", "12"} and all(v["n"] == 6 and v["p50_ms"] > 0 for v in out.values())
-    assert out["12"]["gap_mm_p99"] == 0.0
+    assert out["12"]["gap_mm_p99"] == 0.0 and out["12"]["excess_p99"] == 0.0
     assert out["1"]["gap_mm_p99"] > 0.0

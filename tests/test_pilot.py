@@ -61,6 +61,7 @@ def test_refresh_select_and_transition(pilot, panel_scene):
     for e in pilot.bank.entries:
         assert e.cost == pytest.approx(pilot.planner.cost(e.pose, q)[0], rel=1e-5, abs=1e-6)
     away = [e for e in pilot.bank.entries if not pilot.bank.is_current_view(e, pose)]
+    assert len(away) >= 1  # the search offers views other than the drone's own
     best = away[0].pose.copy()  # the best entry that is not the drone's own view
     assert pilot.best_alternate_cost(pose) == away[0].cost
     pilot.toggle(+1)

@@ -112,28 +112,48 @@ def dense_reference(planner: ViewpointPlanner, drone, q, resolution: int, refine
 
 
 def local_budget(scene: Scene, budgets=(3, 5, 10), ticks: int = 200, reference_iters: int = 40) -> dict:
-    """The local step's iteration budget against its tracking quality: per budget, the step's
-    time (ms) and how far (mm, max over x, y, z) its command lands from a ``reference_iters``
-    solve of the same tick, along a tracking run where the arm's joints random-walk (2 mm-ish
-    EE steps per tick) and the command follows its own output, the way the 100 Hz loop runs."""
-    rng = np.random.default_rng(0)
+    """The local step's iteration budget against its tracking quality. Per budget: the step's
+    time (ms), how much higher its objective (the local step's own cost, c1..c8 + fov) ends
+    than a ``reference_iters`` solve of the same tick (``excess``, absolute, with the reference
+    cost's median for scale), and how far its command lands from the reference's (mm, max over
+    x, y, z; large where the basin is flat and the optimum ill-determined). The run: the command
+    first settles at the arm's start (300 ticks of the reference), then follows 100 Hz ticks
+    where the joints swing +-0.1 rad with a 4 s period, each step warm-started on its own last
+    output as in the loop. The steps are timed in a loop of their own; the reference solves of
+    the same inputs come after."""
     q0 = np.asarray(scene.q0, float)
-    qs = q0 + np.cumsum(rng.normal(0.0, 0.004, (ticks, len(q0))), axis=0)
+    t = np.arange(ticks)[:, None] / 100.0
+    qs = q0 + 0.1 * np.sin(2.0 * np.pi * t / 4.0) * np.where(np.arange(len(q0)) % 2, 1.0, -1.0)
     base = Config.for_scene(scene)
     ref = ViewpointPlanner(scene, base.replace(local_iters=reference_iters))
+    settled = np.asarray(scene.drone_start, float)
+    for _ in range(300):
+        settled = ref.step(settled, settled, q0)
     out = {}
     for iters in budgets:
         planner = ViewpointPlanner(scene, base.replace(local_iters=iters))
-        cmd = np.asarray(scene.drone_start, float)
-        planner.step(cmd, cmd, q0)  # compile
-        times, gaps = [], []
+        planner.step(settled, settled, q0)  # compile
+        cmd, runs, times = settled, [], []
         for q in qs:
-            t = time.perf_counter()
-            new = planner.step(cmd, cmd, q)
-            times.append(time.perf_counter() - t)
-            gaps.append(float(np.abs(new - ref.step(cmd, cmd, q))[:3].max()) * 1e3)
-            cmd = new
-        out[str(iters)] = {**_pcts(times), "gap_mm_p50": float(np.median(gaps)), "gap_mm_p99": float(np.percentile(gaps, 99))}
+            t0 = time.perf_counter()
+            res = planner.step_result(cmd, cmd, q)
+            times.append(time.perf_counter() - t0)
+            runs.append((cmd, res, q))
+            cmd = res.command
+        gaps, excess, ref_cost = [], [], []
+        for c, res, q in runs:
+            r = ref.step_result(c, c, q)
+            gaps.append(float(np.abs(res.command - r.command)[:3].max()) * 1e3)
+            excess.append(float(res.info.cost) - float(r.info.cost))
+            ref_cost.append(float(r.info.cost))
+        out[str(iters)] = {
+            **_pcts(times),
+            "excess_p50": float(np.median(excess)),
+            "excess_p99": float(np.percentile(excess, 99)),
+            "reference_cost_p50": float(np.median(ref_cost)),
+            "gap_mm_p50": float(np.median(gaps)),
+            "gap_mm_p99": float(np.percentile(gaps, 99)),
+        }
     return out
 
 

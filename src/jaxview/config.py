@@ -62,8 +62,8 @@ class CostParams:
     ``fov_margin`` the fraction of the half field of view the EE may use.
 
     Arm occlusion (``occlusion_model: rays``), two departures from the paper, measured with the simulator's
-    camera-true judge (task 1, seeds 3-5: the gripper under half visible in 52 % of
-    tracking frames with the paper's values, 18 % with these): ``w7`` is 2000, not 100,
+    camera-true judge (task 1: the gripper under half visible in 49 % of tracking frames
+    with the paper's formulation, 4.4 % with ours; README, "Evaluation"): ``w7`` is 2000, not 100,
     because c7 can never exceed w7 * robot_width^2, so at 100 a fully occluded view cost
     at most 1, less than the c4/c5 trade-offs it competes with; and the occlusion hull
     reaches ``occlusion_reach`` (0.5) of the way from joint 7 to the EE, because the
@@ -155,7 +155,9 @@ class SearchParams:
     local_box_yaw: float = 0.1
     workspace_min: Vec3 = (-2.0, -2.0, 0.2)
     workspace_max: Vec3 = (2.0, 2.0, 2.0)
-    local_iters: int = static(5)  # jaxview bench's local_budget: within 0.1 mm of a 40-iteration solve at p50
+    # jaxview bench's local_budget: within 0.1 mm of a 40-iteration solve at p50; the move's tracking solve
+    # (`track`) uses it too (moves took as long with 5 as with 10 in the camera-judged evaluation)
+    local_iters: int = static(5)
     global_restarts: int = static(256)  # jaxview bench: about 0.1 % from a dense grid's optimum, in ~70 ms
     global_iters: int = static(30)
     global_screen: int = static(4)

@@ -3,8 +3,9 @@
        (FCI docs, "Robot and interface specifications"). Body i carries joint i; its frame is
        parent * RotX(alpha_i) * Trans(a_i, 0, 0) * Trans(0, 0, d_i), so pos = (a, -d sin alpha,
        d cos alpha), quat = RotX(alpha). Collision geoms are primitives (no meshes); link7 is a cylinder that ends
-       at the flange, as the real link does (a capsule's cap reached 4.5 cm into the hand, and the camera judge
-       counted it as hiding the hand). No link geom intersects a gripper geom. Hand and finger geoms are in
+       at the flange, as the real link does (a capsule's cap reached 4.5 cm past the flange, 3.5 cm into the hand
+       box, and the camera judge counted it as hiding the hand). No wrist link geom (link6, link7) intersects a
+       gripper geom. Hand and finger geoms are in
        group 2 (the simulator's view rays ignore them). Sites kp_* are the polyline keypoints the planner uses; ee is the Franka Hand TCP. -->
   <compiler angle="radian" autolimits="true"/>
   <option timestep="0.002" gravity="0 0 0"/>

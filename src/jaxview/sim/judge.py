@@ -99,7 +99,7 @@ class CameraJudge:
             alone = self._counts(alone_ids)
 
         # no finger pixel visible: the fingertip fraction is 0 whatever the fingers-alone count (no render)
-        fingers_seen = self.fingers.size and visible[self.fingers].sum() > 0
+        fingers_seen = bool(self.fingers.size) and bool(visible[self.fingers].sum() > 0)
         fingers_alone = self._fingers_alone(wide=(border >= 0).any()) if fingers_seen else alone
 
         def fraction(geoms: np.ndarray, whole: np.ndarray) -> float:

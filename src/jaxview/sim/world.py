@@ -96,6 +96,8 @@ class GroundTruthWorld:
         self.ee_site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "ee")
         site_names = [self.arm.mj_model.site(int(i)).name for i in self.arm.site_ids]
         self.keypoint_sites = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, n) for n in site_names])
+        if (self.keypoint_sites < 0).any():
+            raise ValueError(f"the world model lacks the arm's keypoint sites {site_names}")
         self.ray_groups = np.array([1 if g not in (HAND_GROUP, DRONE_GROUP) else 0 for g in range(6)], np.uint8)
         self.half_fov_h, self.half_fov_v = self.camera_model.half_fov()
 
