@@ -3,7 +3,7 @@
 import numpy as np
 
 import jaxview as jv
-from jaxview.bench import alternate_objective, dense_reference, local_budget
+from jaxview.bench import alternate_objective, dense_reference, local_budget, step_op_counts
 
 
 def test_dense_reference_is_at_most_the_grid_minimum_and_reachable(panel_scene):
@@ -27,3 +27,11 @@ def test_local_budget_measures_the_gap_to_the_long_solve(panel_scene):
     assert set(out) == {"1", "12"} and all(v["n"] == 6 and v["p50_ms"] > 0 for v in out.values())
     assert out["12"]["gap_mm_p99"] == 0.0 and out["12"]["excess_p99"] == 0.0
     assert out["1"]["gap_mm_p99"] > 0.0
+
+
+def test_step_op_counts_profile_the_compiled_loop(panel_scene):
+    """The solver's loop body is the largest while body of the step, with hundreds of kernels."""
+    planner = jv.ViewpointPlanner(panel_scene)
+    counts = step_op_counts(planner, panel_scene.drone_start, np.asarray(panel_scene.q0))
+    assert counts["loop_body_ops"] > counts["loop_body_fusions"] > 50
+    assert counts["entry_ops"] > counts["entry_fusions"] > 0

@@ -111,6 +111,34 @@ def dense_reference(planner: ViewpointPlanner, drone, q, resolution: int, refine
     }
 
 
+def step_op_counts(planner: ViewpointPlanner, drone, q) -> dict:
+    """A static profile of the compiled local step: how many top-level HLO instructions (and
+    of them fusions, each one kernel XLA:CPU dispatches) its solver loop body and its entry
+    computation hold. A single state's evaluation is overhead-bound, so the body's
+    instruction count sets an iteration's cost."""
+    import collections
+    import re
+
+    drone = np.asarray(drone, float)
+    args = (planner._pose(drone, "drone"), drone.astype(np.float32), planner.arm_state(q), planner.planes)
+    text = planner._step.lower(*args, *planner._params()).compile().as_text()
+    blocks = re.split(r"\n(?=\S.*\{\n)", text)
+
+    def ops(block: str) -> collections.Counter:
+        return collections.Counter(re.findall(r"^\s*(?:ROOT )?%\S+ = \S+ ([\w-]+)\(", block, flags=re.M))
+
+    bodies = set(re.findall(r"while\(.*?body=%([\w.-]+)", text))
+    loops = [ops(b) for b in blocks if re.match(r"%([\w.-]+)", b.strip()) and b.strip().split()[0].lstrip("%") in bodies]
+    body = max(loops, key=lambda c: sum(c.values()), default=collections.Counter())
+    entry = next((ops(b) for b in blocks if b.strip().startswith("ENTRY")), collections.Counter())
+    return {
+        "loop_body_ops": sum(body.values()),
+        "loop_body_fusions": body["fusion"],
+        "entry_ops": sum(entry.values()),
+        "entry_fusions": entry["fusion"],
+    }
+
+
 def local_budget(scene: Scene, budgets=(3, 5, 10), ticks: int = 200, reference_iters: int = 40) -> dict:
     """The local step's iteration budget against its tracking quality. Per budget: the step's
     time (ms), how much higher its objective (the local step's own cost, c1..c8 + fov) ends
@@ -404,6 +432,8 @@ def run_bench(scene: Scene, quick: bool = False) -> dict:
         "iterations": cfg.search.local_iters,
         "projected_gradient": float(planner.last_info.projected_gradient),
     }
+
+    results["local_step"]["hlo"] = step_op_counts(planner, drone, q)
 
     # the iteration budget: step time against the gap to a long solve, tracking a moving arm
     results["local_budget"] = local_budget(scene, ticks=60 if quick else 200)
