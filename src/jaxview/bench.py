@@ -128,7 +128,7 @@ def step_op_counts(planner: ViewpointPlanner, drone, q) -> dict:
         return collections.Counter(re.findall(r"^\s*(?:ROOT )?%\S+ = \S+ ([\w-]+)\(", block, flags=re.M))
 
     bodies = set(re.findall(r"while\(.*?body=%([\w.-]+)", text))
-    loops = [ops(b) for b in blocks if re.match(r"%([\w.-]+)", b.strip()) and b.strip().split()[0].lstrip("%") in bodies]
+    loops = [ops(b) for b in blocks if b.strip().startswith("%") and b.strip().split()[0].lstrip("%") in bodies]
     body = max(loops, key=lambda c: sum(c.values()), default=collections.Counter())
     entry = next((ops(b) for b in blocks if b.strip().startswith("ENTRY")), collections.Counter())
     return {
