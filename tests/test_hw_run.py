@@ -14,9 +14,13 @@ from jaxview.hw.config import HardwareConfig, HardwareConfigError, load_hardware
 from jaxview.sim.characterize import fit_rc_scale, rc_step_log
 
 
-def test_sim_run_flies_every_twin_and_exits_0_after_landing(tmp_path, capsys):
+def test_sim_run_flies_every_twin_and_exits_0_after_landing(tmp_path, capsys, caplog):
     """``python -m jaxview.hw.run --sim`` (in-process: djitellopy's UDP ports are process-wide)."""
+    import logging
+
     from jaxview.hw.run import main
+
+    caplog.set_level(logging.INFO, logger="jaxview.hw")
 
     log, rrd = tmp_path / "flight.npz", tmp_path / "camera.rrd"
     code = main(
@@ -26,6 +30,8 @@ def test_sim_run_flies_every_twin_and_exits_0_after_landing(tmp_path, capsys):
     assert code == 0 and result["landed"] and result["reason"] == "duration reached" and not result["faults"]
     assert result["plan"] > 300 and result["search"] >= 10 and result["rc_rejected"] == 0
     assert result["moving"] > 0  # the scripted operator selected an alternate and the drone flew there
+    # the log says where it flew (the highlighted alternate, or the next one when that is the drone's view)
+    assert [r.message for r in caplog.records if r.message.startswith("select:") and "flying to" in r.message]
     assert result["arm_refusals"] == {}  # the IK's targets all passed the dry-run arm's gate
     with np.load(log) as npz:
         t, rc, drone, command = (npz[k] for k in ("t", "rc", "drone", "command"))

@@ -286,9 +286,25 @@ class HardwareRun:
             elif a == "toggle_prev":
                 self.pilot.toggle(-1)
             elif a == "select":
-                self.pilot.select(pose)
+                self.select_alternate(pose)
             elif a == "gripper":
                 self.teleop.toggle_gripper()
+
+    def select_alternate(self, pose: np.ndarray) -> None:
+        """The operator's select: fly to the highlighted alternate, and say in the log which
+        one (`Pilot.select` takes the next one when the highlighted one is the drone's own view)."""
+        with self.pilot.lock:
+            entry = self.pilot.bank.highlighted
+            highlighted = None if entry is None else entry.pose.copy()
+        transition = self.pilot.select(pose)
+        if transition is None:
+            log.info("select: no alternate to fly to (none stored, only the drone's own view, or a move under way)")
+            return
+        goal = np.round(transition.waypoints[-1], 2).tolist()
+        if highlighted is not None and not np.allclose(transition.waypoints[-1], highlighted):
+            log.info("select: the highlighted alternate is the drone's own view; flying to the next one, %s", goal)
+        else:
+            log.info("select: flying to the highlighted alternate %s", goal)
 
     def follow_arm(self) -> None:
         """Track the operator's EE goal with the arm (frozen while the drone moves)."""
