@@ -9,9 +9,11 @@ speed-up never hides worse answers.
 
 from __future__ import annotations
 
+import collections
 import json
 import os
 import platform
+import re
 import time
 from pathlib import Path
 
@@ -116,9 +118,6 @@ def step_op_counts(planner: ViewpointPlanner, drone, q) -> dict:
     of them fusions, each one kernel XLA:CPU dispatches) its solver loop body and its entry
     computation hold. A single state's evaluation is overhead-bound, so the body's
     instruction count sets an iteration's cost."""
-    import collections
-    import re
-
     drone = np.asarray(drone, float)
     args = (planner._pose(drone, "drone"), drone.astype(np.float32), planner.arm_state(q), planner.planes)
     text = planner._step.lower(*args, *planner._params()).compile().as_text()

@@ -155,8 +155,8 @@ class SearchParams:
     local_box_yaw: float = 0.1
     workspace_min: Vec3 = (-2.0, -2.0, 0.2)
     workspace_max: Vec3 = (2.0, 2.0, 2.0)
-    # jaxview bench's local_budget: within 0.1 mm of a 40-iteration solve at p50; the move's tracking solve
-    # (`track`) uses it too (moves took as long with 5 as with 10 in the camera-judged evaluation)
+    # 5: on task runs the step lands within 0.06 mm of a 40-iteration solve at the median tick (jaxview bench's
+    # local_budget measures the objective's excess); the move's tracking solve (`track`) uses it too
     local_iters: int = static(5)
     global_restarts: int = static(256)  # jaxview bench: about 0.1 % from a dense grid's optimum, in ~70 ms
     global_iters: int = static(30)

@@ -195,6 +195,12 @@ class Pilot:
         with self.lock:
             return self.bank.toggle(step)
 
+    def highlighted_pose(self) -> np.ndarray | None:
+        """A copy of the highlighted alternate's pose (None when the bank is empty)."""
+        with self.lock:
+            entry = self.bank.highlighted
+            return None if entry is None else entry.pose.copy()
+
     def select(self, pose, index: int | None = None, q=None) -> Transition | None:
         """Fly to the highlighted alternate (or the one at ``index``, 0 = best):
         plans a collision-aware path (`jaxview.transition.plan_move`) against the arm at

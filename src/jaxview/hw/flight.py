@@ -293,9 +293,7 @@ class HardwareRun:
     def select_alternate(self, pose: np.ndarray) -> None:
         """The operator's select: fly to the highlighted alternate, and say in the log which
         one (`Pilot.select` takes the next one when the highlighted one is the drone's own view)."""
-        with self.pilot.lock:
-            entry = self.pilot.bank.highlighted
-            highlighted = None if entry is None else entry.pose.copy()
+        highlighted = self.pilot.highlighted_pose()
         transition = self.pilot.select(pose)
         if transition is None:
             log.info("select: no alternate to fly to (none stored, only the drone's own view, or a move under way)")
