@@ -203,6 +203,14 @@ def viewing_ray_origins(cam: jax.Array, half: jax.Array) -> jax.Array:
     return jnp.concatenate([cuboid_corners(cam, half), cam[None, :]])
 
 
+def relative_projection(points: jax.Array, axes: jax.Array, centers: jax.Array) -> jax.Array:
+    """(R, C): (points_r - centers_c) . axes_c, for points (R, 3) and per-plane axes and
+    centres (C, 3), written per component so that no (R, C, 3) difference is formed: its
+    gradient was the costliest part of c6 under vmap (measured 2x on the whole term)."""
+    per_point = points[:, None, 0] * axes[None, :, 0] + points[:, None, 1] * axes[None, :, 1]
+    return per_point + points[:, None, 2] * axes[None, :, 2] - dot3(centers, axes)[None, :]
+
+
 def rays_planes_penetration(origins: jax.Array, apex: jax.Array, planes: Planes, drone_side: bool = False) -> jax.Array:
     """(C,) how deep each plane cuts the viewing hull (m, >= 0), from its rays.
 
@@ -230,10 +238,9 @@ def rays_planes_penetration(origins: jax.Array, apex: jax.Array, planes: Planes,
     the EE touches (within its half-thickness + ``EE_CONTACT``: a button the
     gripper presses) then occludes only a drone behind it.
     """
-    o = origins[:, None, :] - planes.center[None, :, :]  # (R, C, 3)
     e = apex[None, :] - planes.center  # (C, 3)
     n, u, v = planes.normal, planes.u, planes.v
-    h_o, u_o, v_o = dot3(o, n), dot3(o, u), dot3(o, v)  # (R, C)
+    h_o, u_o, v_o = (relative_projection(origins, ax, planes.center) for ax in (n, u, v))  # (R, C)
     h_e, u_e, v_e = dot3(e, n), dot3(e, u), dot3(e, v)  # (C,)
     crosses = h_o * h_e < 0.0
     if drone_side:  # the EE within the slab or just in front of it: the plane it works on
@@ -266,11 +273,22 @@ def segments_distance(p1, q1, p2, q2) -> jax.Array:
 
 def segments_closest(p1, q1, p2, q2) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Closest points of segments [p1, q1] and [p2, q2]: their parameters s, t in
-    [0, 1] along each segment and the distance (m), broadcasting over leading axes."""
+    [0, 1] along each segment and the distance (m), broadcasting over leading axes.
+
+    The math runs on the x, y, z components as separate arrays, so that the broadcast
+    axes (rays x segments, say) are the innermost, vectorised ones and no (..., 3)
+    intermediate is formed (measured 1.5-2x on the vmapped gradients of c2 and c7)."""
     small = 1e-12
-    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
-    a, e, f = dot3(d1, d1), dot3(d2, d2), dot3(d2, r)
-    b, c = dot3(d1, d2), dot3(d1, r)
+    p1, q1, p2, q2 = ([jnp.asarray(a)[..., i] for i in range(3)] for a in (p1, q1, p2, q2))
+    d1 = [q - p for p, q in zip(p1, q1, strict=True)]
+    d2 = [q - p for p, q in zip(p2, q2, strict=True)]
+    r = [a - b for a, b in zip(p1, p2, strict=True)]
+
+    def dot(x, y):
+        return x[0] * y[0] + x[1] * y[1] + x[2] * y[2]
+
+    a, e, f = dot(d1, d1), dot(d2, d2), dot(d2, r)
+    b, c = dot(d1, d2), dot(d1, r)
     denom = a * e - b * b
     s = jnp.clip(_safe_div(b * f - c * e, denom, 1e-9 * a * e + small), 0.0, 1.0)
     t_free = _safe_div(b * s + f, e, small)
@@ -281,8 +299,9 @@ def segments_closest(p1, q1, p2, q2) -> tuple[jax.Array, jax.Array, jax.Array]:
     )
     s = jnp.where(e > small, s, jnp.clip(_safe_div(-c, a, small), 0.0, 1.0))
     t = jnp.clip(t_free, 0.0, 1.0)
-    diff = (p1 + s[..., None] * d1) - (p2 + t[..., None] * d2)
-    return s, t, safe_norm(diff)
+    sq = sum((r[i] + s * d1[i] - t * d2[i]) ** 2 for i in range(3))
+    ok = sq > TINY
+    return s, t, jnp.where(ok, jnp.sqrt(jnp.where(ok, sq, 1.0)), 0.0)
 
 
 def rays_polyline_distance(origins: jax.Array, apex: jax.Array, points: jax.Array) -> jax.Array:
@@ -480,10 +499,32 @@ def box_slabs_distance(center: jax.Array, half: jax.Array, planes: Planes) -> ja
     box_mid = box_support(slab_mid)
     slab_mid = slab_support(box_mid)
     box_mid = box_support(slab_mid)
-    d_edges = segments_distance(
-        box_mid - box_half_edge, box_mid + box_half_edge, slab_mid - slab_half_edge, slab_mid + slab_half_edge
-    )
+    d_edges = interior_edges_distance(box_mid, box_half_edge, slab_mid, slab_half_edge)
     return jnp.minimum(jnp.minimum(d_corners, d_slab_corners), jnp.min(d_edges, axis=0))
+
+
+FAR = 1e6  # m: the value of an edge pair whose closest points are not inside both edges
+
+
+def interior_edges_distance(p1, d1, p2, d2) -> jax.Array:
+    """Distance (m) between edges p1 +- d1 and p2 +- d2 (centres, half-edge vectors;
+    broadcasting) when the closest points of their lines lie inside both edges, else `FAR`.
+
+    What `box_slabs_distance` needs of an edge pair, at a fraction of `segments_distance`'s
+    cost: when a closest point is an edge's end, that end is a corner of its shape, whose
+    distance to the other shape (which the caller takes anyway) is no larger; edges within
+    sqrt(AXIS_EPS) rad of parallel (the SAT's degenerate axes) are left to the corners too."""
+    r = p1 - p2
+    a, e, b = dot3(d1, d1), dot3(d2, d2), dot3(d1, d2)
+    c, f = dot3(d1, r), dot3(d2, r)
+    normal = cross3(d1, d2)
+    denom = dot3(normal, normal)  # = a e - b^2, without the cancellation
+    ok = denom > AXIS_EPS * a * e
+    safe = jnp.where(ok, denom, 1.0)
+    s = (b * f - c * e) / safe
+    t = (a * f - b * c) / safe
+    inside = ok & (jnp.abs(s) <= 1.0) & (jnp.abs(t) <= 1.0)
+    return jnp.where(inside, jnp.abs(dot3(r, normal)) * jax.lax.rsqrt(safe), FAR)
 
 
 def segment_box_distance(p, q, center, half) -> jax.Array:
