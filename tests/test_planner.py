@@ -8,7 +8,7 @@ import pytest
 import jaxview as jv
 from jaxview.alternates import distinct_best
 from jaxview.frames import wrap_angle
-from jaxview.planner import ViewpointPlanner
+from jaxview.planner import ViewpointPlanner, optimised_count
 from jaxview.solvers import minimize_box
 
 
@@ -100,6 +100,22 @@ def test_screening_keeps_the_cheapest_starts(panel_scene):
     assert c_full.shape == (64,) and c_scr.shape == (16,)
     # one iteration barely moves the starts: the screened set's costs are the low end of the full set's
     assert np.median(np.asarray(c_scr)) < np.median(np.asarray(c_full))
+
+
+def test_screening_optimises_at_most_global_optimised(panel_scene):
+    """The cap on optimised starts: n // global_screen unless above global_optimised; the
+    survivors of the capped screen are the cheapest of the uncapped one's (one iteration
+    barely moves a start, so the capped set's costs sit in the low end of the wider set's)."""
+    q = np.asarray(panel_scene.q0)
+    capped = ViewpointPlanner(panel_scene, jv.Config(global_optimised=8, global_iters=1))
+    wide = ViewpointPlanner(panel_scene, jv.Config(global_optimised=1024, global_iters=1))
+    assert optimised_count(512, capped.config.search) == 8
+    assert optimised_count(512, wide.config.search) == 128
+    assert optimised_count(2, capped.config.search) == 1  # at least one start
+    _, c_cap = capped.search_candidates(jax.random.PRNGKey(2), panel_scene.drone_start, q, n=512)
+    _, c_wide = wide.search_candidates(jax.random.PRNGKey(2), panel_scene.drone_start, q, n=512)
+    assert c_cap.shape == (8,) and c_wide.shape == (128,)
+    assert np.max(np.asarray(c_cap)) <= np.percentile(np.asarray(c_wide), 25)
 
 
 def test_distinct_best_keeps_cheapest_and_spreads():

@@ -24,7 +24,7 @@ from scipy.optimize import minimize
 
 from jaxview import objectives as ob
 from jaxview.config import Config
-from jaxview.planner import ViewpointPlanner, arm_context
+from jaxview.planner import ViewpointPlanner, arm_context, optimised_count
 from jaxview.scene import Scene
 
 
@@ -450,7 +450,9 @@ def run_bench(scene: Scene, quick: bool = False) -> dict:
         results["global_search"][str(n)] = {
             **_pcts(times),
             "compile_s": compile_s,
+            "optimised": optimised_count(n, cfg.search),
             "restarts_per_s": n / float(np.median(times)),
+            "optimised_per_s": optimised_count(n, cfg.search) / float(np.median(times)),
             "best_cost": float(np.nanmin(np.asarray(costs))),
         }
 
@@ -516,6 +518,8 @@ def run_bench(scene: Scene, quick: bool = False) -> dict:
     results["ratios"] = {
         "restarts_per_s_vs_scipy_at_1024": results["global_search"]["1024"]["restarts_per_s"] / sp_rate,
         "restarts_per_s_vs_scipy_equal_n": (n_cmp / float(np.median(ours))) / sp_rate,
+        # each scipy restart is a full solve; ours screens n to `optimised_count` solves
+        "solves_per_s_vs_scipy_at_1024": results["global_search"]["1024"]["optimised_per_s"] / sp_rate,
         "local_step_vs_100hz_budget": results["local_step"]["p50_ms"] / 10.0,
     }
     return results

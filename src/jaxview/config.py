@@ -147,8 +147,8 @@ class SearchParams:
     Local step: box +-``local_box_xyz`` (m) and +-``local_box_yaw`` (rad) around
     the last command, clamped to ``workspace_min``/``workspace_max`` (m), with
     ``local_iters`` solver iterations. Global search: ``global_restarts``
-    random starts over the workspace, the best 1/``global_screen`` of them
-    optimised for ``global_iters`` iterations.
+    random starts over the workspace, the best 1/``global_screen`` of them, at most
+    ``global_optimised``, optimised for ``global_iters`` iterations.
     """
 
     local_box_xyz: float = 0.01
@@ -161,6 +161,10 @@ class SearchParams:
     global_restarts: int = static(256)  # jaxview bench: about 0.1 % from a dense grid's optimum, in ~70 ms
     global_iters: int = static(30)
     global_screen: int = static(4)
+    # the cap makes the search's cost nearly flat in its restarts (screening is a forward pass,
+    # ~1/5 of an iteration): on the bundled scene 4096 starts screened to 64 reach within 0.03 %
+    # of the dense-grid optimum, as 4096 screened to 1024 did, in a tenth of the time (jaxview bench)
+    global_optimised: int = static(64)
 
 
 @pytree
@@ -503,6 +507,7 @@ BOUNDS: dict[str, dict[str, Any]] = {
     "search.global_restarts": _count(1, MAX_RESTARTS),
     "search.global_iters": _count(1, 1000),
     "search.global_screen": _count(1, 1024),
+    "search.global_optimised": _count(1, MAX_RESTARTS),
     **{f"pd.{k}": _GAIN for k in ("k_h", "d_h", "k_v", "d_v", "k_yaw")},
     "pd.max_v_h": _positive(5.0),
     "pd.max_v_v": _positive(5.0),

@@ -102,6 +102,12 @@ def restart_mesh(devices) -> jax.sharding.Mesh | None:
     return jax.sharding.Mesh(np.array(devices), ("batch",)) if len(devices) > 1 else None
 
 
+def optimised_count(n: int, search: SearchParams) -> int:
+    """How many of ``n`` screened starts the global search optimises: n // global_screen,
+    at least 1, at most ``global_optimised``."""
+    return max(1, min(n // search.global_screen, search.global_optimised))
+
+
 def global_candidates(
     key,
     drone,
@@ -118,10 +124,10 @@ def global_candidates(
 
     Each start faces the EE (yaw is otherwise a free guess that c3 punishes); the
     cheapest n // global_screen of them are optimised for ``global_iters``
-    iterations (screening is a forward pass only, so it costs a fraction of an
-    iteration). ``mesh`` (`restart_mesh`): split the restarts over its devices.
-    Returns (poses (m, 4), view+collision costs (m,) without c9),
-    m = n // global_screen."""
+    iterations, at most ``global_optimised`` of them (screening is a forward pass only,
+    so it costs a fraction of an iteration). ``mesh`` (`restart_mesh`): split the restarts
+    over its devices. Returns (poses (m, 4), view+collision costs (m,) without c9),
+    m = `optimised_count` (n)."""
     ctx = arm_context(arm, arm_state, planes, drone)
     pts = ctx.arm_points
     lo_x = jnp.asarray(search.workspace_min, drone.dtype)
@@ -138,7 +144,7 @@ def global_candidates(
     def fun(z):
         return ob.total_cost(center + scale * z, ctx, cost, ob.GLOBAL_TERMS)
 
-    m = max(1, n // search.global_screen)
+    m = optimised_count(n, search)
     if m < n:
         _, best = jax.lax.top_k(-jax.vmap(fun)(z0), m)
         z0 = shard_batch(z0[best], mesh)
