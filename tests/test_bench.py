@@ -1,9 +1,19 @@
 """The search-quality reference of `jaxview bench`."""
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 import jaxview as jv
-from jaxview.bench import alternate_objective, dense_reference, local_budget, step_op_counts
+from jaxview.bench import (
+    alternate_objective,
+    dense_reference,
+    local_budget,
+    step_op_counts,
+    summary,
+    term_costs,
+    trace_kernels,
+)
 
 
 def test_dense_reference_is_at_most_the_grid_minimum_and_reachable(panel_scene):
@@ -35,3 +45,36 @@ def test_step_op_counts_profile_the_compiled_loop(panel_scene):
     counts = step_op_counts(planner, panel_scene.drone_start, np.asarray(panel_scene.q0))
     assert counts["loop_body_ops"] > counts["loop_body_fusions"] > 50
     assert counts["entry_ops"] > counts["entry_fusions"] > 0
+
+
+def test_term_costs_time_every_term_and_their_sum(panel_scene):
+    planner = jv.ViewpointPlanner(panel_scene)
+    out = term_costs(planner, panel_scene.drone_start, np.asarray(panel_scene.q0), batch=64, repeats=1)
+    assert set(out) == {"c1", "c2", "c3", "c4", "c5", "c6", "c7", "c8", "c9", "fov", "all"}
+    assert all(v["value_us"] > 0 and v["value_and_grad_us"] > 0 for v in out.values())
+
+
+def test_trace_kernels_counts_the_kernels_of_a_call():
+    """A jitted function of two unfusable parts (a sort between elementwise work) runs as
+    several XLA:CPU kernels; the trace counts them per call and names the costliest."""
+    x = jnp.linspace(0.0, 1.0, 4096)
+    f = jax.jit(lambda x: jnp.sort(jnp.sin(x) * 3.0)[::-1].cumsum())
+    out = trace_kernels(lambda: f(x), calls=5, top=3)
+    assert out["kernels_per_call"] >= 2
+    assert 1 <= len(out["top"]) <= 3 and all(k["us_per_call"] >= 0 for k in out["top"])
+
+
+def test_summary_puts_each_figure_beside_its_target():
+    search = {n: {"p50_ms": float(n) / 10} for n in ("256", "1024", "4096")}
+    results = {
+        "local_step": {"p50_ms": 0.9, "p99_ms": 2.0},
+        "global_search": search,
+        "ratios": {"restarts_per_s_vs_scipy_at_1024": 900.0, "solves_per_s_vs_scipy_at_1024": 60.0},
+        "cost_map_500": {"p50_ms": 1500.0},
+        "search_quality": {"arms": {"q0": {"gap_pct_at_budget_ms": {"10": None, "30": 1.25, "100": 0.1}}}},
+    }
+    rows = summary(results)
+    assert rows["global search 256 / 1024 / 4096"].startswith("26 / 102 / 410 ms")
+    assert rows["cost map 500^2"] == "1.50 s (target 0.25)"
+    assert rows["search gap at q0, 30 / 100 ms"] == "1.25 % / 0.10 %"
+    assert "900x" in rows["restarts/s vs scipy at 1024"] and "60x" in rows["restarts/s vs scipy at 1024"]

@@ -138,6 +138,58 @@ def step_op_counts(planner: ViewpointPlanner, drone, q) -> dict:
     }
 
 
+def term_costs(planner: ViewpointPlanner, drone, q, batch: int = 4096, repeats: int = 5) -> dict:
+    """Where an evaluation's time goes, per objective term (c1..c9, fov): microseconds per
+    state of its value and of its value-and-gradient, vmapped over ``batch`` random workspace
+    states (the search's and the cost map's regime; each term compiled alone, best of
+    ``repeats``), and ``all`` for the weighted sum of the global search's terms."""
+    cost, search = planner.config.cost, planner.config.search
+    ctx = arm_context(planner.arm, planner.arm_state(q), planner.planes, jnp.asarray(drone, planner.dtype))
+    rng = np.random.default_rng(0)
+    lo, hi = np.asarray(search.workspace_min), np.asarray(search.workspace_max)
+    states = jnp.asarray(np.c_[rng.uniform(lo, hi, (batch, 3)), rng.uniform(-np.pi, np.pi, batch)], planner.dtype)
+    funs = {name: (lambda x, f=f: f(x, ctx, cost)) for name, f in ob.TERM_FUNCTIONS.items()}
+    funs["all"] = lambda x: ob.total_cost(x, ctx, cost, ob.GLOBAL_TERMS)
+    out = {}
+    for name, f in funs.items():
+        value, both = jax.jit(jax.vmap(f)), jax.jit(jax.vmap(jax.value_and_grad(f)))
+        jax.block_until_ready((value(states), both(states)))
+        out[name] = {
+            "value_us": 1e6 * min(_timed(lambda v=value: v(states), repeats)) / batch,
+            "value_and_grad_us": 1e6 * min(_timed(lambda b=both: b(states), repeats)) / batch,
+        }
+    return out
+
+
+def trace_kernels(fn, calls: int = 50, top: int = 12) -> dict:
+    """Profile ``fn()`` (a compiled call) with `jax.profiler`: XLA:CPU's kernels (thunks) per
+    call and the ``top`` kernels by traced time, microseconds per call. Tracing inflates each
+    kernel by its own bookkeeping, so the durations are shares to compare, not latencies."""
+    import gzip
+    import tempfile
+
+    jax.block_until_ready(fn())
+    with tempfile.TemporaryDirectory() as tmp:
+        jax.profiler.start_trace(tmp)
+        for _ in range(calls):
+            jax.block_until_ready(fn())
+        jax.profiler.stop_trace()
+        traces = sorted(Path(tmp).rglob("*.trace.json.gz"))
+        if not traces:
+            return {"error": "jax.profiler wrote no trace"}
+        events = json.loads(gzip.open(traces[-1]).read())["traceEvents"]
+    runtime = ("ThunkExecutor", "$", "PjitFunction", "CommonPjRt", "ParseArguments", "Handle inputs", "while")
+    kernels = [e for e in events if e.get("ph") == "X" and not str(e.get("name", "")).startswith(runtime)]
+    per_name: collections.Counter = collections.Counter()
+    for e in kernels:
+        per_name[e["name"]] += e.get("dur", 0.0) / calls
+    return {
+        "kernels_per_call": len(kernels) / calls,
+        "traced_us_per_call": float(sum(per_name.values())),
+        "top": [{"kernel": k, "us_per_call": float(v)} for k, v in per_name.most_common(top)],
+    }
+
+
 def local_budget(scene: Scene, budgets=(3, 5, 10), ticks: int = 200, reference_iters: int = 40) -> dict:
     """The local step's iteration budget against its tracking quality. Per budget: the step's
     time (ms), how much higher its objective (the local step's own cost, c1..c8 + fov) ends
@@ -433,13 +485,15 @@ def run_bench(scene: Scene, quick: bool = False) -> dict:
     }
 
     results["local_step"]["hlo"] = step_op_counts(planner, drone, q)
+    results["local_step"]["trace"] = trace_kernels(lambda: planner.step(drone, drone, q), calls=50 if quick else 200)
+    results["terms"] = term_costs(planner, drone, q, batch=1024 if quick else 4096)
 
     # the iteration budget: step time against the gap to a long solve, tracking a moving arm
     results["local_budget"] = local_budget(scene, ticks=60 if quick else 200)
 
     # global search
     results["global_search"] = {}
-    for n in (256, 1024) if quick else (256, 1024, 4096):
+    for n in (256, 1024, 4096):
         key = jax.random.PRNGKey(n)
         t = time.perf_counter()
         planner.search_candidates(key, drone, q, n=n)[1].block_until_ready()
@@ -455,6 +509,10 @@ def run_bench(scene: Scene, quick: bool = False) -> dict:
             "optimised_per_s": optimised_count(n, cfg.search) / float(np.median(times)),
             "best_cost": float(np.nanmin(np.asarray(costs))),
         }
+
+    results["global_search"]["trace_4096"] = trace_kernels(
+        lambda: planner.search_candidates(jax.random.PRNGKey(7), drone, q, n=4096)[1], calls=3 if quick else 10
+    )
 
     # search quality: the best cost found against a dense grid's optimum, per restart count and budget
     q_arms = {"q0": q, "reached": q + np.array([0.4, 0.3, -0.2, -0.3, 0.2, 0.3, 0.0])}
@@ -523,6 +581,26 @@ def run_bench(scene: Scene, quick: bool = False) -> dict:
         "local_step_vs_100hz_budget": results["local_step"]["p50_ms"] / 10.0,
     }
     return results
+
+
+def summary(results: dict) -> dict:
+    """The headline figures of a `run_bench` result, each beside its target (issue 15) or
+    the baseline measured in the same run, as {figure: text} for a table."""
+    step, search, ratios = results["local_step"], results["global_search"], results["ratios"]
+    rows = {
+        "local step p50 / p99": f"{step['p50_ms']:.2f} / {step['p99_ms']:.2f} ms (target 0.5 / 1.5)",
+        "global search 256 / 1024 / 4096": " / ".join(f"{search[n]['p50_ms']:.0f}" for n in ("256", "1024", "4096"))
+        + " ms (target 4096 in 100)",
+        "restarts/s vs scipy at 1024": f"{ratios['restarts_per_s_vs_scipy_at_1024']:.0f}x "
+        f"(solves/s {ratios['solves_per_s_vs_scipy_at_1024']:.0f}x)",
+        "cost map 500^2": f"{results['cost_map_500']['p50_ms'] / 1e3:.2f} s (target 0.25)",
+    }
+    for arm, row in results.get("search_quality", {}).get("arms", {}).items():
+        gaps = row["gap_pct_at_budget_ms"]
+        rows[f"search gap at {arm}, 30 / 100 ms"] = " / ".join(
+            "-" if gaps[b] is None else f"{gaps[b]:.2f} %" for b in ("30", "100")
+        )
+    return rows
 
 
 def write(results: dict, out: str | Path | None) -> str:

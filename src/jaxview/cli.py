@@ -293,16 +293,20 @@ def _sinks(args, save) -> dict:
 
 
 def cmd_bench(args) -> int:
-    from jaxview.bench import run_bench, write
+    from rich.console import Console
+
+    from jaxview.bench import run_bench, summary, write
     from jaxview.outputs import atomic_file, check_new
 
-    if not args.out:
-        print(write(run_bench(_scene(args.scene), quick=args.quick), None))
-        return 0
-    check_new(args.out, args.force)
+    if args.out:
+        check_new(args.out, args.force)
     results = run_bench(_scene(args.scene), quick=args.quick)
-    with atomic_file(args.out, args.force) as tmp:
-        print(write(results, tmp))
+    if not args.out:
+        print(write(results, None))
+    else:
+        with atomic_file(args.out, args.force) as tmp:
+            print(write(results, tmp))
+    Console(stderr=True).print(_metrics_table("jaxview bench", summary(results)))  # stdout stays JSON
     return 0
 
 
