@@ -1,5 +1,7 @@
 """The search-quality reference of `jaxview bench`."""
 
+import re
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -55,13 +57,20 @@ def test_term_costs_time_every_term_and_their_sum(panel_scene):
 
 
 def test_trace_kernels_counts_the_kernels_of_a_call():
-    """A jitted function of two unfusable parts (a sort between elementwise work) runs as
-    several XLA:CPU kernels; the trace counts them per call and names the costliest."""
+    """One elementwise fusion is one XLA:CPU kernel a call (the runtime's own events and the
+    kernels' end markers are not counted); with a sort between elementwise work, the kernels
+    are exactly the compiled HLO's top-level instructions (the sort runs as two thunks)."""
     x = jnp.linspace(0.0, 1.0, 4096)
-    f = jax.jit(lambda x: jnp.sort(jnp.sin(x) * 3.0)[::-1].cumsum())
-    out = trace_kernels(lambda: f(x), calls=5, top=3)
-    assert out["kernels_per_call"] >= 2
-    assert 1 <= len(out["top"]) <= 3 and all(k["us_per_call"] >= 0 for k in out["top"])
+    one = jax.jit(lambda x: x * 2.0 + 1.0)
+    out = trace_kernels(lambda: one(x), calls=5, top=3)
+    assert out["kernels_per_call"] == 1.0 and len(out["top"]) == 1
+    several = jax.jit(lambda x: jnp.sort(jnp.sin(x) * 3.0)[::-1] + 1.0)
+    hlo = several.lower(x).compile().as_text()
+    entry = hlo[hlo.index("ENTRY") :]
+    expected = set(re.findall(r"^\s*(?:ROOT )?%(\S+) = \S+ (?:fusion|sort)\(", entry, flags=re.M))
+    out = trace_kernels(lambda: several(x), calls=5, top=10)
+    assert len(expected) == 3 and {k["kernel"] for k in out["top"]} == expected
+    assert out["kernels_per_call"] >= 3 and all(k["us_per_call"] >= 0 for k in out["top"])
 
 
 def test_summary_puts_each_figure_beside_its_target():

@@ -161,6 +161,9 @@ def term_costs(planner: ViewpointPlanner, drone, q, batch: int = 4096, repeats: 
     return out
 
 
+CONTAINERS = ("while", "conditional", "call")  # control thunks around other kernels
+
+
 def trace_kernels(fn, calls: int = 50, top: int = 12) -> dict:
     """Profile ``fn()`` (a compiled call) with `jax.profiler`: XLA:CPU's kernels (thunks) per
     call and the ``top`` kernels by traced time, microseconds per call. Tracing inflates each
@@ -178,8 +181,10 @@ def trace_kernels(fn, calls: int = 50, top: int = 12) -> dict:
         if not traces:
             return {"error": "jax.profiler wrote no trace"}
         events = json.loads(gzip.open(traces[-1]).read())["traceEvents"]
-    runtime = ("ThunkExecutor", "$", "PjitFunction", "CommonPjRt", "ParseArguments", "Handle inputs", "while")
-    kernels = [e for e in events if e.get("ph") == "X" and not str(e.get("name", "")).startswith(runtime)]
+    # a kernel's event names its HLO instruction (args.hlo_op); the runtime's own events and the
+    # kernels' "end: " markers do not
+    kernels = [e for e in events if e.get("ph") == "X" and "hlo_op" in e.get("args", {})]
+    kernels = [e for e in kernels if not e["name"].startswith(CONTAINERS)]
     per_name: collections.Counter = collections.Counter()
     for e in kernels:
         per_name[e["name"]] += e.get("dur", 0.0) / calls
@@ -510,7 +515,7 @@ def run_bench(scene: Scene, quick: bool = False) -> dict:
             "best_cost": float(np.nanmin(np.asarray(costs))),
         }
 
-    results["global_search"]["trace_4096"] = trace_kernels(
+    results["global_search_trace"] = trace_kernels(
         lambda: planner.search_candidates(jax.random.PRNGKey(7), drone, q, n=4096)[1], calls=3 if quick else 10
     )
 
@@ -576,7 +581,8 @@ def run_bench(scene: Scene, quick: bool = False) -> dict:
     results["ratios"] = {
         "restarts_per_s_vs_scipy_at_1024": results["global_search"]["1024"]["restarts_per_s"] / sp_rate,
         "restarts_per_s_vs_scipy_equal_n": (n_cmp / float(np.median(ours))) / sp_rate,
-        # each scipy restart is a full solve; ours screens n to `optimised_count` solves
+        # each scipy restart is a full solve (up to 3 global_iters iterations); ours screens n starts to
+        # `optimised_count` solves of global_iters iterations each
         "solves_per_s_vs_scipy_at_1024": results["global_search"]["1024"]["optimised_per_s"] / sp_rate,
         "local_step_vs_100hz_budget": results["local_step"]["p50_ms"] / 10.0,
     }

@@ -158,7 +158,8 @@ class SearchParams:
     # 5: on task runs the step lands within 0.06 mm of a 40-iteration solve at the median tick (jaxview bench's
     # local_budget measures the objective's excess); the move's tracking solve (`track`) uses it too
     local_iters: int = static(5)
-    global_restarts: int = static(256)  # jaxview bench: about 0.1 % from a dense grid's optimum, in ~70 ms
+    # jaxview bench: 0.06 % from a dense grid's optimum in ~60 ms, as fast as 256 once the screen keeps 64
+    global_restarts: int = static(1024)
     global_iters: int = static(30)
     global_screen: int = static(4)
     # the cap makes the search's cost nearly flat in its restarts (screening is a forward pass,
