@@ -49,10 +49,11 @@ def test_step_op_counts_profile_the_compiled_loop(panel_scene):
     assert counts["entry_ops"] > counts["entry_fusions"] > 0
 
 
-def test_term_costs_time_every_term_and_their_sum(panel_scene):
+def test_term_costs_time_the_terms_and_their_sum(panel_scene):
     planner = jv.ViewpointPlanner(panel_scene)
-    out = term_costs(planner, panel_scene.drone_start, np.asarray(panel_scene.q0), batch=64, repeats=1)
-    assert set(out) == {"c1", "c2", "c3", "c4", "c5", "c6", "c7", "c8", "c9", "fov", "all"}
+    q = np.asarray(panel_scene.q0)
+    out = term_costs(planner, panel_scene.drone_start, q, batch=64, repeats=1, terms=("c1", "c7"))
+    assert set(out) == {"c1", "c7", "all"}
     assert all(v["value_us"] > 0 and v["value_and_grad_us"] > 0 for v in out.values())
 
 

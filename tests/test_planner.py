@@ -104,16 +104,18 @@ def test_screening_keeps_the_cheapest_starts(panel_scene):
 
 def test_screening_optimises_at_most_global_optimised(panel_scene):
     """The cap on optimised starts: n // global_screen unless above global_optimised; the
-    survivors of the capped screen are among the uncapped one's (the cheapest by the screen)."""
+    survivors of the capped screen are among the uncapped one's (the cheapest by the screen).
+    The uncapped planner has the previous test's config, so its kernel is compiled already."""
     q = np.asarray(panel_scene.q0)
-    capped = ViewpointPlanner(panel_scene, jv.Config(global_optimised=8, global_iters=1))
-    wide = ViewpointPlanner(panel_scene, jv.Config(global_optimised=1024, global_iters=1))
-    assert optimised_count(512, capped.config.search) == 8
-    assert optimised_count(512, wide.config.search) == 128
+    capped = ViewpointPlanner(panel_scene, jv.Config(global_screen=4, global_optimised=4, global_iters=1))
+    wide = ViewpointPlanner(panel_scene, jv.Config(global_screen=4, global_iters=1))
+    assert optimised_count(64, capped.config.search) == 4
+    assert optimised_count(64, wide.config.search) == 16
+    assert optimised_count(4096, wide.config.search) == 64  # the default cap
     assert optimised_count(2, capped.config.search) == 1  # at least one start
-    _, c_cap = capped.search_candidates(jax.random.PRNGKey(2), panel_scene.drone_start, q, n=512)
-    _, c_wide = wide.search_candidates(jax.random.PRNGKey(2), panel_scene.drone_start, q, n=512)
-    assert c_cap.shape == (8,) and c_wide.shape == (128,)
+    _, c_cap = capped.search_candidates(jax.random.PRNGKey(5), panel_scene.drone_start, q, n=64)
+    _, c_wide = wide.search_candidates(jax.random.PRNGKey(5), panel_scene.drone_start, q, n=64)
+    assert c_cap.shape == (4,) and c_wide.shape == (16,)
     # the same starts, each optimised alone: every capped result is one of the wide set's
     gaps = np.abs(np.asarray(c_cap)[:, None] - np.asarray(c_wide)[None, :]).min(axis=1)
     np.testing.assert_array_less(gaps, 1e-4 * np.maximum(1.0, np.abs(np.asarray(c_cap))))

@@ -138,17 +138,17 @@ def step_op_counts(planner: ViewpointPlanner, drone, q) -> dict:
     }
 
 
-def term_costs(planner: ViewpointPlanner, drone, q, batch: int = 4096, repeats: int = 5) -> dict:
-    """Where an evaluation's time goes, per objective term (c1..c9, fov): microseconds per
-    state of its value and of its value-and-gradient, vmapped over ``batch`` random workspace
-    states (the search's and the cost map's regime; each term compiled alone, best of
-    ``repeats``), and ``all`` for the weighted sum of the global search's terms."""
+def term_costs(planner: ViewpointPlanner, drone, q, batch: int = 4096, repeats: int = 5, terms=ob.TERMS) -> dict:
+    """Where an evaluation's time goes, per objective term (``terms``, default c1..c9 and fov):
+    microseconds per state of its value and of its value-and-gradient, vmapped over ``batch``
+    random workspace states (the search's and the cost map's regime; each term compiled alone,
+    best of ``repeats``), and ``all`` for the weighted sum of the global search's terms."""
     cost, search = planner.config.cost, planner.config.search
     ctx = arm_context(planner.arm, planner.arm_state(q), planner.planes, jnp.asarray(drone, planner.dtype))
     rng = np.random.default_rng(0)
     lo, hi = np.asarray(search.workspace_min), np.asarray(search.workspace_max)
     states = jnp.asarray(np.c_[rng.uniform(lo, hi, (batch, 3)), rng.uniform(-np.pi, np.pi, batch)], planner.dtype)
-    funs = {name: (lambda x, f=f: f(x, ctx, cost)) for name, f in ob.TERM_FUNCTIONS.items()}
+    funs = {name: (lambda x, f=ob.TERM_FUNCTIONS[name]: f(x, ctx, cost)) for name in terms}
     funs["all"] = lambda x: ob.total_cost(x, ctx, cost, ob.GLOBAL_TERMS)
     out = {}
     for name, f in funs.items():
