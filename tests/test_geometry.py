@@ -541,3 +541,17 @@ def test_refine_nearest_with_few_valid_items_k0_and_its_gradient(rng):
     g = jax.grad(f)(1.0)
     fd = (f(1.0 + 1e-6) - f(1.0 - 1e-6)) / 2e-6
     np.testing.assert_allclose(g, fd, rtol=1e-5)
+
+
+def test_interior_edges_distance_is_the_line_distance_only_inside_both_edges():
+    """Crossing edges 0.3 apart: their line distance; the same lines with one edge moved
+    past the crossing, or two parallel edges: FAR (the corners cover those cases)."""
+    p1, d1 = jnp.asarray([0.0, 0.0, 0.0]), jnp.asarray([1.0, 0.0, 0.0])  # x in [-1, 1]
+    p2, d2 = jnp.asarray([0.2, 0.1, 0.3]), jnp.asarray([0.0, 0.5, 0.0])  # y in [-0.4, 0.6], above
+    assert float(geo.interior_edges_distance(p1, d1, p2, d2)) == pytest.approx(0.3, abs=1e-7)
+    past = p2 + jnp.asarray([0.0, 0.8, 0.0])  # y in [0.4, 1.4]: the crossing y = 0 lies outside
+    assert float(geo.interior_edges_distance(p1, d1, past, d2)) == geo.FAR
+    assert float(geo.interior_edges_distance(p1, d1, p2, jnp.asarray([0.5, 0.0, 0.0]))) == geo.FAR
+    # broadcasting over pairs, and a finite gradient in both branches
+    grad = jax.grad(lambda p: jnp.sum(geo.interior_edges_distance(p1, d1, jnp.stack([p, p + 0.8 * d2 * 2]), d2)))(p2)
+    assert np.isfinite(np.asarray(grad)).all() and float(grad[2]) == pytest.approx(1.0, abs=1e-6)

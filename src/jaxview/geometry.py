@@ -439,7 +439,9 @@ def box_slabs_distance(center: jax.Array, half: jax.Array, planes: Planes) -> ja
     by clamping) and, for the edge-edge case, the pairs of edges that support the two
     along each edge-cross axis w = e_k x s (k = x, y, z; s = u, v, n): the closest
     pair's common normal is one of these axes, and every pair is no closer than the
-    answer. 25 small distances instead of 144 edge pairs, written out per component
+    answer. An edge pair counts only when its lines' closest points lie inside both edges
+    (`interior_edges_distance`); otherwise an edge's end, a corner, is at least as close.
+    25 small distances instead of 144 edge pairs, written out per component
     so that the work is elementwise over planes. Ties (w perpendicular to a box or slab
     axis: both edges along it are extreme) go to the other shape's side; sign() alone
     would pick the face midline and miss a contact that cuts a corner of the face (found
