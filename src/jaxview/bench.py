@@ -142,7 +142,9 @@ def term_costs(planner: ViewpointPlanner, drone, q, batch: int = 4096, repeats: 
     """Where an evaluation's time goes, per objective term (``terms``, default c1..c9 and fov):
     microseconds per state of its value and of its value-and-gradient, vmapped over ``batch``
     random workspace states (the search's and the cost map's regime; each term compiled alone,
-    best of ``repeats``), and ``all`` for the weighted sum of the global search's terms."""
+    best of ``repeats``), and ``all`` for the weighted sum of the global search's terms. The
+    scene and the arm are closed over, so XLA folds their plane-only work into constants, which
+    the search's kernel (scene and arm as arguments) cannot: shares to compare, a little low."""
     cost, search = planner.config.cost, planner.config.search
     ctx = arm_context(planner.arm, planner.arm_state(q), planner.planes, jnp.asarray(drone, planner.dtype))
     rng = np.random.default_rng(0)
