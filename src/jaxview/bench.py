@@ -185,8 +185,11 @@ def trace_kernels(fn, calls: int = 50, top: int = 12) -> dict:
         events = json.loads(gzip.open(traces[-1]).read())["traceEvents"]
     # a kernel's event names its HLO instruction (args.hlo_op); the runtime's own events and the
     # kernels' "end: " markers do not
-    kernels = [e for e in events if e.get("ph") == "X" and "hlo_op" in e.get("args", {})]
-    kernels = [e for e in kernels if not e["name"].startswith(CONTAINERS)]
+    kernels = [
+        e
+        for e in events
+        if e.get("ph") == "X" and "hlo_op" in e.get("args", {}) and not e["name"].startswith(CONTAINERS)
+    ]
     per_name: collections.Counter = collections.Counter()
     for e in kernels:
         per_name[e["name"]] += e.get("dur", 0.0) / calls
@@ -508,12 +511,13 @@ def run_bench(scene: Scene, quick: bool = False) -> dict:
         reps = 3 if n >= 4096 else 5
         times = _timed(lambda n=n: planner.search_candidates(jax.random.PRNGKey(7), drone, q, n=n)[1], reps)
         _, costs = planner.search_candidates(jax.random.PRNGKey(7), drone, q, n=n)
+        m = optimised_count(n, cfg.search)
         results["global_search"][str(n)] = {
             **_pcts(times),
             "compile_s": compile_s,
-            "optimised": optimised_count(n, cfg.search),
+            "optimised": m,
             "restarts_per_s": n / float(np.median(times)),
-            "optimised_per_s": optimised_count(n, cfg.search) / float(np.median(times)),
+            "optimised_per_s": m / float(np.median(times)),
             "best_cost": float(np.nanmin(np.asarray(costs))),
         }
 

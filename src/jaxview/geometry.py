@@ -70,7 +70,11 @@ _EDGE_DIRS, _EDGE_OFFSETS = _edge_table()
 # --------------------------------------------------------------------------- safe primitives
 def safe_norm(x: jax.Array, axis: int = -1, keepdims: bool = False) -> jax.Array:
     """Euclidean norm with a zero (not NaN) gradient at the origin."""
-    sq = jnp.sum(x * x, axis=axis, keepdims=keepdims)
+    return safe_sqrt(jnp.sum(x * x, axis=axis, keepdims=keepdims))
+
+
+def safe_sqrt(sq: jax.Array) -> jax.Array:
+    """sqrt of a squared norm, 0 with a zero (not NaN) gradient at 0."""
     ok = sq > TINY
     return jnp.where(ok, jnp.sqrt(jnp.where(ok, sq, 1.0)), 0.0)
 
@@ -299,9 +303,7 @@ def segments_closest(p1, q1, p2, q2) -> tuple[jax.Array, jax.Array, jax.Array]:
     )
     s = jnp.where(e > small, s, jnp.clip(_safe_div(-c, a, small), 0.0, 1.0))
     t = jnp.clip(t_free, 0.0, 1.0)
-    sq = sum((r[i] + s * d1[i] - t * d2[i]) ** 2 for i in range(3))
-    ok = sq > TINY
-    return s, t, jnp.where(ok, jnp.sqrt(jnp.where(ok, sq, 1.0)), 0.0)
+    return s, t, safe_sqrt(sum((r[i] + s * d1[i] - t * d2[i]) ** 2 for i in range(3)))
 
 
 def rays_polyline_distance(origins: jax.Array, apex: jax.Array, points: jax.Array) -> jax.Array:
