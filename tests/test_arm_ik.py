@@ -345,6 +345,34 @@ def test_ik_solve_runs_the_same_update_as_the_jitted_scan():
     np.testing.assert_allclose(np.array(scanned), np.array(host), atol=1e-5)
 
 
+def test_solve_goals_returns_what_the_per_tick_solves_return():
+    """`IK.solve_goals` (jitted scans of GOALS_CHUNK ticks) against the same ticks as `solve`
+    calls: a sequence through a trap and its recovery, across a chunk boundary and split
+    into two calls (the IK's state carries over; the padded tail does not advance it)."""
+    from jaxview.ik import GOALS_CHUNK
+
+    q0, p, R = trapped_case(IK())
+    T = GOALS_CHUNK + 44
+    s = np.linspace(0.0, 1.0, T)[:, None]
+    p_goals = (1 - s) * goal_of(IK(), q0)[0] + s * p  # a straight approach, then the turned goal held
+    p_goals[T // 2 :] = p
+    R_goals = np.repeat(R[None], T, 0)
+    host_ik, q, host = IK(), q0.copy(), []
+    for k in range(T):
+        q = host_ik.solve(q, p_goals[k], R_goals[k])
+        host.append(q)
+    once = IK().solve_goals(q0, p_goals, R_goals)
+    split = IK()
+    first = split.solve_goals(q0, p_goals[:100], R_goals[:100])
+    second = split.solve_goals(first[-1], p_goals[100:], R_goals[100:])
+    assert host_ik.state.recoveries >= 1
+    np.testing.assert_allclose(once, np.array(host), atol=1e-5)
+    np.testing.assert_allclose(np.concatenate([first, second]), once, atol=1e-5)
+    assert int(split.state.recoveries) == int(host_ik.state.recoveries)
+    with pytest.raises(ValueError, match="finite"):
+        IK().solve_goals(q0, np.full((3, 3), np.nan), R_goals[:3])
+
+
 def test_twist_following_at_025_m_per_s_stays_within_5mm():
     """The teleoperation path: the operator's twist -> `TeleopState` EE goal -> IK at 100 Hz."""
     ik = IK()

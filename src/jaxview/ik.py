@@ -56,6 +56,7 @@ plus 0.1 barrier(q) by gradient descent, here projected Barzilai-Borwein):
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import time
 
@@ -72,6 +73,7 @@ LIMIT_MARGIN = 0.1  # rad
 E_MAX_POSITION = 0.1  # m: the position error one Gauss-Newton step aims at (longer errors are shortened)
 E_MAX_ROTATION = 0.5  # rad: the same for the rotation error
 BACKTRACK = (1.0, 0.3, 0.1)  # step fractions tried, longest first
+GOALS_CHUNK = 256  # ticks per jitted scan of `IK.solve_goals`
 ACCEPT_RTOL, ACCEPT_ATOL = 1e-4, 1e-6  # a step may raise the pose cost by this much (weighted units)
 DAMPING_FULL_COST = 1e-2  # weighted pose cost (a 1 cm error) from which the singularity damping is in full
 NULLSPACE_EPS = 1e-4  # the null-space projector's regularisation, relative to the mean eigenvalue of J M^-1 J^T
@@ -377,6 +379,38 @@ class IK:
         if host[-1]:  # stalled: the reach check (trapped -> blend, or unreachable)
             self._packed = self._recover(self._packed, p_goal, R_goal, self.params)
         return host[: q.size].astype(np.float64)
+
+    def solve_goals(self, q, p_goals, R_goals) -> np.ndarray:
+        """The joint angles (T, n) rad of T ticks along a goal sequence (p (T, 3) m, R (T, 3, 3)),
+        each tick from the last one's command: what T calls of `solve` return (the same
+        recovery), in jitted scans of `GOALS_CHUNK` ticks (one compilation for every length;
+        about 4x faster than the calls). For an arm that follows its commands, as the
+        simulator's does; the IK's state continues from the last tick."""
+        from jaxview import ik_recovery as rec
+
+        p_goals, R_goals = np.asarray(p_goals, np.float64), np.asarray(R_goals, np.float64)
+        T = len(p_goals)
+        if p_goals.shape != (T, 3) or R_goals.shape != (T, 3, 3):
+            raise ValueError(f"IK goals must be p (T, 3) and R (T, 3, 3); got {p_goals.shape} and {R_goals.shape}")
+        if T == 0:
+            return np.zeros((0, self.arm.n_joints))
+        q, _, _ = self._checked(q, p_goals[0], R_goals[0])
+        if not (np.isfinite(p_goals).all() and np.isfinite(R_goals).all()):
+            raise ValueError("IK needs finite q and EE goals")
+        state = rec.initial_state(jnp.asarray(q)) if self._packed is None else rec.unpack(self._packed, q.size)
+        state = dataclasses.replace(state, q=jnp.asarray(q))  # the caller's q, as `solve` takes it
+        pad = -T % GOALS_CHUNK  # the last chunk repeats the last goal; its extra ticks are dropped
+        p = np.concatenate([p_goals, np.repeat(p_goals[-1:], pad, 0)]).astype(self.dtype)
+        R = np.concatenate([R_goals, np.repeat(R_goals[-1:], pad, 0)]).astype(self.dtype)
+        active = np.arange(T + pad) < T
+        scan = jitted(rec.track_goals, **self.tick_args)
+        out = []
+        for i in range(0, T, GOALS_CHUNK):
+            chunk = slice(i, i + GOALS_CHUNK)
+            state, qs = scan(state, p[chunk], R[chunk], active[chunk], self.params)
+            out.append(np.asarray(qs))
+        self._packed = rec.pack(state)
+        return np.concatenate(out)[:T].astype(np.float64)
 
     def warm_up(self, q=None) -> float:
         """Compile the tick, the reach check of recovery and `reach` (at ``q``, default the

@@ -372,6 +372,21 @@ def ik_update(state: IKState, q_in, p_goal, R_goal, params: IKParams, *, fk, kin
     )
 
 
+def track_goals(state: IKState, p_goals, R_goals, active, params: IKParams, **kw):
+    """`ik_update` along a goal sequence (p (T, 3) m, R (T, 3, 3)), each tick starting from
+    the last tick's command (an arm that follows its commands exactly), in one `lax.scan`;
+    a tick whose ``active`` (T,) is False leaves the state as it is (padding).
+    Returns (the last state, q (T, n) rad per tick): what T calls of `IK.solve` return."""
+
+    def tick(s, goal):
+        p, R, on = goal
+        new = ik_update(s, s.q, p, R, params, **kw)
+        s = jax.tree.map(lambda a, b: jnp.where(on, a, b), new, s)
+        return s, s.q
+
+    return jax.lax.scan(tick, state, (p_goals, R_goals, active))
+
+
 def pack_inputs(q_in, p_goal, R_goal):
     """A tick's inputs as one vector (one host-to-device copy): q (n,), p (3,), R (9,)."""
     return np.concatenate([q_in, p_goal, np.ravel(R_goal)])
