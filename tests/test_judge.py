@@ -110,3 +110,40 @@ def test_forearm_across_the_view_is_occluded(open_world):
     cam = forearm + 0.5 * away  # behind the forearm, looking at the EE past it
     view = _judge(world, judge, facing(ee, cam))
     assert view.occluded and view.total_pixels > 0, view
+
+
+def test_truth_worker_measures_in_order_what_a_synchronous_judge_sees():
+    """`GroundTruthWorker` (its own thread, the world's MuJoCo state touched only there) gives
+    each tick what `measure` and `CameraJudge.judge` give called in the loop's thread on a
+    second world; between judged ticks it holds the last judged frame; a failure in the
+    worker reaches the caller at ``result()``."""
+    from jaxview.sim.truth import UNSEEN, GroundTruthWorker, measure
+
+    rng = np.random.default_rng(3)
+    ref_world = GroundTruthWorld(jv.Scene("open", ()))
+    ee = (ref_world.set_state(Q0, np.zeros(4)), ref_world.ee)[1]
+    states = []
+    for k in range(12):
+        q = Q0 + rng.normal(0.0, 0.05, 7)
+        cam = ee + [0.6 * np.cos(k / 2), 0.6 * np.sin(k / 2), 0.1 * rng.normal()]
+        states.append((q, facing(ee, cam), k % 4 == 1))  # judged at ticks 1, 5, 9: tick 0 has no frame yet
+    worker_world = GroundTruthWorld(jv.Scene("open", ()))
+    with CameraJudge(worker_world) as judge, CameraJudge(ref_world) as ref_judge:
+        with GroundTruthWorker(worker_world, judge) as worker:
+            futures = [worker.submit(q, drone, judged) for q, drone, judged in states]
+            got = [f.result() for f in futures]
+        held = UNSEEN
+        for (q, drone, judged), truth in zip(states, got, strict=True):
+            want = measure(ref_world, q, drone)
+            if judged:
+                held = ref_judge.judge()
+            assert (truth.visible, truth.collision) == (want.visible, want.collision)
+            assert truth.clearance == pytest.approx(want.clearance, abs=1e-9)
+            np.testing.assert_allclose(truth.keypoints, want.keypoints, atol=1e-12)
+            assert truth.view == held
+        assert got[0].view is UNSEEN and got[1].view.total_pixels > 0
+        assert len(worker.render_ms) == 3
+        with GroundTruthWorker(worker_world, judge) as broken:
+            bad = broken.submit(np.zeros(3), states[0][1], False)  # 3 joint angles for a 7-joint arm
+            with pytest.raises(ValueError):
+                bad.result()

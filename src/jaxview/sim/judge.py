@@ -24,6 +24,7 @@ the OSMesa renderer must be released.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 
 import mujoco
@@ -55,7 +56,9 @@ class CameraJudge:
 
     def __init__(self, world: GroundTruthWorld, width: int = JUDGE_WIDTH):
         self.world = world
-        m = world.model
+        # a copy of the model: `_fingers_alone` hides the hand in it for a moment, and the recording's
+        # renderer (another thread) draws from the world's
+        self.model = m = copy.deepcopy(world.model)
         cam = world.camera_model.scaled(width)
         self.camera = cam
         self.view = mujoco.Renderer(m, cam.height, cam.width)
@@ -79,7 +82,7 @@ class CameraJudge:
         return np.where(seg[..., 1] == _GEOM, seg[..., 0], -1)
 
     def _counts(self, ids: np.ndarray) -> np.ndarray:
-        return np.bincount(ids[ids >= 0], minlength=self.world.model.ngeom)
+        return np.bincount(ids[ids >= 0], minlength=self.model.ngeom)
 
     def judge(self) -> ViewJudgement:
         """The gripper's visible fraction in the current state's drone-camera image.
@@ -88,7 +91,7 @@ class CameraJudge:
         the gripper alone touches the image border, also the gripper alone from the wide
         camera, for the part outside the frame; and the fingers alone, unless no finger
         pixel is visible (then their fraction is 0 without it)."""
-        m, d = self.world.model, self.world.data
+        m, d = self.model, self.world.data
         mujoco.mj_camlight(m, d)  # camera poses (mj_kinematics leaves them)
         visible = self._counts(self._segmentation(self.view, "drone_cam", self.scene_all))
         alone_ids = self._segmentation(self.view, "drone_cam", self.scene_gripper)
@@ -115,7 +118,7 @@ class CameraJudge:
 
     def _fingers_alone(self, wide: bool) -> np.ndarray:
         """Pixel counts of the fingers rendered without the hand (so the hand hiding them counts as hidden)."""
-        rgba = self.world.model.geom_rgba
+        rgba = self.model.geom_rgba
         others = np.setdiff1d(self.gripper, self.fingers)
         alpha = rgba[others, 3].copy()
         rgba[others, 3] = 0.0  # MuJoCo does not draw fully transparent geoms

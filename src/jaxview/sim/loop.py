@@ -1,17 +1,22 @@
 """The simulation loop: the paper's system with a scripted operator.
 
-Per 10 ms tick (100 Hz): the operator's EE goal goes through the IK, the
-planner's local step makes the drone command (or the transition path does,
-while moving to an alternate with the arm frozen), the simulated Tello runs
-its 120 Hz controller, and MuJoCo judges visibility and collision. Every
-200 ms (5 Hz) the global search refreshes the alternate bank; as on hardware it runs
-on its own thread, started with the tick's pose and arm and merged into the bank one
-search period later (at a fixed tick, so a run stays reproducible). The scripted
-operator does what the paper's operator did: when the EE has been occluded,
-or the view cost has stayed high, for a while, it selects the best
-alternate. The camera judge and the view cost the operator reacts to run at
-``judge_hz`` (10 Hz) of simulated time, held between their ticks. Simulated time;
-seeded and reproducible.
+Per 10 ms tick (100 Hz): the arm takes its next joint angles towards the
+operator's EE goal, the planner's local step makes the drone command (or the
+transition path does, while moving to an alternate with the arm frozen), the
+simulated Tello runs its 120 Hz controller, and MuJoCo measures the true state
+(`jaxview.sim.truth`: visibility, collision, clearance, and at ``judge_hz``
+(10 Hz) the camera judge) on a worker thread. Every 200 ms (5 Hz) the global
+search refreshes the alternate bank; as on hardware it runs on its own thread,
+started with the tick's pose and arm and merged into the bank one search period
+later. The scripted operator does what the paper's operator did: when the EE
+has been occluded, or the view cost has stayed high, for a while, it selects
+the best alternate. It sees each judged frame one judge period late (a video
+link's latency), and the view cost at the judge's rate. Every hand-off between
+threads happens at a fixed tick, so a run is seeded and reproducible.
+
+The arm's IK runs ahead of the loop in one compiled scan (`IK.solve_goals`): the
+simulated arm follows its commands exactly and pauses only while the drone
+moves, so its joint angles along the goals do not depend on the drone.
 """
 
 from __future__ import annotations
@@ -33,6 +38,7 @@ from jaxview.planner import shared_arm
 from jaxview.sim.drone import SimulatedTello, TelloParams
 from jaxview.sim.judge import OCCLUDED_BELOW, CameraJudge
 from jaxview.sim.tasks import Task, TaskError, plan_goals
+from jaxview.sim.truth import UNSEEN, GroundTruthWorker
 from jaxview.sim.world import GroundTruthWorld
 
 JUDGE_HZ = 10.0  # Hz of simulated time: the camera-true judge's render rate
@@ -108,8 +114,8 @@ def run_sim(
     )
     check_reachable(task, pilot.ik, q)
     world = GroundTruthWorld(scene, arm, cfg)
-    # the OSMesa renderer is released before the process exits; the search worker is joined
-    # however the loop ends
+    # the OSMesa renderer is released before the process exits; the search and truth workers
+    # are joined however the loop ends
     with CameraJudge(world) as judge, ThreadPoolExecutor(1, thread_name_prefix="search") as searcher:
         drone = SimulatedTello(scene.drone_start, TelloParams.from_config(cfg), seed=seed)
 
@@ -118,9 +124,12 @@ def run_sim(
         dt = 1.0 / cfg.rates.local_hz
         search_every = int(round(cfg.rates.local_hz / cfg.rates.global_hz))
         judge_every = max(1, int(round(cfg.rates.local_hz / judge_hz)))
-        view = None
-        render_ms = []
         ctrl_per_tick = cfg.rates.control_hz / cfg.rates.local_hz
+        n_ticks = len(goals_p) if max_seconds is None else min(len(goals_p), int(max_seconds * cfg.rates.local_hz))
+        # the arm's k-th IK tick goes to goal min(k, last); it pauses while the drone moves, so at most
+        # n_ticks of them, computed ahead in one scan
+        follow = np.minimum(np.arange(n_ticks), len(goals_p) - 1)
+        arm_path = pilot.ik.solve_goals(q, goals_p[follow], goals_R[follow])
 
         compile_s = pilot.warm_up(drone.pose, q)
 
@@ -130,29 +139,21 @@ def run_sim(
             if record:
                 logger = viz.sim_logger(out / "run.rrd", pilot.planner, world, log_rates, sinks)
 
-        fields = (
-            "t",
-            "drone",
-            "command",
-            "q",
-            "ee",
-            "arm_points",
-            "visible",
-            "collision",
-            "mode",
-            "view_cost",
-            "clearance",
-            "gripper_fraction",
-            "fingertip_fraction",
-            "judged",
-        )
-        log = {k: [] for k in fields}
-        step_ms, search_s = [], []
-        goal_i = 0
+        def log_tick(truth, sample):  # on the truth worker: the recording's tick, with the truth filled in
+            view = truth.view
+            flags = dict(sample.metrics, visible=truth.visible, collision=truth.collision, clearance=truth.clearance)
+            flags.update(occluded=view.occluded, gripper_fraction=view.gripper_fraction)
+            flags.update(fingertip_fraction=view.fingertip_fraction)
+            logger.tick(dataclasses.replace(sample, keypoints=truth.keypoints, qpos=truth.qpos, metrics=flags))
+
+        log = {k: [] for k in ("t", "drone", "command", "q", "mode", "view_cost", "judged")}
+        truths = []  # a future of each tick's `Truth`
+        step_ms, search_s, view_cost = [], [], None
+        followed = 0
         occluded_for = high_for = 0.0
         last_switch = -np.inf
         selected = 0
-        n_ticks = len(goals_p) if max_seconds is None else min(len(goals_p), int(max_seconds * cfg.rates.local_hz))
+        seen, last_judged = UNSEEN, None  # the frame the operator sees; the future of the one after it
         ticks = range(n_ticks)
         if progress:
             from rich.progress import track
@@ -166,90 +167,92 @@ def run_sim(
             jax.block_until_ready(alts)
             return alts, time.perf_counter() - s0
 
-        wall0 = time.perf_counter()
-        ctrl_done = 0
-        for i in ticks:
-            clock.t = sim_t = i * dt
-            measured = drone.pose  # motion capture
-            moving = pilot.moving
-            if not moving:
-                q = pilot.follow(q, goals_p[goal_i], goals_R[goal_i])
-                goal_i = min(goal_i + 1, len(goals_p) - 1)
-            s0 = time.perf_counter()
-            command = pilot.tick(measured, q).command
-            if not moving:
-                step_ms.append((time.perf_counter() - s0) * 1e3)
-            elif not pilot.moving:  # the transition ended this tick
-                last_switch = sim_t
-            if i % search_every == 0:
-                if pending is not None:  # the search started one period ago: merge it now
-                    alts, seconds = pending.result()
-                    pilot.merge(alts, q)
-                    search_s.append(seconds)
-                pending = searcher.submit(timed_search, measured.copy(), q.copy())
-            n_ctrl = int((i + 1) * ctrl_per_tick) - ctrl_done
-            for _ in range(n_ctrl):
-                drone.tick(command, moving=pilot.moving)
-            ctrl_done += n_ctrl
-            true_pose = drone.pose
-            world.set_state(q, true_pose)
-            visible = world.visible(true_pose)
-            collision = world.in_collision()
-            judged = i % judge_every == 0
-            if judged:  # the view cost and the camera at the judge's rate, held in between
-                view_cost = pilot.planner.cost(measured, q)[0]
+        no_keypoints = np.zeros((0, 3))
+        with GroundTruthWorker(world, judge, log=None if logger is None else log_tick) as truth_worker:
+            wall0 = time.perf_counter()
+            ctrl_done = 0
+            for i in ticks:
+                clock.t = sim_t = i * dt
+                measured = drone.pose  # motion capture
+                moving = pilot.moving
+                if not moving:
+                    q = arm_path[followed]
+                    followed += 1
                 s0 = time.perf_counter()
-                view = judge.judge()
-                render_ms.append((time.perf_counter() - s0) * 1e3)
+                command = pilot.tick(measured, q).command
+                if not moving:
+                    step_ms.append((time.perf_counter() - s0) * 1e3)
+                elif not pilot.moving:  # the transition ended this tick
+                    last_switch = sim_t
+                if i % search_every == 0:
+                    if pending is not None:  # the search started one period ago: merge it now
+                        alts, seconds = pending.result()
+                        pilot.merge(alts, q)
+                        search_s.append(seconds)
+                    pending = searcher.submit(timed_search, measured.copy(), q.copy())
+                n_ctrl = int((i + 1) * ctrl_per_tick) - ctrl_done
+                for _ in range(n_ctrl):
+                    drone.tick(command, moving=pilot.moving)
+                ctrl_done += n_ctrl
+                true_pose = drone.pose
+                judged = i % judge_every == 0
+                if judged:  # the operator's view cost at the judge's rate, held in between
+                    view_cost = pilot.planner.cost(measured, q)[0]
+                sample = None
+                if logger is not None:  # built here (the bank as of this tick), completed on the truth worker
+                    at = dict(measured=measured, metrics=dict(view_cost=view_cost, moving=moving))
+                    sample = viz.pilot_sample(sim_t, pilot, true_pose, command, no_keypoints, **at)
+                truths.append(truth_worker.submit(q, true_pose, judged, sample))
+                if judged:  # the operator now sees the previous judged frame (one judge period late)
+                    if last_judged is not None:
+                        seen = last_judged.result().view
+                    last_judged = truths[-1]
 
-            # the scripted operator, watching the drone's video (the latest judged frame)
-            occluded_for = occluded_for + dt if view.occluded else 0.0
-            high_for = high_for + dt if view_cost > policy.high_cost else 0.0
-            best = pilot.best_alternate_cost(measured)
-            unhappy = (
-                occluded_for >= policy.occluded_s or high_for >= policy.high_cost_s
-            ) and best < policy.improvement * view_cost
-            if (
-                not pilot.moving
-                and sim_t - last_switch > policy.cooldown_s
-                and np.isfinite(best)
-                and (unhappy or occluded_for >= policy.give_up_s)
-            ):
-                pilot.select(measured, index=0)
-                selected += 1
-                occluded_for = high_for = 0.0
+                # the scripted operator, watching the drone's video
+                occluded_for = occluded_for + dt if seen is not UNSEEN and seen.occluded else 0.0
+                high_for = high_for + dt if view_cost > policy.high_cost else 0.0
+                best = pilot.best_alternate_cost(measured)
+                unhappy = (
+                    occluded_for >= policy.occluded_s or high_for >= policy.high_cost_s
+                ) and best < policy.improvement * view_cost
+                if (
+                    not pilot.moving
+                    and sim_t - last_switch > policy.cooldown_s
+                    and np.isfinite(best)
+                    and (unhappy or occluded_for >= policy.give_up_s)
+                ):
+                    pilot.select(measured, index=0)
+                    selected += 1
+                    occluded_for = high_for = 0.0
 
-            pts = world.keypoints  # MuJoCo's, already computed by set_state (no FK call per tick)
-            for k, v in (
-                ("t", sim_t),
-                ("drone", true_pose),
-                ("command", command.copy()),
-                ("q", q.copy()),
-                ("ee", world.ee),
-                ("arm_points", pts),
-                ("visible", visible),
-                ("collision", collision),
-                ("mode", 1 if moving else 0),
-                ("view_cost", view_cost),
-                ("clearance", world.clearance()),
-                ("gripper_fraction", view.gripper_fraction),
-                ("fingertip_fraction", view.fingertip_fraction),
-                ("judged", judged),
-            ):
-                log[k].append(v)
-            if logger is not None:  # a queue put: the logging thread does the rest at its own rates
-                flags = dict(view_cost=view_cost, visible=visible, collision=collision, moving=moving)
-                flags.update(occluded=view.occluded, gripper_fraction=view.gripper_fraction)
-                flags.update(fingertip_fraction=view.fingertip_fraction, clearance=log["clearance"][-1])
-                at = dict(measured=measured, qpos=world.data.qpos.copy(), metrics=flags)
-                logger.tick(viz.pilot_sample(sim_t, pilot, true_pose, command, pts, **at))
-        wall = time.perf_counter() - wall0
+                for k, v in (
+                    ("t", sim_t),
+                    ("drone", true_pose),
+                    ("command", command.copy()),
+                    ("q", q.copy()),
+                    ("mode", 1 if moving else 0),
+                    ("view_cost", view_cost),
+                    ("judged", judged),
+                ):
+                    log[k].append(v)
+            measured_truth = [f.result() for f in truths]  # waits for the worker to catch up
+            wall = time.perf_counter() - wall0
         if pending is not None:  # the last search is timed (and its errors raised), not merged: the run is over
             search_s.append(pending.result()[1])
         logging = None
         if logger is not None:  # the recording is complete on disk before the run directory is published
             logging = logger.close()
 
+        log.update(
+            ee=[t.ee for t in measured_truth],
+            arm_points=[t.keypoints for t in measured_truth],
+            visible=[t.visible for t in measured_truth],
+            collision=[t.collision for t in measured_truth],
+            clearance=[t.clearance for t in measured_truth],
+            gripper_fraction=[t.view.gripper_fraction for t in measured_truth],
+            fingertip_fraction=[t.view.fingertip_fraction for t in measured_truth],
+        )
+        render_ms = truth_worker.render_ms
         arrays = {k: np.asarray(v) for k, v in log.items()}
         arrays["visible"] = arrays["visible"].astype(bool)
         arrays["collision"] = arrays["collision"].astype(bool)
