@@ -63,8 +63,9 @@ class CameraJudge:
         self.camera = cam
         self.view = mujoco.Renderer(m, cam.height, cam.width)
         self.wide = mujoco.Renderer(m, cam.height * JUDGE_MARGIN, cam.width * JUDGE_MARGIN)
-        for r in (self.view, self.wide):
-            r.enable_segmentation_rendering()
+        for r in (self.view, self.wide):  # each geom drawn in its own colour, segid + 1 in 24 bits of RGB
+            r.scene.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = True
+            r.scene.flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = True
         self.gripper = np.flatnonzero(m.geom_group == HAND_GROUP)
         names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, int(g)) or "" for g in self.gripper]
         self.fingers = np.array([g for g, n in zip(self.gripper, names, strict=True) if "finger" in n], int)
@@ -75,14 +76,21 @@ class CameraJudge:
         self.scene_all = view_option(hide=(DRONE_GROUP,))
         self.scene_gripper = view_option(groups=(HAND_GROUP,))
 
-    def _segmentation(self, renderer: mujoco.Renderer, camera: str, option: mujoco.MjvOption) -> np.ndarray:
-        """(H, W) geom id of every pixel (-1: background or not a geom)."""
+    def _render_counts(self, renderer: mujoco.Renderer, camera: str, option: mujoco.MjvOption):
+        """Pixels per geom (ngeom,) in a segmentation render, and whether any geom touches the
+        image border. Decoded here from the ID colours (MuJoCo's own segmentation output
+        remaps every pixel to an (H, W, 2) array first, which cost more than the render)."""
         renderer.update_scene(self.world.data, camera=camera, scene_option=option)
-        seg = renderer.render()
-        return np.where(seg[..., 1] == _GEOM, seg[..., 0], -1)
-
-    def _counts(self, ids: np.ndarray) -> np.ndarray:
-        return np.bincount(ids[ids >= 0], minlength=self.model.ngeom)
+        rgb = renderer.render()
+        ids = rgb[..., 0].astype(np.int32) | (rgb[..., 1].astype(np.int32) << 8) | (rgb[..., 2].astype(np.int32) << 16)
+        scene = renderer.scene
+        per_segment = np.bincount(ids.ravel(), minlength=scene.ngeom + 1)  # 0: background, k: segid k - 1
+        counts = np.zeros(self.model.ngeom, np.int64)
+        for g in scene.geoms[: scene.ngeom]:
+            if g.segid >= 0 and g.objtype == _GEOM and g.segid + 1 < per_segment.size:
+                counts[g.objid] += per_segment[g.segid + 1]
+        border = bool(ids[0].any() or ids[-1].any() or ids[:, 0].any() or ids[:, -1].any())
+        return counts, border
 
     def judge(self) -> ViewJudgement:
         """The gripper's visible fraction in the current state's drone-camera image.
@@ -93,17 +101,14 @@ class CameraJudge:
         pixel is visible (then their fraction is 0 without it)."""
         m, d = self.model, self.world.data
         mujoco.mj_camlight(m, d)  # camera poses (mj_kinematics leaves them)
-        visible = self._counts(self._segmentation(self.view, "drone_cam", self.scene_all))
-        alone_ids = self._segmentation(self.view, "drone_cam", self.scene_gripper)
-        border = np.concatenate([alone_ids[0], alone_ids[-1], alone_ids[:, 0], alone_ids[:, -1]])
-        if (border >= 0).any():  # cut by the frame: measure the whole projection
-            alone = self._counts(self._segmentation(self.wide, "drone_cam_wide", self.scene_gripper))
-        else:
-            alone = self._counts(alone_ids)
+        visible, _ = self._render_counts(self.view, "drone_cam", self.scene_all)
+        alone, cut = self._render_counts(self.view, "drone_cam", self.scene_gripper)
+        if cut:  # the gripper alone touches the frame's border: measure its whole projection
+            alone, _ = self._render_counts(self.wide, "drone_cam_wide", self.scene_gripper)
 
         # no finger pixel visible: the fingertip fraction is 0 whatever the fingers-alone count (no render)
         fingers_seen = bool(self.fingers.size) and bool(visible[self.fingers].sum() > 0)
-        fingers_alone = self._fingers_alone(wide=(border >= 0).any()) if fingers_seen else alone
+        fingers_alone = self._fingers_alone(wide=cut) if fingers_seen else alone
 
         def fraction(geoms: np.ndarray, whole: np.ndarray) -> float:
             total = int(whole[geoms].sum())
@@ -124,7 +129,7 @@ class CameraJudge:
         rgba[others, 3] = 0.0  # MuJoCo does not draw fully transparent geoms
         try:
             renderer, camera = (self.wide, "drone_cam_wide") if wide else (self.view, "drone_cam")
-            return self._counts(self._segmentation(renderer, camera, self.scene_gripper))
+            return self._render_counts(renderer, camera, self.scene_gripper)[0]
         finally:
             rgba[others, 3] = alpha
 
