@@ -147,3 +147,35 @@ def test_truth_worker_measures_in_order_what_a_synchronous_judge_sees():
             bad = broken.submit(np.zeros(3), states[0][1], False)  # 3 joint angles for a 7-joint arm
             with pytest.raises(ValueError):
                 bad.result()
+
+
+def test_pixel_counts_match_mujocos_own_segmentation_output(open_world):
+    """The judge decodes the ID colours itself; MuJoCo's segmentation rendering (object id
+    and type per pixel) must give the same per-geom counts and border contact."""
+    import mujoco
+
+    world, judge = open_world
+    reference = mujoco.Renderer(judge.model, judge.camera.height, judge.camera.width)
+    reference.enable_segmentation_rendering()
+    ee = (world.set_state(Q0, np.zeros(4)), world.ee)[1]
+    cut = []
+    try:
+        # turned by about the half field of view, the frame's border cuts the gripper
+        for k, (distance, turn) in enumerate(((0.35, 0.57), (0.3, 0.0), (0.7, 0.0))):
+            drone = facing(ee, ee + [distance * np.cos(k), distance * np.sin(k), 0.05], turn)
+            world.set_state(Q0, drone)
+            mujoco.mj_camlight(judge.model, world.data)
+            for option in (judge.scene_all, judge.scene_gripper):
+                counts, border = judge._render_counts(judge.view, "drone_cam", option)
+                reference.update_scene(world.data, camera="drone_cam", scene_option=option)
+                seg = reference.render()
+                ids = np.where(seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM), seg[..., 0], -1)
+                want = np.bincount(ids[ids >= 0], minlength=judge.model.ngeom)
+                np.testing.assert_array_equal(counts, want)
+                edges = np.concatenate([ids[0], ids[-1], ids[:, 0], ids[:, -1]])
+                assert border == bool((edges >= 0).any())
+            assert counts[judge.gripper].sum() > 0
+            cut.append(border)
+    finally:
+        reference.close()
+    assert cut[0] and not cut[-1]  # the border case and the whole gripper in frame are both exercised
