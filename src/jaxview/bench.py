@@ -607,6 +607,11 @@ def summary(results: dict) -> dict:
         f"(solves/s {ratios['solves_per_s_vs_scipy_at_1024']:.0f}x)",
         "cost map 500^2": f"{results['cost_map_500']['p50_ms'] / 1e3:.2f} s (target 0.25)",
     }
+    if "logging" in results:  # a 10 ms tick: real time over the loop's ms per tick
+        log = results["logging"]
+        rows[f"simulator, {log['task']}"] = (
+            f"{10.0 / log['tick_ms_without']:.1f}x real time ({10.0 / log['tick_ms_with']:.1f}x recording; target 5)"
+        )
     for arm, row in results.get("search_quality", {}).get("arms", {}).items():
         gaps = row["gap_pct_at_budget_ms"]
         rows[f"search gap at {arm}, 30 / 100 ms"] = " / ".join(
