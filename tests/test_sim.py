@@ -198,3 +198,12 @@ def test_camera_metrics_and_move_durations_on_a_synthetic_log():
     assert m["fingertips_seen_pct"] == pytest.approx(100 * 5 / 8)
     assert move_durations(mode, 0.01) == pytest.approx([0.2])
     assert move_durations(np.zeros(5), 0.01) == []
+
+
+def test_operator_latency_is_a_whole_number_of_judge_periods():
+    from jaxview.sim.loop import OperatorPolicy
+
+    assert OperatorPolicy().frames_late == 1 and OperatorPolicy(frames_late=0).frames_late == 0
+    for bad in (-1, 0.5, True, None):
+        with pytest.raises(ValueError, match="frames_late"):
+            OperatorPolicy(frames_late=bad)

@@ -11,7 +11,7 @@ started with the tick's pose and arm and merged into the bank one search period
 later. The scripted operator does what the paper's operator did: when the EE
 has been occluded, or the view cost has stayed high, for a while, it selects
 the best alternate. It sees each judged frame one judge period late (a video
-link's latency), and the view cost at the judge's rate. Every hand-off between
+link's latency; `OperatorPolicy.frames_late`), and the view cost at the judge's rate. Every hand-off between
 threads happens at a fixed tick, so a run is seeded and reproducible.
 
 The arm's IK runs ahead of the loop in one compiled scan (`IK.solve_goals`): the
@@ -54,6 +54,13 @@ class OperatorPolicy:
     cooldown_s: float = 5.0  # no new switch this soon after a transition
     improvement: float = 0.5  # the alternate must cost less than this fraction of the current view
     give_up_s: float = 2.0  # occluded this long: take the best alternate whatever the costs say
+    # the operator sees each judged frame this many judge periods late (1: 0.1 s at 10 Hz, a video
+    # link's latency, while the next frame renders beside the loop; 0: at once, the loop waits for the render)
+    frames_late: int = 1
+
+    def __post_init__(self):
+        if isinstance(self.frames_late, bool) or not isinstance(self.frames_late, int) or self.frames_late < 0:
+            raise ValueError(f"frames_late must be a whole number of judge periods >= 0, got {self.frames_late!r}")
 
 
 def check_reachable(task: Task, ik: IK, q0: np.ndarray) -> None:
@@ -153,7 +160,7 @@ def run_sim(
         occluded_for = high_for = 0.0
         last_switch = -np.inf
         selected = 0
-        seen, last_judged = UNSEEN, None  # the frame the operator sees; the future of the one after it
+        seen, frames = UNSEEN, []  # the frame the operator sees; futures of the judged frames
         ticks = range(n_ticks)
         if progress:
             from rich.progress import track
@@ -203,10 +210,10 @@ def run_sim(
                     at = dict(measured=measured, metrics=dict(view_cost=view_cost, moving=moving))
                     sample = viz.pilot_sample(sim_t, pilot, true_pose, command, no_keypoints, **at)
                 truths.append(truth_worker.submit(q, true_pose, judged, sample))
-                if judged:  # the operator now sees the previous judged frame (one judge period late)
-                    if last_judged is not None:
-                        seen = last_judged.result().view
-                    last_judged = truths[-1]
+                if judged:  # the operator now sees the judged frame of policy.frames_late periods ago
+                    frames.append(truths[-1])
+                    if len(frames) > policy.frames_late:
+                        seen = frames[-1 - policy.frames_late].result().view
 
                 # the scripted operator, watching the drone's video
                 occluded_for = occluded_for + dt if seen is not UNSEEN and seen.occluded else 0.0
