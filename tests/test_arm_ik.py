@@ -357,17 +357,27 @@ def test_solve_goals_returns_what_the_per_tick_solves_return():
     p_goals = (1 - s) * goal_of(IK(), q0)[0] + s * p  # a straight approach, then the turned goal held
     p_goals[T // 2 :] = p
     R_goals = np.repeat(R[None], T, 0)
-    host_ik, q, host = IK(), q0.copy(), []
-    for k in range(T):
-        q = host_ik.solve(q, p_goals[k], R_goals[k])
-        host.append(q)
+
+    def host_run(nudge_at=None, nudge=0.0):  # T solve calls; the measured q nudged once
+        ik, q, out = IK(), q0.copy(), []
+        for k in range(T):
+            q = ik.solve(q + (nudge if k == nudge_at else 0.0), p_goals[k], R_goals[k])
+            out.append(q)
+        return ik, np.array(out)
+
+    host_ik, host = host_run()
     once = IK().solve_goals(q0, p_goals, R_goals)
-    split = IK()
-    first = split.solve_goals(q0, p_goals[:100], R_goals[:100])
-    second = split.solve_goals(first[-1], p_goals[100:], R_goals[100:])
     assert host_ik.state.recoveries >= 1
-    np.testing.assert_allclose(once, np.array(host), atol=1e-5)
-    np.testing.assert_allclose(np.concatenate([first, second]), once, atol=1e-5)
+    np.testing.assert_allclose(once, host, atol=1e-5)
+    # split in two at tick 150, inside the recovery's blend (ticks 119-299), the second part from a
+    # measured q 0.3 rad off the last command: past abort_rad (0.2), so the blend must be dropped
+    nudge = np.r_[0.3, np.zeros(6)]
+    host_ik, host_nudged = host_run(150, nudge)
+    split = IK()
+    first = split.solve_goals(q0, p_goals[:150], R_goals[:150])
+    assert int(split.state.mode) == 1  # blending at the split
+    second = split.solve_goals(first[-1] + nudge, p_goals[150:], R_goals[150:])
+    np.testing.assert_allclose(np.concatenate([first, second]), host_nudged, atol=1e-5)
     assert int(split.state.recoveries) == int(host_ik.state.recoveries)
     with pytest.raises(ValueError, match="finite"):
         IK().solve_goals(q0, np.full((3, 3), np.nan), R_goals[:3])

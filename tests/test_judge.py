@@ -128,8 +128,8 @@ def test_truth_worker_measures_in_order_what_a_synchronous_judge_sees():
         cam = ee + [0.6 * np.cos(k / 2), 0.6 * np.sin(k / 2), 0.1 * rng.normal()]
         states.append((q, facing(ee, cam), k % 4 == 1))  # judged at ticks 1, 5, 9: tick 0 has no frame yet
     worker_world = GroundTruthWorld(jv.Scene("open", ()))
-    with CameraJudge(worker_world) as judge, CameraJudge(ref_world) as ref_judge:
-        with GroundTruthWorker(worker_world, judge) as worker:
+    with CameraJudge(ref_world) as ref_judge:
+        with GroundTruthWorker(worker_world) as worker:  # its judge lives on the worker's thread
             futures = [worker.submit(q, drone, judged) for q, drone, judged in states]
             got = [f.result() for f in futures]
         held = UNSEEN
@@ -143,10 +143,12 @@ def test_truth_worker_measures_in_order_what_a_synchronous_judge_sees():
             assert truth.view == held
         assert got[0].view is UNSEEN and got[1].view.total_pixels > 0
         assert len(worker.render_ms) == 3
-        with GroundTruthWorker(worker_world, judge) as broken:
+        with GroundTruthWorker(worker_world) as broken:
             bad = broken.submit(np.zeros(3), states[0][1], False)  # 3 joint angles for a 7-joint arm
             with pytest.raises(ValueError):
                 bad.result()
+            with pytest.raises(RuntimeError, match="ground truth failed"):  # the next tick stops the loop
+                broken.submit(*states[0])
 
 
 def test_pixel_counts_match_mujocos_own_segmentation_output(open_world):

@@ -203,7 +203,16 @@ def test_camera_metrics_and_move_durations_on_a_synthetic_log():
 def test_operator_latency_is_a_whole_number_of_judge_periods():
     from jaxview.sim.loop import OperatorPolicy
 
-    assert OperatorPolicy().frames_late == 1 and OperatorPolicy(frames_late=0).frames_late == 0
+    assert OperatorPolicy().frames_late == 1 and OperatorPolicy(frames_late=np.int64(0)).frames_late == 0
     for bad in (-1, 0.5, True, None):
         with pytest.raises(ValueError, match="frames_late"):
             OperatorPolicy(frames_late=bad)
+
+
+def test_the_operator_sees_the_judged_frame_frames_late_periods_back():
+    from jaxview.sim.loop import operator_frame
+
+    frames = ["t0", "t10", "t20"]  # judged at ticks 0, 10, 20 (10 Hz)
+    assert operator_frame(frames, 0) == "t20" and operator_frame(frames, 1) == "t10"
+    assert operator_frame(frames, 2) == "t0" and operator_frame(frames, 3) is None
+    assert operator_frame([], 0) is None

@@ -407,8 +407,10 @@ def logging_overhead(task: str = "task1", seconds: float = 4.0, restarts: int = 
         "tick_ms_without": without,
         "tick_ms_with": with_,
         "overhead_pct": 100.0 * (with_ - without) / without,
-        "main_thread_ms_per_tick": float(np.median([s["main_ms_per_tick"] for s in stats])),
-        "main_thread_pct": 100.0 * float(np.median([s["main_ms_per_tick"] for s in stats])) / without,
+        # the logger's tick() runs on the simulator's truth worker; the loop's thread builds the samples
+        "main_thread_ms_per_tick": float(np.median([s["loop_sample_ms_per_tick"] for s in stats])),
+        "main_thread_pct": 100.0 * float(np.median([s["loop_sample_ms_per_tick"] for s in stats])) / without,
+        "tick_call_ms_per_tick": float(np.median([s["main_ms_per_tick"] for s in stats])),
         "worker_cpu_ms_per_tick": float(np.median([s["worker_cpu_ms_per_tick"] for s in stats])),
         "worker_cpu_ms_per_tick_by_stream": stats[-1]["cpu_ms_per_tick"],
         "logging_alone": {**alone, "cpu_pct_of_tick": 100.0 * alone["cpu_ms_per_tick"] / without},

@@ -56,7 +56,6 @@ plus 0.1 barrier(q) by gradient descent, here projected Barzilai-Borwein):
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import time
 
@@ -398,7 +397,7 @@ class IK:
         if not (np.isfinite(p_goals).all() and np.isfinite(R_goals).all()):
             raise ValueError("IK needs finite q and EE goals")
         state = rec.initial_state(jnp.asarray(q)) if self._packed is None else rec.unpack(self._packed, q.size)
-        state = dataclasses.replace(state, q=jnp.asarray(q))  # the caller's q, as `solve` takes it
+        carry = (state, jnp.asarray(q))  # the first tick starts from the caller's q, as `solve` does
         pad = -T % GOALS_CHUNK  # the last chunk repeats the last goal; its extra ticks are dropped
         p = np.concatenate([p_goals, np.repeat(p_goals[-1:], pad, 0)]).astype(self.dtype)
         R = np.concatenate([R_goals, np.repeat(R_goals[-1:], pad, 0)]).astype(self.dtype)
@@ -407,9 +406,9 @@ class IK:
         out = []
         for i in range(0, T, GOALS_CHUNK):
             chunk = slice(i, i + GOALS_CHUNK)
-            state, qs = scan(state, p[chunk], R[chunk], active[chunk], self.params)
+            carry, qs = scan(*carry, p[chunk], R[chunk], active[chunk], self.params)
             out.append(np.asarray(qs))
-        self._packed = rec.pack(state)
+        self._packed = rec.pack(carry[0])
         return np.concatenate(out)[:T].astype(np.float64)
 
     def warm_up(self, q=None) -> float:

@@ -372,19 +372,22 @@ def ik_update(state: IKState, q_in, p_goal, R_goal, params: IKParams, *, fk, kin
     )
 
 
-def track_goals(state: IKState, p_goals, R_goals, active, params: IKParams, **kw):
-    """`ik_update` along a goal sequence (p (T, 3) m, R (T, 3, 3)), each tick starting from
-    the last tick's command (an arm that follows its commands exactly), in one `lax.scan`;
-    a tick whose ``active`` (T,) is False leaves the state as it is (padding).
-    Returns (the last state, q (T, n) rad per tick): what T calls of `IK.solve` return."""
+def track_goals(state: IKState, q_in, p_goals, R_goals, active, params: IKParams, **kw):
+    """`ik_update` along a goal sequence (p (T, 3) m, R (T, 3, 3)) in one `lax.scan`: the first
+    tick from the measured joints ``q_in``, each later one from the last tick's command (an arm
+    that follows its commands exactly); a tick whose ``active`` (T,) is False changes nothing
+    (padding). Returns ((the last state, the next tick's q_in), q (T, n) rad per tick): what T
+    calls of `IK.solve` return."""
 
-    def tick(s, goal):
+    def tick(carry, goal):
+        s, q = carry
         p, R, on = goal
-        new = ik_update(s, s.q, p, R, params, **kw)
+        new = ik_update(s, q, p, R, params, **kw)
         s = jax.tree.map(lambda a, b: jnp.where(on, a, b), new, s)
-        return s, s.q
+        q = jnp.where(on, new.q, q)
+        return (s, q), s.q
 
-    return jax.lax.scan(tick, state, (p_goals, R_goals, active))
+    return jax.lax.scan(tick, (state, q_in), (p_goals, R_goals, active))
 
 
 def pack_inputs(q_in, p_goal, R_goal):

@@ -56,8 +56,8 @@ class CameraJudge:
 
     def __init__(self, world: GroundTruthWorld, width: int = JUDGE_WIDTH):
         self.world = world
-        # a copy of the model: `_fingers_alone` hides the hand in it for a moment, and the recording's
-        # renderer (another thread) draws from the world's
+        # its own copy of the model: `_fingers_alone` hides the hand in it for a moment, and nothing
+        # else reading the world's model (on any thread) should see that
         self.model = m = copy.deepcopy(world.model)
         cam = world.camera_model.scaled(width)
         self.camera = cam
@@ -84,12 +84,17 @@ class CameraJudge:
         rgb = renderer.render()
         ids = rgb[..., 0].astype(np.int32) | (rgb[..., 1].astype(np.int32) << 8) | (rgb[..., 2].astype(np.int32) << 16)
         scene = renderer.scene
-        per_segment = np.bincount(ids.ravel(), minlength=scene.ngeom + 1)  # 0: background, k: segid k - 1
-        counts = np.zeros(self.model.ngeom, np.int64)
-        for g in scene.geoms[: scene.ngeom]:
-            if g.segid >= 0 and g.objtype == _GEOM and g.segid + 1 < per_segment.size:
-                counts[g.objid] += per_segment[g.segid + 1]
-        border = bool(ids[0].any() or ids[-1].any() or ids[:, 0].any() or ids[:, -1].any())
+        n = scene.ngeom
+        geom_of = np.full(n + 1, -1, np.int64)  # segid + 1 -> geom id (-1: background, or drawn but not a geom)
+        for g in scene.geoms[:n]:
+            if 0 <= g.segid < n and g.objtype == _GEOM:
+                geom_of[g.segid + 1] = g.objid
+        per_segment = np.bincount(ids.ravel(), minlength=n + 1)[: n + 1]
+        is_geom = geom_of >= 0
+        counts = np.bincount(geom_of[is_geom], weights=per_segment[is_geom], minlength=self.model.ngeom)
+        counts = counts.astype(np.int64)
+        edges = np.concatenate([ids[0], ids[-1], ids[:, 0], ids[:, -1]])
+        border = bool(is_geom[edges[edges <= n]].any())
         return counts, border
 
     def judge(self) -> ViewJudgement:

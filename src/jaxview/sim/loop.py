@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import numbers
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -36,7 +37,7 @@ from jaxview.ik import IK
 from jaxview.pilot import Pilot
 from jaxview.planner import shared_arm
 from jaxview.sim.drone import SimulatedTello, TelloParams
-from jaxview.sim.judge import OCCLUDED_BELOW, CameraJudge
+from jaxview.sim.judge import OCCLUDED_BELOW
 from jaxview.sim.tasks import Task, TaskError, plan_goals
 from jaxview.sim.truth import UNSEEN, GroundTruthWorker
 from jaxview.sim.world import GroundTruthWorld
@@ -59,8 +60,10 @@ class OperatorPolicy:
     frames_late: int = 1
 
     def __post_init__(self):
-        if isinstance(self.frames_late, bool) or not isinstance(self.frames_late, int) or self.frames_late < 0:
-            raise ValueError(f"frames_late must be a whole number of judge periods >= 0, got {self.frames_late!r}")
+        late = self.frames_late
+        if isinstance(late, bool) or not isinstance(late, numbers.Integral) or late < 0:
+            raise ValueError(f"frames_late must be a whole number of judge periods >= 0, got {late!r}")
+        object.__setattr__(self, "frames_late", int(late))
 
 
 def check_reachable(task: Task, ik: IK, q0: np.ndarray) -> None:
@@ -121,9 +124,9 @@ def run_sim(
     )
     check_reachable(task, pilot.ik, q)
     world = GroundTruthWorld(scene, arm, cfg)
-    # the OSMesa renderer is released before the process exits; the search and truth workers
-    # are joined however the loop ends
-    with CameraJudge(world) as judge, ThreadPoolExecutor(1, thread_name_prefix="search") as searcher:
+    # the search and truth workers are joined (and the judge's renderers released on their
+    # thread) however the loop ends
+    with ThreadPoolExecutor(1, thread_name_prefix="search") as searcher:
         drone = SimulatedTello(scene.drone_start, TelloParams.from_config(cfg), seed=seed)
 
         p0, R0 = (np.asarray(a, float) for a in arm.ee_pose(np.asarray(q, np.float32)))
@@ -136,9 +139,14 @@ def run_sim(
         # the arm's k-th IK tick goes to goal min(k, last); it pauses while the drone moves, so at most
         # n_ticks of them, computed ahead in one scan
         follow = np.minimum(np.arange(n_ticks), len(goals_p) - 1)
+        t0 = time.perf_counter()
+        pilot.ik.solve_goals(q, goals_p[:1], goals_R[:1])  # compiles the scan (every length shares it)
+        pilot.ik.reset()
+        pilot.warm_up(drone.pose, q)
+        compile_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
         arm_path = pilot.ik.solve_goals(q, goals_p[follow], goals_R[follow])
-
-        compile_s = pilot.warm_up(drone.pose, q)
+        arm_path_s = time.perf_counter() - t0  # counted in the run's wall time: a real arm pays it per tick
 
         logger = None
         if out is not None:
@@ -155,7 +163,7 @@ def run_sim(
 
         log = {k: [] for k in ("t", "drone", "command", "q", "mode", "view_cost", "judged")}
         truths = []  # a future of each tick's `Truth`
-        step_ms, search_s, view_cost = [], [], None
+        step_ms, search_s, view_cost, sample_s = [], [], None, 0.0
         followed = 0
         occluded_for = high_for = 0.0
         last_switch = -np.inf
@@ -175,7 +183,7 @@ def run_sim(
             return alts, time.perf_counter() - s0
 
         no_keypoints = np.zeros((0, 3))
-        with GroundTruthWorker(world, judge, log=None if logger is None else log_tick) as truth_worker:
+        with GroundTruthWorker(world, log=None if logger is None else log_tick) as truth_worker:
             wall0 = time.perf_counter()
             ctrl_done = 0
             for i in ticks:
@@ -207,13 +215,16 @@ def run_sim(
                     view_cost = pilot.planner.cost(measured, q)[0]
                 sample = None
                 if logger is not None:  # built here (the bank as of this tick), completed on the truth worker
+                    s0 = time.perf_counter()
                     at = dict(measured=measured, metrics=dict(view_cost=view_cost, moving=moving))
                     sample = viz.pilot_sample(sim_t, pilot, true_pose, command, no_keypoints, **at)
+                    sample_s += time.perf_counter() - s0
                 truths.append(truth_worker.submit(q, true_pose, judged, sample))
                 if judged:  # the operator now sees the judged frame of policy.frames_late periods ago
                     frames.append(truths[-1])
-                    if len(frames) > policy.frames_late:
-                        seen = frames[-1 - policy.frames_late].result().view
+                    shown = operator_frame(frames, policy.frames_late)
+                    if shown is not None:
+                        seen = shown.result().view
 
                 # the scripted operator, watching the drone's video
                 occluded_for = occluded_for + dt if seen is not UNSEEN and seen.occluded else 0.0
@@ -243,7 +254,7 @@ def run_sim(
                 ):
                     log[k].append(v)
             measured_truth = [f.result() for f in truths]  # waits for the worker to catch up
-            wall = time.perf_counter() - wall0
+            wall = time.perf_counter() - wall0 + arm_path_s
         if pending is not None:  # the last search is timed (and its errors raised), not merged: the run is over
             search_s.append(pending.result()[1])
         logging = None
@@ -278,11 +289,19 @@ def run_sim(
             }
         )
         if logging is not None:
-            metrics["logging"] = logging
+            # the logger's own main_ms_per_tick is timed where tick() runs, here the truth worker;
+            # building each tick's sample (the bank's state) is the recording's cost on the loop's thread
+            metrics["logging"] = {**logging, "loop_sample_ms_per_tick": 1e3 * sample_s / max(1, n_ticks)}
         if out is not None:
             np.savez_compressed(out / "trajectory.npz", **arrays)
             (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
         return metrics
+
+
+def operator_frame(frames: list, frames_late: int):
+    """Of the judged frames so far (oldest first), the one the operator sees: ``frames_late``
+    judge periods before the latest, or None while there is none yet."""
+    return frames[-1 - frames_late] if len(frames) > frames_late else None
 
 
 class SimClock:

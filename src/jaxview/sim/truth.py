@@ -16,13 +16,14 @@ are scheduled.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
 
-from jaxview.sim.judge import CameraJudge, ViewJudgement
+from jaxview.sim.judge import JUDGE_WIDTH, CameraJudge, ViewJudgement
 from jaxview.sim.world import GroundTruthWorld
 
 UNSEEN = ViewJudgement(0.0, 0.0, 0, 0)  # before the first judged frame
@@ -58,36 +59,65 @@ def measure(world: GroundTruthWorld, q: np.ndarray, drone: np.ndarray) -> Truth:
 class GroundTruthWorker:
     """Measures states on one thread, in the order they are submitted.
 
-    ``submit`` returns a future of the tick's `Truth`; with ``judge=True`` the camera
-    judge renders it, otherwise its ``view`` is the last judged frame (held between judge
-    ticks). ``log``: a callable the worker hands each `Truth` to with the submitted
-    ``sample`` (the recording's tick, completed on this thread). Close it (or use it as a
-    context manager) to join the thread; it does not close the world or the judge."""
+    The thread owns the `CameraJudge` (made with ``judge_width``): its GL contexts are
+    created, made current and released on that thread, as EGL and GLX require (OSMesa
+    does not mind). ``submit`` returns a future of the tick's `Truth`; with
+    ``judge=True`` the judge renders it, otherwise its ``view`` is the last judged frame
+    (held between judge ticks). A measurement that failed makes the next ``submit`` raise
+    it, so a failure on any tick stops the loop within a tick. ``log``: a callable the
+    worker hands each `Truth` to with the submitted ``sample`` (the recording's tick,
+    completed on this thread). Close it (or use it as a context manager) to release the
+    judge and join the thread; it does not close the world."""
 
-    def __init__(self, world: GroundTruthWorld, judge: CameraJudge, log=None):
-        self.world, self.judge, self.log = world, judge, log
+    def __init__(self, world: GroundTruthWorld, judge_width: int = JUDGE_WIDTH, log=None):
+        self.world, self.log = world, log
         self._pool = ThreadPoolExecutor(1, thread_name_prefix="truth")
         self._view = UNSEEN
-        self.render_ms: list[float] = []  # each judged frame's render time (ms)
+        self._error: BaseException | None = None
+        self._closing = False
+        self._pending: collections.deque[Future] = collections.deque()
+        self.render_ms: list[float] = []  # each judged frame's render time on this thread (ms, wall)
+        try:
+            self.judge = self._pool.submit(CameraJudge, world, judge_width).result()
+        except BaseException:
+            self._pool.shutdown(wait=True)
+            raise
 
     def _measure(self, q, drone, judge: bool, sample) -> Truth:
-        truth = measure(self.world, q, drone)
-        if judge:
-            t0 = time.perf_counter()
-            self._view = self.judge.judge()
-            self.render_ms.append((time.perf_counter() - t0) * 1e3)
-        truth = dataclasses.replace(truth, view=self._view)
-        if self.log is not None:
-            self.log(truth, sample)
-        return truth
+        try:
+            truth = measure(self.world, q, drone)
+            if judge:
+                t0 = time.perf_counter()
+                self._view = self.judge.judge()
+                self.render_ms.append((time.perf_counter() - t0) * 1e3)
+            truth = dataclasses.replace(truth, view=self._view)
+            if self.log is not None and not self._closing:
+                self.log(truth, sample)
+            return truth
+        except BaseException as e:
+            self._error = self._error or e
+            raise
 
     def submit(self, q, drone, judge: bool, sample=None) -> Future:
+        if self._error is not None:
+            raise RuntimeError(f"ground truth failed: {self._error!r}") from self._error
         q, drone = np.array(q, float), np.array(drone, float)  # copies: the loop goes on with its own
-        return self._pool.submit(self._measure, q, drone, judge, sample)
+        while self._pending and self._pending[0].done():
+            self._pending.popleft()
+        future = self._pool.submit(self._measure, q, drone, judge, sample)
+        self._pending.append(future)
+        return future
 
     def close(self) -> None:
-        """Join the thread; states not yet being measured are dropped (a run that raised)."""
-        self._pool.shutdown(wait=True, cancel_futures=True)
+        """Drop the states not yet being measured (a run that raised), release the judge on its
+        thread and join it."""
+        self._closing = True
+        for future in self._pending:
+            future.cancel()
+        try:
+            self._pool.submit(self.judge.close).result()
+        finally:
+            self._pool.shutdown(wait=True)
 
     def __enter__(self) -> GroundTruthWorker:
         return self
