@@ -42,9 +42,9 @@ class Truth:
     view: ViewJudgement  # the latest judged frame (this tick's when judged)
 
 
-def measure(world: GroundTruthWorld, q: np.ndarray, drone: np.ndarray) -> Truth:
-    """The ground truth of one state; ``view`` is left as `UNSEEN` (see `GroundTruthWorker`)."""
-    world.set_state(q, drone)
+def read_truth(world: GroundTruthWorld, drone: np.ndarray, view: ViewJudgement = UNSEEN) -> Truth:
+    """The ground truth of the world's current state (`GroundTruthWorld.set_state` first), with the
+    judged frame ``view`` the caller holds (the judge renders only at its own rate)."""
     return Truth(
         visible=world.visible(drone),
         collision=world.in_collision(),
@@ -52,8 +52,14 @@ def measure(world: GroundTruthWorld, q: np.ndarray, drone: np.ndarray) -> Truth:
         keypoints=world.keypoints,
         ee=world.ee,
         qpos=world.data.qpos.copy(),
-        view=UNSEEN,
+        view=view,
     )
+
+
+def measure(world: GroundTruthWorld, q: np.ndarray, drone: np.ndarray, view: ViewJudgement = UNSEEN) -> Truth:
+    """Set the world to a state and read its ground truth (`read_truth`)."""
+    world.set_state(q, drone)
+    return read_truth(world, drone, view)
 
 
 class GroundTruthWorker:
@@ -85,12 +91,12 @@ class GroundTruthWorker:
 
     def _measure(self, q, drone, judge: bool, sample) -> Truth:
         try:
-            truth = measure(self.world, q, drone)
+            self.world.set_state(q, drone)
             if judge:
                 t0 = time.perf_counter()
                 self._view = self.judge.judge()
                 self.render_ms.append((time.perf_counter() - t0) * 1e3)
-            truth = dataclasses.replace(truth, view=self._view)
+            truth = read_truth(self.world, drone, self._view)
             if self.log is not None and not self._closing:
                 self.log(truth, sample)
             return truth
