@@ -154,9 +154,8 @@ def test_killed_midway_leaves_no_result(tmp_path, command):
         else:
             assert not out.exists()
         assert _partial_dirs(tmp_path, "out")  # what the kill left is hidden, beside the target
-    # the next (successful) run sweeps it
-    if command == "sim":
-        subprocess.run(
-            [*argv[:-3], "--max-seconds", "0.5", "--force"], env=env, check=True, capture_output=True, timeout=300
-        )
-        assert not _partial_dirs(tmp_path, "out") and (tmp_path / "out" / "metrics.json").exists()
+    # the next successful run sweeps it: every command writes through `atomic_dir`, which sweeps on
+    # entry (called here in-process rather than paying a third run's start-up and compile)
+    with atomic_dir(out, force=True) as tmp:
+        (tmp / "metrics.json").write_text(json.dumps({"complete": True, "next": True}))
+    assert not _partial_dirs(tmp_path, "out") and json.loads((out / "metrics.json").read_text())["next"]
