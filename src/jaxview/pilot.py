@@ -77,9 +77,11 @@ class Pilot:
         self.lock = threading.Lock()
 
     # ------------------------------------------------------------------ set-up
-    def warm_up(self, pose, q) -> float:
+    def warm_up(self, pose, q, arm_ik: bool = True) -> float:
         """Compile the step, the IK, the search and the cost on this pose (nothing is
-        stored, the PRNG key is not advanced). Returns the seconds it took."""
+        stored, the PRNG key is not advanced). ``arm_ik=False`` leaves out the per-tick IK
+        and its recovery, for a caller that never calls `follow` (the simulator computes the
+        arm's path ahead with `IK.solve_goals`). Returns the seconds it took."""
         t0 = time.perf_counter()
         pose = np.asarray(pose, float)
         self.planner.step(pose, pose, q)
@@ -90,7 +92,7 @@ class Pilot:
         # (2 cm samples of paths up to 40 m) and its grid; a compile during a move would stall the loop
         for n in (CLEARANCE_MIN_BATCH, 512, 1024, 2048, n_grid):
             self.planner.clearance(np.repeat(pose[None], n, axis=0), q)
-        if np.ndim(q) == 1:  # joint angles (not keypoints): the IK tick, its recovery and reach check
+        if arm_ik and np.ndim(q) == 1:  # joint angles (not keypoints): the IK tick, its recovery and reach check
             self.ik.warm_up(q)
         self._search(self.key, pose, q)
         jax.random.split(self.key)  # refresh's key split (its result is dropped)

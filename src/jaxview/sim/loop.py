@@ -142,7 +142,7 @@ def run_sim(
         t0 = time.perf_counter()
         pilot.ik.solve_goals(q, goals_p[:1], goals_R[:1])  # compiles the scan (every length shares it)
         pilot.ik.reset()
-        pilot.warm_up(drone.pose, q)
+        pilot.warm_up(drone.pose, q, arm_ik=False)  # the arm follows arm_path: no per-tick IK to compile
         compile_s = time.perf_counter() - t0
         t0 = time.perf_counter()
         arm_path = pilot.ik.solve_goals(q, goals_p[follow], goals_R[follow])
