@@ -8,6 +8,7 @@ import yaml
 import jaxview as jv
 from helpers import PANEL_SCENE, ROOT
 from jaxview.control import PDGains, quantise_rc, safe_rc
+from jaxview.frames import wrap_angle
 from jaxview.ik import IK
 from jaxview.sim.characterize import characterize_log, deviations, hover_log
 from jaxview.sim.drone import SimulatedTello, TelloParams
@@ -216,3 +217,53 @@ def test_the_operator_sees_the_judged_frame_frames_late_periods_back():
     assert operator_frame(frames, 0) == "t20" and operator_frame(frames, 1) == "t10"
     assert operator_frame(frames, 2) == "t0" and operator_frame(frames, 3) is None
     assert operator_frame([], 0) is None
+
+
+def _array_pd_rc(g, prev, command, measured, moving):
+    """The PD in its numpy array form (the first release's code), the reference for `TelloPD.rc`."""
+    err = np.asarray(command, float) - np.asarray(measured, float)
+    err[3] = wrap_angle(err[3])
+    c, s = np.cos(measured[3]), np.sin(measured[3])
+    body = np.array([c * err[0] + s * err[1], -s * err[0] + c * err[1], err[2], err[3]])
+    d_err = np.zeros(4) if prev is None else body - prev
+    k_h = g.move_k_h if moving else g.k_h
+    u = np.array([k_h * body[0] + g.d_h * d_err[0], k_h * body[1] + g.d_h * d_err[1]])
+    u = np.r_[u, g.k_v * body[2] + g.d_v * d_err[2], g.k_yaw * body[3]]
+    v_h, v_v = (g.move_v_h, g.move_v_v) if moving else (g.max_v_h, g.max_v_v)
+    h = np.linalg.norm(u[:2])
+    if h > v_h:
+        u[:2] *= v_h / h
+    u[2] = np.clip(u[2], -v_v, v_v)
+    u[3] = np.clip(u[3], -g.max_yaw_rate, g.max_yaw_rate)
+    rc = quantise_rc(u, g.rc_scale)
+    if np.linalg.norm(rc[:2] / g.rc_scale[:2]) > v_h:
+        rc[:2] = np.trunc(u[:2] * g.rc_scale[:2])
+    return rc, body
+
+
+def test_scalar_pd_and_drone_step_match_their_array_form(rng):
+    """`TelloPD.rc` and `SimulatedTello.apply_rc` run on Python floats for speed: the same
+    rc integers and the same motion (to rounding) as the numpy array form, over random
+    commands, poses, headings, tracking and moving."""
+    p = TelloParams(disturbance=(0.0, 0.0, 0.0))
+    g = p.gains
+    drone = SimulatedTello([0.3, -0.2, 1.0, 2.5], p)
+    nominal, velocity, prev = drone.nominal.copy(), np.zeros(4), None
+    alpha = 1.0 - np.exp(-drone.dt / p.lag_s)
+    for k in range(600):
+        moving = k % 200 >= 150
+        if k % 50 == 0:  # a new goal now and then, with a little jitter every tick
+            goal = nominal + rng.normal(0.0, [0.5, 0.5, 0.3, 2.0])
+        command = goal + rng.normal(0.0, [0.01, 0.01, 0.01, 0.05])
+        rc_ref, prev = _array_pd_rc(g, prev, command, nominal, moving)
+        rc = drone.pd.rc(command, drone.nominal, moving)
+        np.testing.assert_array_equal(rc, rc_ref)
+        # the drone's step in array form
+        u = np.clip(rc_ref, -100, 100) / g.rc_scale
+        c, s = np.cos(nominal[3]), np.sin(nominal[3])
+        velocity = velocity + alpha * (np.array([c * u[0] - s * u[1], s * u[0] + c * u[1], u[2], u[3]]) - velocity)
+        nominal = nominal + velocity * drone.dt
+        nominal[3] = wrap_angle(nominal[3])
+        pose = drone.apply_rc(rc)
+        np.testing.assert_allclose(pose, nominal, rtol=0, atol=1e-12)
+    assert np.abs(nominal[:3] - [0.3, -0.2, 1.0]).max() > 0.05  # it flew somewhere

@@ -12,6 +12,8 @@ before any rc leaves for a drone: finite integers in -100..100, or hover.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from jaxview.config import PDGains
@@ -39,6 +41,11 @@ def safe_rc(rc) -> tuple[tuple[int, int, int, int], bool]:
     return (fwd, left, up, yaw), True
 
 
+def _clip(x: float, limit: float) -> float:
+    """x clamped to [-limit, limit]."""
+    return min(max(x, -limit), limit)
+
+
 class TelloPD:
     """Stateful PD (it remembers the previous error)."""
 
@@ -52,33 +59,34 @@ class TelloPD:
     def rc(self, command: np.ndarray, measured: np.ndarray, moving: bool = False) -> np.ndarray:
         """The rc integers [forward, left, up, yaw] (each -100..100) for this tick;
         ``moving``: flying to an alternate, with the move gain and speed limits (``move_k_h``,
-        ``move_v_h``, ``move_v_v``)."""
+        ``move_v_h``, ``move_v_v``).
+
+        Written on Python floats: it runs at 120 Hz on the loop's thread, where numpy's
+        per-call cost on 4-vectors was most of the simulated drone's time (the same
+        arithmetic as the array form, tested against it)."""
         g = self.gains
-        err = np.asarray(command, float) - np.asarray(measured, float)
-        err[3] = wrap_angle(err[3])
-        c, s = np.cos(measured[3]), np.sin(measured[3])
-        body = np.array([c * err[0] + s * err[1], -s * err[0] + c * err[1], err[2], err[3]])
-        d_err = np.zeros(4) if self.prev_error is None else body - self.prev_error
+        cx, cy, cz, cyaw = (float(v) for v in command)
+        mx, my, mz, myaw = (float(v) for v in measured)
+        ex, ey = cx - mx, cy - my
+        c, s = math.cos(myaw), math.sin(myaw)
+        body = (c * ex + s * ey, -s * ex + c * ey, cz - mz, float(wrap_angle(cyaw - myaw)))
+        prev = self.prev_error
+        d = (0.0, 0.0, 0.0, 0.0) if prev is None else tuple(b - p for b, p in zip(body, prev, strict=True))
         self.prev_error = body
         k_h = g.move_k_h if moving else g.k_h
-        u = np.array(
-            [
-                k_h * body[0] + g.d_h * d_err[0],
-                k_h * body[1] + g.d_h * d_err[1],
-                g.k_v * body[2] + g.d_v * d_err[2],
-                g.k_yaw * body[3],
-            ]
-        )
+        u0, u1 = k_h * body[0] + g.d_h * d[0], k_h * body[1] + g.d_h * d[1]
+        u2, u3 = g.k_v * body[2] + g.d_v * d[2], g.k_yaw * body[3]
         v_h, v_v = (g.move_v_h, g.move_v_v) if moving else (g.max_v_h, g.max_v_v)
-        h = np.linalg.norm(u[:2])
+        h = math.sqrt(u0 * u0 + u1 * u1)
         if h > v_h:
-            u[:2] *= v_h / h
-        u[2] = np.clip(u[2], -v_v, v_v)
-        u[3] = np.clip(u[3], -g.max_yaw_rate, g.max_yaw_rate)
-        rc = quantise_rc(u, g.rc_scale)
-        if np.linalg.norm(rc[:2] / g.rc_scale[:2]) > v_h:  # rounding up must not exceed the limit
-            rc[:2] = np.trunc(u[:2] * g.rc_scale[:2])
-        return rc
+            u0, u1 = u0 * (v_h / h), u1 * (v_h / h)
+        u2 = _clip(u2, v_v)
+        u3 = _clip(u3, g.max_yaw_rate)
+        k_fwd, k_up, k_yaw = g.rc_per_mps_h, g.rc_per_mps_v, g.rc_per_radps
+        rc = [_clip(float(round(u * k)), 100.0) for u, k in ((u0, k_fwd), (u1, k_fwd), (u2, k_up), (u3, k_yaw))]
+        if math.sqrt((rc[0] / k_fwd) ** 2 + (rc[1] / k_fwd) ** 2) > v_h:  # rounding up must not exceed the limit
+            rc[0], rc[1] = float(math.trunc(u0 * k_fwd)), float(math.trunc(u1 * k_fwd))
+        return np.array(rc)
 
     def velocity(self, rc: np.ndarray) -> np.ndarray:
         """Body-frame velocity (m/s, rad/s) an rc command asks for."""

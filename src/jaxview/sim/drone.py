@@ -12,6 +12,7 @@ the worst-case tracking error while hovering is the disturbance bound
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -46,6 +47,8 @@ class SimulatedTello:
         self.wobble = np.zeros(3)
         self.pd = TelloPD(self.p.gains)
         self.rng = np.random.default_rng(seed)
+        self._bound = tuple(float(b) for b in self.p.disturbance)
+        self._wobbles = any(b > 0 for b in self._bound)
 
     @property
     def dt(self) -> float:
@@ -69,17 +72,29 @@ class SimulatedTello:
     def apply_rc(self, rc: np.ndarray) -> np.ndarray:
         """Advance one controller period under body-frame rc integers [forward, left,
         up, yaw] (what a real Tello receives); returns the true pose. The rc is read
-        back to a velocity through the same calibration (`PDGains.rc_scale`)."""
-        u = self.pd.velocity(np.clip(np.asarray(rc, float), -100, 100))
-        c, s = np.cos(self.nominal[3]), np.sin(self.nominal[3])
-        target = np.array([c * u[0] - s * u[1], s * u[0] + c * u[1], u[2], u[3]])
-        alpha = 1.0 - np.exp(-self.dt / self.p.lag_s)
-        self.velocity += alpha * (target - self.velocity)
-        self.nominal += self.velocity * self.dt
-        self.nominal[3] = wrap_angle(self.nominal[3])
-        bound = np.asarray(self.p.disturbance, float)
-        if np.any(bound > 0):
-            theta = self.dt / self.p.wobble_time_s
-            noise = self.rng.normal(size=3) * bound * np.sqrt(2 * theta)
-            self.wobble = np.clip(self.wobble * (1 - theta) + noise, -bound, bound)
+        back to a velocity through the same calibration (`PDGains.rc_scale`).
+
+        Written on Python floats, like `TelloPD.rc` (120 Hz on the loop's thread); the
+        same arithmetic as the array form, tested against it."""
+        g = self.p.gains
+        fwd, left, up, yaw_rc = (min(max(float(r), -100.0), 100.0) for r in rc)
+        u0, u1, u2, u3 = fwd / g.rc_per_mps_h, left / g.rc_per_mps_h, up / g.rc_per_mps_v, yaw_rc / g.rc_per_radps
+        x, y, z, yaw = (float(v) for v in self.nominal)
+        c, s = math.cos(yaw), math.sin(yaw)
+        target = (c * u0 - s * u1, s * u0 + c * u1, u2, u3)
+        dt = self.dt
+        alpha = 1.0 - math.exp(-dt / self.p.lag_s)
+        v = [vi + alpha * (ti - vi) for vi, ti in zip(self.velocity.tolist(), target, strict=True)]
+        self.velocity = np.array(v)
+        self.nominal = np.array([x + v[0] * dt, y + v[1] * dt, z + v[2] * dt, float(wrap_angle(yaw + v[3] * dt))])
+        if self._wobbles:
+            theta = dt / self.p.wobble_time_s
+            gain = math.sqrt(2 * theta)
+            noise = self.rng.normal(size=3).tolist()
+            self.wobble = np.array(
+                [
+                    min(max(w * (1 - theta) + n * b * gain, -b), b)
+                    for w, n, b in zip(self.wobble.tolist(), noise, self._bound, strict=True)
+                ]
+            )
         return self.pose
