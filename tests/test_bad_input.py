@@ -88,6 +88,7 @@ SCENES = [
     ("target-position-nan", scene_with(**{"targets.0.position": [0, float("nan"), 0]}), "'position'"),
     ("duplicate-target", scene_with(**{"targets.1.name": BASE_SCENE["targets"][0]["name"]}), "duplicate"),
     ("binary-garbage", "\x00\x01\x02\xff", "not valid YAML"),
+    ("integer-and-null-keys", PANEL_SCENE.read_text() + "1: a\nnull: b\n", "unknown field"),
 ]
 
 
@@ -152,6 +153,8 @@ TASKS = [
     ("2000-steps", task_text([{"target": "e-stop"} for _ in range(2000)]), "more than the 1000"),
     ("billion-laughs", BILLION_LAUGHS, "aliases"),
     ("deep-nesting", DEEP, "nesting deeper"),
+    ("integer-step-key", f"scene: {PANEL_SCENE}\nsteps:\n- {{target: e-stop, 1: 2}}\n", "unknown field"),
+    ("integer-top-key", f"scene: {PANEL_SCENE}\n7: x\nsteps:\n- {{target: e-stop}}\n", "unknown field"),
 ]
 
 
@@ -193,6 +196,10 @@ CONFIGS = [
     ("bank-keep-zero", "bank: {keep: 0}\n", "bank.keep"),
     ("local-iters-1e6", "search: {local_iters: 1000000}\n", "search.local_iters"),
     ("400-digit-int", "search: {global_restarts: " + "9" * 400 + "}\n", "digits"),
+    ("5000-digit-hex-int", "search: {global_restarts: 0x" + "F" * 5000 + "}\n", "characters"),
+    ("camera-integer-key", "cost: {camera: {1: 2, zoom: 3}}\n", "camera key"),
+    ("search-faster-than-local-step", "rates: {global_hz: 500}\n", "global_hz <= local_hz"),
+    ("local-step-faster-than-control", "rates: {local_hz: 200}\n", "local_hz <= control_hz"),
 ]
 
 
@@ -242,6 +249,22 @@ CLOUDS = [
     ("unsupported-suffix", lambda t: _write(t, "cloud.las", b"x"), "unsupported format"),
     ("missing-file", lambda t: t / "none.ply", "file not found"),
     ("empty-ply", lambda t: _write(t, "cloud.ply", b""), "empty file"),
+    # open3d's PLY reader aborts the whole process on a line of about 1 KiB (found by a fault hunt)
+    (
+        "ply-1100-byte-comment",
+        lambda t: _write(
+            t, "cloud.ply", _ply(t, "3").read_bytes().replace(b"ply\n", b"ply\ncomment " + b"x" * 1100 + b"\n", 1)
+        ),
+        "header line",
+    ),
+    (
+        "ascii-ply-1100-byte-line",
+        lambda t: _write(t, "cloud.ply", _ply(t, "1").read_bytes().replace(b"0 0 0\n", b"0 0 " + b"0" * 1100 + b"\n")),
+        "ASCII PLY line",
+    ),
+    ("ply-no-end-header", lambda t: _write(t, "cloud.ply", b"ply\nformat ascii 1.0\nelement vertex 1\n"), "end_header"),
+    ("points-beyond-1000-m", lambda t: _npy(t, np.array([[0, 0, 0.0]] * 10 + [[1e8, 0, 0]])), "beyond 1000 m"),
+    ("float32-max-placeholder", lambda t: _npy(t, np.array([[3.4e38, 0, 0]] * 10)), "beyond 1000 m"),
 ]
 
 

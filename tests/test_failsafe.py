@@ -549,3 +549,47 @@ def test_a_stale_reply_is_not_taken_for_the_land_acknowledgement():
     )
     d = TelloDriver(tello=fake, response_timeout_s=0.1)
     assert d.land(attempts=2) is False and not d.landed
+
+
+# --------------------------------------------------------------------------- faults found by a fault hunt
+def test_rc_that_stops_reaching_the_drone_lands(panel_scene, pilot):
+    """Fault: every rc write raises (the socket refuses it) while the drone's state packets
+    still arrive: the drone would fly on its last rc; the supervisor lands once no rc has
+    left without an error for drone_silent_s."""
+
+    def refuse_rc(run, twins):
+        def boom(cmd):
+            raise OSError(105, "No buffer space available")
+
+        run.tello.tello.send_command_without_return = boom
+
+    f = fly(panel_scene, pilot, duration=6.0, inject=refuse_rc)
+    assert "not reaching the drone" in f.summary["reason"]
+    t_land = f.first("land", f.t_fault)
+    assert t_land is not None and t_land - f.t_fault <= LIMITS.drone_silent_s + LAND_S
+
+
+def test_an_arm_that_falls_silent_lands(panel_scene, pilot):
+    """Fault: the arm's joint state stops arriving; the planner would keep avoiding the arm
+    where it last was."""
+
+    def silence_arm(run, twins):
+        run.franka.state = lambda: (None, None)
+
+    f = fly(panel_scene, pilot, duration=6.0, inject=silence_arm)
+    assert "arm's joint state is stale" in f.summary["reason"]
+    assert_fail_safe(f, hover=False, land_s=LIMITS.arm_silent_s + LAND_S)
+
+
+def test_a_disconnected_operator_device_lands(panel_scene, pilot):
+    """Fault: the gamepad is unplugged (its land button with it)."""
+
+    class Unplugged(Operator):
+        def poll(self):
+            inp = super().poll()
+            inp.connected = time.monotonic() - self.t0 < 1.0
+            return inp
+
+    f = fly(panel_scene, pilot, duration=6.0, operator=Unplugged())
+    assert "disconnected" in f.summary["reason"]
+    assert f.cmds[-1] == "land" and f.first("land") is not None

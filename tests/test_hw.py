@@ -42,6 +42,12 @@ def test_supervisor_fails_safe():
         "geofence": {"pose": np.array([1.5, 0, 1.0, 0])},
         "battery": {"battery_pct": 14.0},
         "no usable planner command": {"command_ok": False, "usable_command_age": 1.5},
+        "not reaching the drone": {"rc_age": 0.6},
+        "unusable health reading pose_age": {"pose_age": float("nan")},
+        "unusable health reading command_age": {"command_age": -100.0},
+        "unusable health reading battery_pct": {"battery_pct": float("nan")},
+        "unusable health reading drone_state_age": {"drone_state_age": float("inf")},
+        "unusable mocap pose": {"pose": np.array([np.nan, 0, 1.0, 0])},
     }
     for why, change in cases.items():
         s = Supervisor(lim, geofence=((-1, -1, 0), (1, 1, 2)))
@@ -54,6 +60,46 @@ def test_supervisor_fails_safe():
         SafetyLimits(pose_land_s=float("nan"))
     with pytest.raises(ValueError, match="positive"):
         SafetyLimits(land_attempts=True)
+    # a huge limit would switch its fail-safe off (a land timeout of 1e9 s never re-sends the land)
+    for field, value in (("land_timeout_s", 1e9), ("drone_silent_s", 1e6), ("geofence_margin_m", 1e6)):
+        with pytest.raises(ValueError, match="at most"):
+            SafetyLimits(**{field: value})
+
+
+def test_driver_rc_age_counts_from_the_last_rc_that_left():
+    """`TelloDriver.rc_age`: None before any rc; the time since the newest rc written without
+    an error (since the first try when none was); one log line per run of failures."""
+    from jaxview.hw.tello import TelloDriver
+
+    class Stub:
+        fail = False
+        sent = []
+
+        def get_current_state(self):
+            return {"bat": 80}
+
+        def send_command_without_return(self, cmd):
+            if self.fail:
+                raise OSError("down")
+            self.sent.append(cmd)
+
+    now = [0.0]
+    stub = Stub()
+    driver = TelloDriver(tello=stub, clock=lambda: now[0])
+    assert driver.rc_age() is None
+    assert driver.send((10, 0, 0, 0)) and driver.rc_age() == 0.0
+    now[0] = 0.3
+    assert driver.rc_age() == pytest.approx(0.3)
+    stub.fail = True
+    assert not driver.send((10, 0, 0, 0)) and not driver.send((10, 0, 0, 0))
+    now[0] = 1.0
+    assert driver.rc_age() == pytest.approx(1.0) and driver.failed_rc == 2
+    stub.fail = False
+    assert driver.send((0, 0, 0, 0)) and driver.rc_age() == 0.0 and driver.ok
+    never = TelloDriver(tello=type("S", (Stub,), {"fail": True})(), clock=lambda: now[0])
+    never.send((0, 0, 0, 0))
+    now[0] = 2.0
+    assert never.rc_age() == pytest.approx(1.0)  # since the first try
 
 
 def test_mocap_receiver_keeps_valid_poses_only():

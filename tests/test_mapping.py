@@ -5,7 +5,7 @@ import pytest
 
 import jaxview as jv
 from jaxview.cli import main
-from jaxview.mapping import CloudError, extract_planes, load_cloud, min_area_rectangle
+from jaxview.mapping import CloudError, MappingParams, extract_planes, load_cloud, min_area_rectangle
 from jaxview.scan import l_panel, synthetic_scan
 
 ORIGINS = [[-0.3, 0, 1.2], [0.2, -0.3, 1.0], [0.2, 0.3, 1.0], [0.3, 0, 0.3], [0.0, -0.5, 1.0]]
@@ -163,3 +163,11 @@ def test_box_faces_point_outwards_and_are_seen_from_outside():
     plus_x = next(k for k, f in enumerate(faces) if f.normal[0] > 0.5)
     minus_x = next(k for k, f in enumerate(faces) if f.normal[0] < -0.5)
     assert plus_x in seen and minus_x not in seen  # the near face is scanned, the far one hidden
+
+
+def test_a_voxel_too_small_for_the_cloud_is_a_clear_error():
+    """open3d's voxel grid indexes cells with 32-bit integers: a 1e-9 m voxel over a 3 m
+    cloud is a CloudError naming the voxel, not open3d's RuntimeError."""
+    pts = np.random.default_rng(0).uniform(0, 3, (2000, 3))
+    with pytest.raises(CloudError, match="too small"):
+        extract_planes(pts, MappingParams(voxel=1e-9))

@@ -428,7 +428,7 @@ def _coerce(section: str | None, name: str, value: Any, source: str) -> Any:
             raise ValueError(f"{source}: config key {path!r} must be a mapping")
         unknown = set(value) - set(_CAMERA_FLAT.values())
         if unknown:
-            raise ValueError(f"{source}: unknown camera key(s) {sorted(unknown)}")
+            raise ValueError(f"{source}: unknown camera key(s) {sorted(map(str, unknown))}")
         return Camera(**{k: number(v, source, f"{path}.{k}", **BOUNDS[f"{path}.{k}"]) for k, v in value.items()})
     if path in CHOICES:
         if value not in CHOICES[path]:
@@ -551,6 +551,12 @@ def _validate(cfg: Config) -> None:
     lo, hi = cfg.search.workspace_min, cfg.search.workspace_max
     if any(a >= b for a, b in zip(lo, hi, strict=True)):
         raise ValueError(f"config: search.workspace_min {lo} must be below search.workspace_max {hi}")
+    r = cfg.rates
+    if not r.global_hz <= r.local_hz <= r.control_hz:
+        raise ValueError(
+            f"config: rates must satisfy global_hz <= local_hz <= control_hz (the search runs every few local "
+            f"steps, each local step over one or more control periods), got {r.global_hz}, {r.local_hz}, {r.control_hz}"
+        )
     if cfg.search.global_screen > cfg.search.global_restarts:
         raise ValueError(
             f"config: search.global_screen ({cfg.search.global_screen}) must not exceed "

@@ -20,7 +20,7 @@ import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
 from jaxview.scene import Plane, Scene
-from jaxview.validate import number
+from jaxview.validate import MAX_COORD, number
 
 MAX_CLOUD_POINTS = 20_000_000  # 480 MB as float64 (N, 3)
 MAX_CLOUD_BYTES = 2 << 30
@@ -108,11 +108,30 @@ def _load_numpy_cloud(path: Path, suffix: str) -> np.ndarray:
         raise CloudError(f"{path}: unreadable: {type(exc).__name__}: {exc}") from exc
 
 
+PLY_MAX_LINE = 1000  # bytes: open3d's PLY reader (RPly) aborts the process on an ASCII line of ~1 KiB
+PLY_MAX_HEADER = 65536  # bytes
+
+
 def _check_ply_header(path: Path, size: int) -> None:
-    """Refuse a PLY whose header claims more vertices than the file (or the cap) can hold."""
+    """Refuse a PLY that open3d's reader would crash on or misread: a header without
+    ``end_header`` in its first 64 KiB, a header line (or, in an ASCII file, any line) of
+    `PLY_MAX_LINE` bytes or more (RPly aborts the whole process on one: no exception to
+    catch), or a header that claims more vertices than the file (or the cap) can hold."""
     with open(path, "rb") as fh:
-        head = fh.read(4096)
-    for line in head.split(b"\n"):
+        head = fh.read(PLY_MAX_HEADER)
+    end = head.find(b"end_header")
+    if end < 0:
+        raise CloudError(f"{path}: not a PLY file open3d can read: no end_header in its first {PLY_MAX_HEADER} bytes")
+    lines = head[:end].split(b"\n")
+    if max(len(line) for line in lines) >= PLY_MAX_LINE:
+        raise CloudError(f"{path}: a PLY header line of {PLY_MAX_LINE} bytes or more (open3d's reader aborts on it)")
+    if any(line.split()[:2] == [b"format", b"ascii"] for line in lines):
+        data = np.fromfile(path, np.uint8)
+        breaks = np.flatnonzero(data == ord("\n"))
+        longest = int(np.max(np.diff(np.r_[-1, breaks, len(data)]))) - 1
+        if longest >= PLY_MAX_LINE:
+            raise CloudError(f"{path}: an ASCII PLY line of {longest} bytes (open3d's reader aborts at {PLY_MAX_LINE})")
+    for line in lines:
         parts = line.split()
         if len(parts) == 3 and parts[:2] == [b"element", b"vertex"]:
             try:
@@ -138,6 +157,12 @@ def validate_points(points: np.ndarray, where: str = "cloud") -> np.ndarray:
     bad = ~np.all(np.isfinite(points), axis=1)
     if bad.any():
         raise CloudError(f"{where}: {int(bad.sum())} of {len(points)} points are NaN or infinite")
+    far = np.any(np.abs(points) > MAX_COORD, axis=1)
+    if far.any():  # a sensor's placeholder (3.4e38), a unit error, or a reader's garbage; not a room
+        raise CloudError(
+            f"{where}: {int(far.sum())} of {len(points)} points lie beyond {MAX_COORD:g} m "
+            f"(e.g. {points[np.argmax(far)].tolist()}); crop the cloud or fix its units"
+        )
     return points
 
 
@@ -243,8 +268,14 @@ def extract_planes(
     points = validate_points(points)
     if len(points) < max(3, params.min_plane_points):
         raise CloudError(f"cloud: {len(points)} points are fewer than the {params.min_plane_points} a plane needs")
+    cells = float(np.max(np.ptp(points, axis=0))) / params.voxel
+    if cells >= 2**31:  # open3d's voxel grid indexes cells with 32-bit integers
+        raise CloudError(f"cloud: a {params.voxel:g} m voxel is too small for the cloud's extent ({cells:.3g} cells)")
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-    pcd = pcd.voxel_down_sample(params.voxel)
+    try:
+        pcd = pcd.voxel_down_sample(params.voxel)
+    except RuntimeError as exc:  # open3d's own errors, as this module's
+        raise CloudError(f"cloud: open3d could not down-sample it: {exc}") from exc
     if len(pcd.points) > params.outlier_neighbors:
         pcd, _ = pcd.remove_statistical_outlier(params.outlier_neighbors, params.outlier_std)
     total = len(pcd.points)

@@ -253,7 +253,7 @@ def _required(d: dict, key: str, where: str) -> Any:
 def _no_unknown(d: Any, allowed: set[str], where: str) -> None:
     if not isinstance(d, dict):
         raise SceneError(f"{where}: must be a mapping")
-    unknown = sorted(set(d) - allowed)
+    unknown = sorted(map(str, set(d) - allowed))
     if unknown:
         raise SceneError(f"{where}: unknown field(s) {unknown} (allowed: {sorted(allowed)})")
 

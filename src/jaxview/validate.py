@@ -48,10 +48,13 @@ class _BoundedLoader(yaml.SafeLoader):
             self._depth -= 1
 
     def construct_yaml_int(self, node):
-        digits = sum(c.isdigit() for c in str(node.value))
+        digits = len(str(node.value))  # every character of the literal: 0x.., 0o.. and 0b.. too
         if digits > MAX_INT_DIGITS:
             raise yaml.constructor.ConstructorError(
-                None, None, f"an integer of {digits} digits (at most {MAX_INT_DIGITS})", node.start_mark
+                None,
+                None,
+                f"an integer literal of {digits} characters (at most {MAX_INT_DIGITS} digits)",
+                node.start_mark,
             )
         return super().construct_yaml_int(node)
 

@@ -50,6 +50,10 @@ class PreflightError(RuntimeError):
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)  # Ctrl-C, kill, a closed terminal
 
 
+class ArmLinkLost(RuntimeError):
+    """The arm's joint state stopped arriving (raised on the plan thread, whose guard makes it a fault)."""
+
+
 @contextlib.contextmanager
 def stop_signals_handled(handler):
     """``handler`` for Ctrl-C, SIGTERM and SIGHUP inside the block (main thread only; else a no-op)."""
@@ -158,6 +162,8 @@ class HardwareRun:
         # (t s, rc (4,), pose (4,), command (4,)) per control tick, when asked for (~0.5 kB per tick)
         self.flight_log: list[tuple] | None = [] if flight_log else None
         self.ticks = {"control": 0, "plan": 0, "search": 0, "hover": 0, "moving": 0, "arm_refused": 0}
+        self._arm_fresh_t = clock()  # the arm's last fresh joint state (the preflight checks the first)
+        self._operator_lost_t: float | None = None  # since when the operator's device reports disconnected
 
     # ------------------------------------------------------------------ faults
     def fault(self, what: str) -> None:
@@ -198,6 +204,7 @@ class HardwareRun:
             battery_pct=self.tello.battery(),
             faults=faults,
             land_requested=self.land_requested,
+            rc_age=self.tello.rc_age() if hasattr(self.tello, "rc_age") else None,
         ), cmd
 
     def control_tick(self) -> bool:
@@ -254,6 +261,13 @@ class HardwareRun:
             return
         if inp is None:
             return
+        if getattr(inp, "connected", True) is False:  # a gamepad unplugged: its land button is gone too
+            now = self.clock()
+            self._operator_lost_t = now if self._operator_lost_t is None else self._operator_lost_t
+            if now - self._operator_lost_t > self.limits.operator_lost_s:
+                self.fault(f"the operator's input device disconnected {now - self._operator_lost_t:.1f} s ago")
+        else:
+            self._operator_lost_t = None
         try:
             actions = [a for a in (getattr(inp, "actions", ()) or ()) if a in ACTIONS]
             twist = np.asarray(getattr(inp, "twist", np.zeros(6)), float)
@@ -309,8 +323,14 @@ class HardwareRun:
         if self.franka is None:
             return
         q, q_age = self.franka.state()
-        if q is None or q_age is None or q_age > 0.2:
-            return  # no fresh joint state: send nothing, the arm holds
+        if q is None or q_age is None or not q_age <= 0.2:
+            # no fresh joint state: send nothing, the arm holds; the planner would keep avoiding the arm
+            # where it last was, so an arm silent for arm_silent_s is a fault (hover, then land)
+            if self.clock() - self._arm_fresh_t > self.limits.arm_silent_s:
+                age = "none received" if q_age is None else f"{q_age:.2f} s old"
+                raise ArmLinkLost(f"the arm's joint state is stale ({age})")
+            return
+        self._arm_fresh_t = self.clock()
         self.q = np.asarray(q, float)
         if not self.pilot.moving and not self.franka.command(
             self.pilot.follow(self.q, self.teleop.position, self.teleop.rotation)
@@ -380,6 +400,7 @@ class HardwareRun:
 
     def start_threads(self) -> None:
         now = self.clock()
+        self._arm_fresh_t = now  # the arm's silence counts from here, not from the compile before
         with self.lock:  # a planner that never delivers a usable command ages this placeholder: land
             self.command = Stamped(None, now, False, False, now)
         specs = {

@@ -156,7 +156,7 @@ def calibration_from(doc: Any, where: str) -> Calibration:
     """A `Calibration` from a parsed calibration document; `CalibrationError` names ``where`` and the field."""
     if not isinstance(doc, dict):
         raise CalibrationError(f"{where}: a calibration is a mapping (mocap_up, rotation or quaternion, translation)")
-    unknown = sorted(set(doc) - {"mocap_up", "rotation", "quaternion", "translation"})
+    unknown = sorted(map(str, set(doc) - {"mocap_up", "rotation", "quaternion", "translation"}))
     if unknown:
         raise CalibrationError(f"{where}: unknown field(s) {', '.join(map(repr, unknown))}")
     up = doc.get("mocap_up")

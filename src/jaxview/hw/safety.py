@@ -8,7 +8,8 @@ an `Action` back:
 * **land** (final for the run; the run script always hovers first, then sends
   ``land`` until acknowledged) when the operator asked; a thread raised or
   stalled (``faults``); the drone's state packets are older than
-  ``drone_silent_s``; the newest planner command is older than
+  ``drone_silent_s``, or no rc has left for the drone without an error for as
+  long; a reading is not a finite non-negative number; the newest planner command is older than
   ``command_land_s``; the mocap pose is missing or older than ``pose_land_s``;
   the drone left the geofence (the scene workspace plus ``geofence_margin_m``);
   or the battery fell to ``min_battery_pct``;
@@ -39,6 +40,24 @@ class Action(enum.Enum):
     LAND = "land"
 
 
+# The largest value each limit may take (s, %, m, count): above these a fail-safe would in effect be off.
+LIMIT_MAX = {
+    "command_hover_s": 2.0,
+    "command_land_s": 5.0,
+    "pose_hover_s": 2.0,
+    "pose_land_s": 5.0,
+    "drone_silent_s": 5.0,
+    "heartbeat_s": 5.0,
+    "min_battery_pct": 100.0,
+    "geofence_margin_m": 2.0,
+    "land_timeout_s": 30.0,
+    "land_attempts": 100,
+    "join_timeout_s": 10.0,
+    "arm_silent_s": 5.0,
+    "operator_lost_s": 10.0,
+}
+
+
 @dataclasses.dataclass(frozen=True)
 class SafetyLimits:
     """Failsafe thresholds (s, %, m)."""
@@ -47,19 +66,23 @@ class SafetyLimits:
     command_land_s: float = 1.0  # ... and land
     pose_hover_s: float = 0.15  # newest mocap pose older: hover
     pose_land_s: float = 1.0  # ... and land
-    drone_silent_s: float = 0.5  # newest drone state packet older: hover, then land
+    drone_silent_s: float = 0.5  # newest drone state packet older, or no rc sent without error this long: land
     heartbeat_s: float = 0.25  # the control thread's heartbeat older: the watchdog lands
     min_battery_pct: float = 15.0  # battery at or below: land
     geofence_margin_m: float = 0.3  # outside the workspace by more: land
     land_timeout_s: float = 3.0  # wait for the drone's acknowledgement of each ``land``
     land_attempts: int = 5  # ``land`` is re-sent until acknowledged, this many times at most
     join_timeout_s: float = 0.5  # threads are joined after landing, this long each
+    arm_silent_s: float = 0.5  # the arm's newest joint state older (with an arm configured): land
+    operator_lost_s: float = 1.0  # the operator's input device reports disconnected this long: land
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
             if isinstance(v, bool) or not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ValueError(f"safety: {f.name} must be a positive finite number, got {v!r}")
+            if v > LIMIT_MAX[f.name]:  # a huge limit would switch its fail-safe off
+                raise ValueError(f"safety: {f.name} must be at most {LIMIT_MAX[f.name]:g}, got {v!r}")
         if self.command_hover_s >= self.command_land_s or self.pose_hover_s >= self.pose_land_s:
             raise ValueError("safety: each hover threshold must be below its land threshold")
 
@@ -77,6 +100,7 @@ class Health:
     battery_pct: float | None = None
     faults: tuple[str, ...] = ()  # "plan thread: ValueError(...)", "non-finite rc", ...
     land_requested: bool = False
+    rc_age: float | None = None  # since an rc last reached the drone's socket without an error (None: none tried)
 
 
 def outside_geofence(pose, lo, hi, margin: float) -> bool:
@@ -85,15 +109,31 @@ def outside_geofence(pose, lo, hi, margin: float) -> bool:
     return bool(np.any(p < np.asarray(lo) - margin) or np.any(p > np.asarray(hi) + margin))
 
 
+def _finite_non_negative(v) -> bool:
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return False
+    return math.isfinite(f) and f >= 0.0
+
+
 def land_reason(h: Health, limits: SafetyLimits, geofence=None) -> str | None:
     """Why the drone must land now, or None."""
     if h.land_requested:
         return "operator asked to land"
     if h.faults:
         return "fault: " + "; ".join(h.faults)
+    for name in ("command_age", "usable_command_age", "pose_age", "drone_state_age", "rc_age", "battery_pct"):
+        v = getattr(h, name)
+        if v is not None and not _finite_non_negative(v):
+            return f"unusable health reading {name} = {v!r}"
+    if h.pose is not None and not np.all(np.isfinite(np.asarray(h.pose, float))):
+        return f"unusable mocap pose {h.pose!r}"
     if h.drone_state_age is None or h.drone_state_age > limits.drone_silent_s:
         age = "none received" if h.drone_state_age is None else f"{h.drone_state_age:.2f} s old"
         return f"the drone stopped answering (state packets: {age})"
+    if h.rc_age is not None and h.rc_age > limits.drone_silent_s:
+        return f"rc commands are not reaching the drone (none sent without an error for {h.rc_age:.2f} s)"
     if h.pose_age is None or h.pose_age > limits.pose_land_s:
         return "no motion-capture pose" if h.pose_age is None else f"mocap pose {h.pose_age:.2f} s old"
     if h.command_age is not None and h.command_age > limits.command_land_s:

@@ -67,6 +67,9 @@ class TelloDriver:
         self.landed = False  # the drone acknowledged a land
         self.rejected_rc = 0
         self.sent_rc = 0
+        self.failed_rc = 0  # rc writes that raised (socket or SDK errors)
+        self._first_rc_t: float | None = None  # when the first rc was tried
+        self._last_rc_t: float | None = None  # when the newest rc left without an error
         self._lock = threading.RLock()
         self._state_obj = self._current_state()
         self._state_seen: float | None = None
@@ -123,16 +126,29 @@ class TelloDriver:
             if self.landing:
                 return False
             fwd, left, up, yaw = values
+            if self._first_rc_t is None:
+                self._first_rc_t = self.clock()
             try:
                 # the SDK's rc: left_right (right positive), forward_backward, up_down, yaw (clockwise
                 # positive); sent directly: djitellopy's send_rc_control drops rc within 1 ms of the
                 # last by time.time(), and a wall-clock step backwards would drop them all
                 self.tello.send_command_without_return(f"rc {-left} {fwd} {up} {-yaw}")
                 self.sent_rc += 1
+                self._last_rc_t = self.clock()
+                self.ok = True
             except Exception as exc:  # socket errors, SDK errors: fail safe, do not crash mid-flight
-                log.error("rc command failed: %s", exc)
+                if self.ok:  # log the first of a run of failures, not each
+                    log.error("rc command failed: %s", exc)
+                self.failed_rc += 1
                 self.ok = False
         return self.ok and usable
+
+    def rc_age(self) -> float | None:
+        """Seconds since an rc last left without an error (since the first try, if none
+        has): the supervisor lands when rc stops reaching the drone. None before any rc."""
+        if self._first_rc_t is None:
+            return None
+        return self.clock() - (self._first_rc_t if self._last_rc_t is None else self._last_rc_t)
 
     def hover(self) -> bool:
         return self.send((0, 0, 0, 0))

@@ -76,7 +76,7 @@ def load_task(path: str | Path, scene: Scene | None = None) -> Task:
     data = read_yaml(path, "task", TaskError)
     if not isinstance(data, dict):
         raise TaskError(f"{path}: a task must be a mapping")
-    unknown = sorted(set(data) - {"name", "scene", "steps"})
+    unknown = sorted(map(str, set(data) - {"name", "scene", "steps"}))
     if unknown:
         raise TaskError(f"{path}: unknown field(s) {unknown}")
     if scene is None:
@@ -96,7 +96,7 @@ def load_task(path: str | Path, scene: Scene | None = None) -> Task:
         where = f"{path}: step #{i + 1}"
         if not isinstance(s, dict):
             raise TaskError(f"{where}: must be a mapping")
-        bad = sorted(set(s) - _STEP_KEYS)
+        bad = sorted(map(str, set(s) - _STEP_KEYS))
         if bad:
             raise TaskError(f"{where}: unknown field(s) {bad}")
         if ("target" in s) == ("position" in s):
