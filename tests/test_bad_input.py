@@ -153,6 +153,7 @@ TASKS = [
     ("2000-steps", task_text([{"target": "e-stop"} for _ in range(2000)]), "more than the 1000"),
     ("billion-laughs", BILLION_LAUGHS, "aliases"),
     ("deep-nesting", DEEP, "nesting deeper"),
+    ("4-hours-of-steps", task_text([{"target": "e-stop", "duration": 3600, "dwell": 3600} for _ in "ab"]), "7200 s"),
     ("integer-step-key", f"scene: {PANEL_SCENE}\nsteps:\n- {{target: e-stop, 1: 2}}\n", "unknown field"),
     ("integer-top-key", f"scene: {PANEL_SCENE}\n7: x\nsteps:\n- {{target: e-stop}}\n", "unknown field"),
 ]

@@ -267,3 +267,35 @@ def test_scalar_pd_and_drone_step_match_their_array_form(rng):
         pose = drone.apply_rc(rc)
         np.testing.assert_allclose(pose, nominal, rtol=0, atol=1e-12)
     assert np.abs(nominal[:3] - [0.3, -0.2, 1.0]).max() > 0.05  # it flew somewhere
+
+
+def _log(tmp_path, n=400, **arrays):
+    rows = np.zeros((n, 4))
+    data = {"command": rows, "drone": rows + 0.01, "t": np.arange(n) / 120.0, **arrays}
+    path = tmp_path / "log.npz"
+    np.savez(path, **data)
+    return path
+
+
+@pytest.mark.parametrize(
+    "arrays,fragment",
+    [
+        ({"t": np.float64(3.0)}, "one time"),
+        ({"t": np.zeros((400, 2))}, "one time"),
+        ({"t": np.arange(10) / 120.0}, "one time"),
+        ({"t": np.array(["a"] * 400)}, "real numbers"),
+        ({"t": np.r_[np.arange(399) / 120.0, np.nan]}, "non-decreasing"),
+        ({"t": np.arange(400)[::-1] / 120.0}, "non-decreasing"),
+        ({"command": np.zeros(400, dtype=[("x", float), ("y", float)])}, "real numbers"),
+        ({"command": np.zeros((400, 4), bool)}, "real numbers"),
+        ({"drone": np.full((400, 4), 1e308), "command": np.full((400, 4), -1e308)}, "not finite"),
+    ],
+    ids=["t-0d", "t-2d", "t-short", "t-strings", "t-nan", "t-decreasing", "structured", "bool", "huge-poses"],
+)
+def test_characterize_refuses_malformed_logs(tmp_path, arrays, fragment):
+    """A log whose time stamps or poses cannot be read as numbers is a ValueError naming the
+    file (found by a fault hunt: tracebacks, or inf and NaN returned as Delta-p)."""
+    path = _log(tmp_path, **arrays)
+    with pytest.raises(ValueError, match=fragment) as err:
+        characterize_log(path)
+    assert str(path) in str(err.value)

@@ -22,11 +22,14 @@ def deviations(commanded: np.ndarray, actual: np.ndarray, settle: int = 0) -> di
         raise ValueError(f"commanded and actual must both be (N, 4), got {commanded.shape} and {actual.shape}")
     if not (np.all(np.isfinite(commanded)) and np.all(np.isfinite(actual))):
         raise ValueError("the log holds non-finite poses")
-    err = actual[settle:] - commanded[settle:]
-    if len(err) == 0:
-        raise ValueError("no samples left after settling")
-    err[:, 3] = wrap_angle(err[:, 3])
-    m = np.abs(err).max(axis=0)
+    with np.errstate(over="ignore", invalid="ignore"):  # poses near 1e308 overflow: refused below
+        err = actual[settle:] - commanded[settle:]
+        if len(err) == 0:
+            raise ValueError("no samples left after settling")
+        err[:, 3] = wrap_angle(err[:, 3])
+        m = np.abs(err).max(axis=0)
+    if not np.all(np.isfinite(m)):
+        raise ValueError(f"the deviations are not finite ({m.tolist()}): poses too large to subtract")
     return {"x": float(m[0]), "y": float(m[1]), "z": float(m[2]), "yaw": float(m[3])}
 
 
@@ -43,9 +46,20 @@ def characterize_log(
     for k in ("command", "drone", "t"):
         if k not in data:
             raise ValueError(f"{path}: missing array {k!r}")
+    for k in ("command", "drone", "t"):
+        if data[k].dtype.kind not in "iuf":  # bool, complex, strings, structured records, objects
+            raise ValueError(f"{path}: array {k!r} must hold real numbers, got dtype {data[k].dtype}")
     t = np.asarray(data["t"], float)
+    n = len(data["command"]) if data["command"].ndim else 0
+    if t.ndim != 1 or len(t) != n:
+        raise ValueError(f"{path}: 't' must be one time (s) per row of 'command' ({n}), got shape {t.shape}")
+    if not np.all(np.isfinite(t)) or np.any(np.diff(t) < 0):
+        raise ValueError(f"{path}: 't' must be finite and non-decreasing (s)")
     settle = int(np.searchsorted(t, t[0] + settle_s)) if len(t) else 0
-    dev = deviations(data["command"], data["drone"], settle)
+    try:
+        dev = deviations(data["command"], data["drone"], settle)
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from exc
     if out is not None:
         cfg = (base or Config()).replace(dp=(dev["x"], dev["y"], dev["z"]))
         cfg.dump_yaml(out)

@@ -22,6 +22,7 @@ from jaxview.validate import MAX_COORD, number, numbers, read_yaml
 
 MAX_STEP_S = 3600.0  # s: a step's duration or dwell (the paper's tasks take minutes)
 MAX_STEPS = 1000
+MAX_TASK_S = 7200.0  # s: a task's steps in all (the paper's take under 5 minutes)
 _STEP_KEYS = {"target", "position", "rpy", "duration", "dwell", "name"}
 
 
@@ -117,6 +118,9 @@ def load_task(path: str | Path, scene: Scene | None = None) -> Task:
         duration = number(s.get("duration", 5.0), where, "duration", TaskError, lo=0.0, lo_open=True, hi=MAX_STEP_S)
         dwell = number(s.get("dwell", 2.0), where, "dwell", TaskError, lo=0.0, hi=MAX_STEP_S)
         steps.append(Step(name, pos, rot, float(duration), float(dwell)))
+    total = sum(s.duration + s.dwell for s in steps)
+    if total > MAX_TASK_S:  # the simulator plans every 10 ms goal of the task before it starts
+        raise TaskError(f"{path}: the steps last {total:.0f} s in all, more than the {MAX_TASK_S:.0f} s a task may")
     return Task(str(data.get("name", path.stem)), scene, tuple(steps), str(path))
 
 
