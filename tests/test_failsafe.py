@@ -482,6 +482,34 @@ def test_spoofed_arm_state_is_refused(panel_scene, pilot):
     assert f.summary["arm_refusals"].get("jump", 0) >= 1
 
 
+def test_an_operator_flood_is_read_in_bounded_polls_and_keeps_the_land():
+    """Fault: a flood of garbage datagrams with a land behind it (found by a fault hunt: one
+    poll drained the whole flood, 0.9 s in which the watchdog checked nothing, and the land
+    was dropped by the kernel). Each poll reads at most MAX_PER_POLL datagrams; the land is
+    delivered within the polls that drain the burst."""
+    from jaxview.hw.teleop_udp import MAX_PER_POLL, UdpOperator
+
+    op = UdpOperator(0, peer="127.0.0.1")
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        burst = 2000
+        for _ in range(burst):
+            tx.sendto(b'{"twist": [NaN, 0, 0, 0, 0, 0]}', ("127.0.0.1", op.port))
+        tx.sendto(json.dumps({"land": True}).encode(), ("127.0.0.1", op.port))
+        time.sleep(0.1)
+        actions, polls = [], 0
+        while "land" not in actions and polls < 2 * burst // MAX_PER_POLL:
+            before = op.rejected
+            actions += op.poll().actions
+            assert op.rejected - before <= MAX_PER_POLL
+            polls += 1
+        assert "land" in actions
+        assert polls >= burst // MAX_PER_POLL  # the burst took several polls, not one
+    finally:
+        tx.close()
+        op.close()
+
+
 def test_operator_datagrams_never_kill_the_input():
     """Fault: malformed, non-finite and foreign operator datagrams."""
     from jaxview.hw.teleop_udp import UdpOperator

@@ -14,6 +14,7 @@ datagrams, non-finite twists, unknown frames and foreign senders are counted in
 
 from __future__ import annotations
 
+import contextlib
 import json
 import socket
 import time
@@ -24,6 +25,8 @@ from jaxview.hw.gamepad import OperatorInput
 from jaxview.teleop import FRAMES
 
 MAX_DATAGRAM = 4096
+MAX_PER_POLL = 256  # datagrams read per poll
+RECV_BUFFER = 1 << 20  # bytes asked of the kernel for the socket's queue
 
 
 def parse_message(data: bytes) -> tuple[np.ndarray | None, str | None, list[str]] | None:
@@ -67,6 +70,8 @@ class UdpOperator:
         self, port: int, host: str = "127.0.0.1", peer: str | None = None, hold_s: float = 0.2, clock=time.monotonic
     ):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        with contextlib.suppress(OSError):  # room for a burst, so a land behind it is not dropped by the kernel
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECV_BUFFER)
         self.sock.bind((host, port))
         self.sock.setblocking(False)
         self.port = self.sock.getsockname()[1]
@@ -77,8 +82,11 @@ class UdpOperator:
         self.last_event_t: float | None = None
 
     def poll(self) -> OperatorInput:
+        """The newest twist and the actions of the datagrams waiting, at most `MAX_PER_POLL` of them
+        (a flood must not keep the watchdog thread, which polls, from its other checks: the rest
+        wait for the next poll)."""
         actions: list[str] = []
-        while True:
+        for _ in range(MAX_PER_POLL):
             try:
                 data, addr = self.sock.recvfrom(MAX_DATAGRAM + 1)
             except (BlockingIOError, InterruptedError):
