@@ -469,6 +469,35 @@ def test_poses_alternating_0_3_m_apart_are_refused(panel_scene, pilot):
     assert f.summary["mocap_rejections"].get("jump", 0) >= 95
 
 
+def test_a_persistent_mocap_offset_hovers_then_lands(panel_scene, pilot):
+    """Fault: every mocap pose shifted 1.2 m and staying there, inside the workspace (a rigid body
+    swapped onto other markers). Found by a fault hunt: the gate's reach, growing at 3 m/s from
+    the last accepted pose, let the offset in after 0.4 s and the drone flew 1.2 m off. Now the
+    jumps in a row are refused for good: the pose goes stale, hover, land."""
+
+    class Offset:
+        def __init__(self, sock):
+            self.sock = sock
+
+        def sendto(self, data, addr):
+            if b'"pose"' in data:
+                msg = json.loads(data)
+                msg["pose"][0] += 1.2
+                data = json.dumps(msg).encode()
+            return self.sock.sendto(data, addr)
+
+        def __getattr__(self, name):
+            return getattr(self.sock, name)
+
+    def shift(run, twins):
+        twins.stand_in.out = Offset(twins.stand_in.out)
+
+    f = fly(panel_scene, pilot, duration=6.0, inject=shift)
+    assert "mocap" in f.summary["reason"]
+    assert f.summary["mocap_rejections"].get("persistent jump", 0) >= 10
+    assert_fail_safe(f, hover=False, land_s=LIMITS.pose_land_s + LAND_S)
+
+
 def test_spoofed_arm_state_is_refused(panel_scene, pilot):
     """Fault: an arm target 1.18 rad from the measured joint state."""
 

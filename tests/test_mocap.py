@@ -107,6 +107,26 @@ def test_gate_reanchors_after_a_gap_only_on_agreeing_poses():
     assert g.check([0, 0, 1, 0], 2.05) == "jump"  # the old place is now a jump
 
 
+def test_gate_a_persistent_offset_is_refused_for_good():
+    """The tracked position moves 1.2 m and stays (a rigid body swapped onto other markers), poses
+    arriving all the while: refused as jumps, and once the gap passes reanchor_after_s, for good
+    (found by a fault hunt: the gate re-anchored on it after 0.5 s and the drone flew on the offset).
+    A dropout with no refusals in it still re-anchors (the test above)."""
+    g = PoseGate(confirm=3, reanchor_after_s=0.5, persistent_jumps=10)
+    for i in range(3):
+        assert g.check([0.01 * i, 0, 1, 0], 0.01 * i) is None
+    reasons = [g.check([1.2 + 0.001 * i, 0, 1, 0], 0.03 + 0.01 * i) for i in range(200)]
+    assert reasons[:10] == ["jump"] * 10  # 0.1 s of them at 100 Hz: glitches, so far
+    assert set(reasons[10:]) == {"persistent jump"}  # (at 0.38 s the anchor's 3 m/s reach would have let it in)
+    assert g.anchor.pose == (0.02, 0, 1, 0)
+    assert g.check([0.021, 0, 1, 0], 2.5) == "persistent jump"  # even the old place: stale until landed
+    glitchy = PoseGate(persistent_jumps=10)  # jumps with true poses between them never add up
+    assert glitchy.check([0, 0, 1, 0], -0.01) is None and glitchy.check([0, 0, 1, 0], -0.005) is None
+    for i in range(100):
+        assert glitchy.check([0.001 * i, 0, 1, 0], 0.01 * i) is None
+        assert glitchy.check([1.5, 0, 1, 0], 0.01 * i + 0.005) == "jump"
+
+
 def test_gate_first_pose_is_provisional():
     g = PoseGate(confirm=3)
     assert g.check([1.9, 1.9, 1.9, 0], 0.0) is None  # a bad first pose is served at once ...

@@ -13,7 +13,11 @@ After a gap longer than ``reanchor_after_s`` the drone really has moved, so the
 jump test is not made against the old anchor; instead ``confirm`` consecutive
 poses that agree with each other (each within flight range of the one before)
 are needed, and only the last of them becomes the new anchor: one bad pose
-after a dropout is never trusted. The very first pose is accepted at once but
+after a dropout is never trusted. ``persistent_jumps`` jumps in a row with no
+pose accepted between them are not glitches but the tracked position moving (the
+anchor's reach grows with time, so it would soon let the offset in): from then on
+every pose is refused ("persistent jump"), so the pose goes stale and the drone
+hovers, then lands, instead of flying on an offset position. The very first pose is accepted at once but
 only provisionally: until a second pose agrees with it, poses that disagree
 with it may replace it the same way, so a bad first pose cannot lock out the
 true one.
@@ -62,9 +66,11 @@ class PoseGate:
     reanchor_after_s: float = 0.5  # a longer gap since the last accepted pose: re-anchor
     confirm: int = 3  # consecutive agreeing poses that re-anchor
     max_lead_s: float = 0.05  # a capture time this far past ``t_now`` is in the future
+    persistent_jumps: int = 10  # this many jumps in a row, none accepted between: refuse for good
 
     anchor: StampedPose | None = dataclasses.field(default=None, init=False)
     confirmed: bool = dataclasses.field(default=False, init=False)  # a later pose agreed with the anchor
+    jumps: int = dataclasses.field(default=0, init=False)  # poses refused as jumps since the anchor
     _chain: list[StampedPose] = dataclasses.field(default_factory=list, init=False, repr=False)
 
     def __post_init__(self):
@@ -80,8 +86,11 @@ class PoseGate:
         for name in ("margin_m", "max_speed_mps", "position_noise_m", "max_yaw_rate_rps", "yaw_noise_rad"):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
                 raise ValueError(f"PoseGate: {name} must be a finite number >= 0")
-        if not (self.reanchor_after_s > 0 and self.max_lead_s >= 0 and self.confirm >= 1):
-            raise ValueError("PoseGate: reanchor_after_s > 0, max_lead_s >= 0 and confirm >= 1 are needed")
+        counts_ok = self.confirm >= 1 and self.persistent_jumps >= 1
+        if not (self.reanchor_after_s > 0 and self.max_lead_s >= 0 and counts_ok):
+            raise ValueError(
+                "PoseGate: reanchor_after_s > 0, max_lead_s >= 0, confirm >= 1 and persistent_jumps >= 1 are needed"
+            )
 
     def static_reason(self, pose: Sequence[float]) -> str | None:
         """Why ``pose`` is refused on its own (shape, finiteness, workspace), or None."""
@@ -114,14 +123,21 @@ class PoseGate:
         if sample.t <= self.anchor.t:
             return "replay"
         recent = sample.t - self.anchor.t <= self.reanchor_after_s
+        if self.jumps >= self.persistent_jumps:
+            # poses kept arriving, all far from the anchor: not glitches but the tracked position moving
+            # (a rigid body swapped onto other markers, a calibration glitch). The anchor's reach grows
+            # with time (max_speed_mps), so waiting would let the offset in and fly the drone on it.
+            # Refused for good: the pose goes stale, and the supervisor hovers, then lands.
+            return "persistent jump"
         if recent and within_reach(self.anchor, sample, self):
             return self._accept(sample, confirmed=True)
         if recent and self.confirmed:
+            self.jumps += 1
             return "jump"
         return self._extend_chain(sample)
 
     def _accept(self, sample: StampedPose, confirmed: bool) -> None:
-        self.anchor, self.confirmed = sample, confirmed
+        self.anchor, self.confirmed, self.jumps = sample, confirmed, 0
         self._chain.clear()
         return None
 
