@@ -586,6 +586,34 @@ def test_land_attempts_are_spaced_when_sending_fails_at_once():
     assert time.monotonic() - t0 >= 3 * 0.2 - 0.05 and d.landing and not d.send([10, 0, 0, 0])
 
 
+def test_an_ok_after_an_interrupted_takeoff_is_not_taken_for_the_landing():
+    """Fault: Ctrl-C during the take-off. Its "ok" may arrive late, while the land waits for its
+    own reply (found by a fault hunt: the land's retries stopped on it with the drone still in
+    the air). The first "ok" after an unanswered take-off is not trusted: land is sent again."""
+    from jaxview.hw.tello import TelloDriver
+
+    sent = []
+
+    def takeoff():
+        raise KeyboardInterrupt
+
+    def control(cmd, timeout=None):
+        sent.append(cmd)
+        return True
+
+    fake = types.SimpleNamespace(
+        get_current_state=dict, send_command_without_return=sent.append, send_control_command=control, takeoff=takeoff
+    )
+    d = TelloDriver(tello=fake, response_timeout_s=0.05)
+    with pytest.raises(KeyboardInterrupt):
+        d.takeoff()
+    assert d.land(attempts=3) is True and sent.count("land") == 2
+    answered = TelloDriver(tello=types.SimpleNamespace(**{**vars(fake), "takeoff": lambda: None}))
+    sent.clear()
+    answered.takeoff()
+    assert answered.land(attempts=3) is True and sent.count("land") == 1  # an answered take-off: one land
+
+
 def test_a_stale_reply_is_not_taken_for_the_land_acknowledgement():
     """Fault: a late "ok" of an earlier command waits in djitellopy's reply queue."""
     from jaxview.hw.tello import TelloDriver

@@ -65,6 +65,7 @@ class TelloDriver:
         self.flying = False
         self.landing = False  # latched by the first land(): no rc after it
         self.landed = False  # the drone acknowledged a land
+        self._takeoff_unanswered = False  # a take-off was sent and its reply never read (Ctrl-C, a timeout)
         self.rejected_rc = 0
         self.sent_rc = 0
         self.failed_rc = 0  # rc writes that raised (socket or SDK errors)
@@ -114,7 +115,9 @@ class TelloDriver:
         if self.landing:
             raise RuntimeError("take-off refused: landing already started")
         self.flying = True
+        self._takeoff_unanswered = True
         self.tello.takeoff()  # not under the lock: a land from another thread must not wait 20 s
+        self._takeoff_unanswered = False
 
     def send(self, rc) -> bool:
         """Send body-frame rc integers [forward, left, up, yaw]; False if refused or failed."""
@@ -190,6 +193,12 @@ class TelloDriver:
                 self.tello.last_received_command_timestamp = min(t_last, time.time())
             # djitellopy's land() waits its 7 s default and raises; ask directly
             if self.tello.send_control_command("land", timeout=sdk_timeout(timeout_s)):
+                if self._takeoff_unanswered:
+                    # the take-off's own late "ok" may be what arrived (a drone still climbing ignores a
+                    # land): not proof of landing. Once, then the next attempt's reply counts
+                    self._takeoff_unanswered = False
+                    log.warning("an 'ok' after an unanswered take-off may be the take-off's: sending land again")
+                    return False
                 self.landed, self.flying = True, False
                 with contextlib.suppress(Exception):
                     self.tello.is_flying = False
