@@ -199,8 +199,7 @@ CONFIGS = [
     ("400-digit-int", "search: {global_restarts: " + "9" * 400 + "}\n", "digits"),
     ("5000-digit-hex-int", "search: {global_restarts: 0x" + "F" * 5000 + "}\n", "characters"),
     ("camera-integer-key", "cost: {camera: {1: 2, zoom: 3}}\n", "camera key"),
-    ("search-faster-than-local-step", "rates: {global_hz: 500}\n", "global_hz <= local_hz"),
-    ("local-step-faster-than-control", "rates: {local_hz: 200}\n", "local_hz <= control_hz"),
+    ("search-faster-than-local-step", "rates: {global_hz: 500}\n", "must not exceed rates.local_hz"),
 ]
 
 
@@ -259,9 +258,9 @@ CLOUDS = [
         "header line",
     ),
     (
-        "ascii-ply-1100-byte-line",
-        lambda t: _write(t, "cloud.ply", _ply(t, "1").read_bytes().replace(b"0 0 0\n", b"0 0 " + b"0" * 1100 + b"\n")),
-        "ASCII PLY line",
+        "ascii-ply-300-byte-number",
+        lambda t: _write(t, "cloud.ply", _ply(t, "1").read_bytes().replace(b"0 0 0\n", b"0 0 " + b"0" * 300 + b"\n")),
+        "ASCII PLY number",
     ),
     ("ply-no-end-header", lambda t: _write(t, "cloud.ply", b"ply\nformat ascii 1.0\nelement vertex 1\n"), "end_header"),
     ("points-beyond-1000-m", lambda t: _npy(t, np.array([[0, 0, 0.0]] * 10 + [[1e8, 0, 0]])), "beyond 1000 m"),

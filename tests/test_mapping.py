@@ -171,3 +171,15 @@ def test_a_voxel_too_small_for_the_cloud_is_a_clear_error():
     pts = np.random.default_rng(0).uniform(0, 3, (2000, 3))
     with pytest.raises(CloudError, match="too small"):
         extract_planes(pts, MappingParams(voxel=1e-9))
+
+
+def test_an_ascii_ply_with_long_lines_of_short_numbers_loads(tmp_path):
+    """Reviewed: open3d reads ASCII lines of any length; only a header line of about 1 KiB
+    (the process aborts) or a number of 256 bytes (read as 0) are refused."""
+    extra = [f"property float p{i}" for i in range(300)]
+    header = ["ply", "format ascii 1.0", "element vertex 3", "property float x", "property float y", "property float z"]
+    rows = [" ".join([f"{v:.3f}" for v in xyz] + ["0.125"] * 300) for xyz in ((0, 0, 0), (1, 0, 0), (0, 1, 2))]
+    path = tmp_path / "wide.ply"
+    path.write_text("\n".join([*header, *extra, "end_header", *rows]) + "\n")
+    assert min(len(r) for r in rows) > 1000
+    np.testing.assert_allclose(load_cloud(path), [[0, 0, 0], [1, 0, 0], [0, 1, 2]])

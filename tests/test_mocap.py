@@ -109,22 +109,31 @@ def test_gate_reanchors_after_a_gap_only_on_agreeing_poses():
 
 def test_gate_a_persistent_offset_is_refused_for_good():
     """The tracked position moves 1.2 m and stays (a rigid body swapped onto other markers), poses
-    arriving all the while: refused as jumps, and once the gap passes reanchor_after_s, for good
-    (found by a fault hunt: the gate re-anchored on it after 0.5 s and the drone flew on the offset).
-    A dropout with no refusals in it still re-anchors (the test above)."""
-    g = PoseGate(confirm=3, reanchor_after_s=0.5, persistent_jumps=10)
+    arriving all the while. Found by a fault hunt: the anchor's reach, growing at 3 m/s, let it in
+    after 0.4 s and the drone flew on it. Now the reach grows at burst_speed_mps while poses are
+    refused, and once they have been refused for reanchor_after_s, every pose is refused for good."""
+    g = PoseGate(confirm=3, reanchor_after_s=0.5)
     for i in range(3):
         assert g.check([0.01 * i, 0, 1, 0], 0.01 * i) is None
     reasons = [g.check([1.2 + 0.001 * i, 0, 1, 0], 0.03 + 0.01 * i) for i in range(200)]
-    assert reasons[:10] == ["jump"] * 10  # 0.1 s of them at 100 Hz: glitches, so far
-    assert set(reasons[10:]) == {"persistent jump"}  # (at 0.38 s the anchor's 3 m/s reach would have let it in)
+    assert set(reasons[:49]) == {"jump"}  # within reanchor_after_s of the anchor (t = 0.02 s)
+    assert set(reasons[50:]) == {"persistent jump"}
     assert g.anchor.pose == (0.02, 0, 1, 0)
     assert g.check([0.021, 0, 1, 0], 2.5) == "persistent jump"  # even the old place: stale until landed
-    glitchy = PoseGate(persistent_jumps=10)  # jumps with true poses between them never add up
-    assert glitchy.check([0, 0, 1, 0], -0.01) is None and glitchy.check([0, 0, 1, 0], -0.005) is None
-    for i in range(100):
-        assert glitchy.check([0.001 * i, 0, 1, 0], 0.01 * i) is None
-        assert glitchy.check([1.5, 0, 1, 0], 0.01 * i + 0.005) == "jump"
+
+
+def test_gate_a_burst_of_wrong_solves_does_not_lock_out_the_true_poses():
+    """A 0.2 s burst of wrong solves while the drone flies on at 0.4 m/s, then its true poses:
+    accepted again (reviewed: a first version refused everything after ten jumps)."""
+    g = PoseGate()
+    t, x = 0.0, 0.0
+    for _ in range(10):
+        assert g.check([x, 0, 1, 0], t) is None
+        t, x = t + 0.01, x + 0.004
+    for _ in range(20):
+        assert g.check([x + 1.5, 0, 1, 0], t) == "jump"
+        t, x = t + 0.01, x + 0.004
+    assert g.check([x, 0, 1, 0], t) is None and g.jumps == 0
 
 
 def test_gate_first_pose_is_provisional():

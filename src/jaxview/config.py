@@ -552,10 +552,10 @@ def _validate(cfg: Config) -> None:
     if any(a >= b for a, b in zip(lo, hi, strict=True)):
         raise ValueError(f"config: search.workspace_min {lo} must be below search.workspace_max {hi}")
     r = cfg.rates
-    if not r.global_hz <= r.local_hz <= r.control_hz:
+    if r.global_hz > r.local_hz:
         raise ValueError(
-            f"config: rates must satisfy global_hz <= local_hz <= control_hz (the search runs every few local "
-            f"steps, each local step over one or more control periods), got {r.global_hz}, {r.local_hz}, {r.control_hz}"
+            f"config: rates.global_hz ({r.global_hz}) must not exceed rates.local_hz ({r.local_hz}): "
+            f"the search runs every few local steps"
         )
     if cfg.search.global_screen > cfg.search.global_restarts:
         raise ValueError(

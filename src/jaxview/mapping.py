@@ -14,6 +14,7 @@ parameters). Normals point towards the sensor (free space).
 from __future__ import annotations
 
 import dataclasses
+import re
 from pathlib import Path
 
 import numpy as np
@@ -108,15 +109,29 @@ def _load_numpy_cloud(path: Path, suffix: str) -> np.ndarray:
         raise CloudError(f"{path}: unreadable: {type(exc).__name__}: {exc}") from exc
 
 
-PLY_MAX_LINE = 1000  # bytes: open3d's PLY reader (RPly) aborts the process on an ASCII line of ~1 KiB
+PLY_MAX_LINE = 1000  # bytes: open3d's PLY reader (RPly) aborts the process on a header line of ~1 KiB
+PLY_MAX_WORD = 256  # bytes: RPly reads a longer ASCII number as 0 ("Word too long")
 PLY_MAX_HEADER = 65536  # bytes
+
+
+def _has_long_word(path: Path, n: int, chunk: int = 1 << 24) -> bool:
+    """Whether the file holds a run of ``n`` or more non-whitespace bytes (read in chunks)."""
+    pattern = re.compile(rb"\S{%d,}" % n)
+    tail = b""
+    with open(path, "rb") as fh:
+        while block := fh.read(chunk):
+            if pattern.search(tail + block):
+                return True
+            tail = block[-n:]
+    return False
 
 
 def _check_ply_header(path: Path, size: int) -> None:
     """Refuse a PLY that open3d's reader would crash on or misread: a header without
-    ``end_header`` in its first 64 KiB, a header line (or, in an ASCII file, any line) of
-    `PLY_MAX_LINE` bytes or more (RPly aborts the whole process on one: no exception to
-    catch), or a header that claims more vertices than the file (or the cap) can hold."""
+    ``end_header`` in its first 64 KiB, a header line of `PLY_MAX_LINE` bytes or more (RPly
+    aborts the whole process on one: no exception to catch), in an ASCII file a number of
+    `PLY_MAX_WORD` bytes or more (read as 0), or a header that claims more vertices than the
+    file (or the cap) can hold."""
     with open(path, "rb") as fh:
         head = fh.read(PLY_MAX_HEADER)
     end = head.find(b"end_header")
@@ -125,12 +140,8 @@ def _check_ply_header(path: Path, size: int) -> None:
     lines = head[:end].split(b"\n")
     if max(len(line) for line in lines) >= PLY_MAX_LINE:
         raise CloudError(f"{path}: a PLY header line of {PLY_MAX_LINE} bytes or more (open3d's reader aborts on it)")
-    if any(line.split()[:2] == [b"format", b"ascii"] for line in lines):
-        data = np.fromfile(path, np.uint8)
-        breaks = np.flatnonzero(data == ord("\n"))
-        longest = int(np.max(np.diff(np.r_[-1, breaks, len(data)]))) - 1
-        if longest >= PLY_MAX_LINE:
-            raise CloudError(f"{path}: an ASCII PLY line of {longest} bytes (open3d's reader aborts at {PLY_MAX_LINE})")
+    if any(line.split()[:2] == [b"format", b"ascii"] for line in lines) and _has_long_word(path, PLY_MAX_WORD):
+        raise CloudError(f"{path}: an ASCII PLY number of {PLY_MAX_WORD} bytes or more (open3d's reader reads it as 0)")
     for line in lines:
         parts = line.split()
         if len(parts) == 3 and parts[:2] == [b"element", b"vertex"]:

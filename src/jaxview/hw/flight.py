@@ -162,8 +162,9 @@ class HardwareRun:
         # (t s, rc (4,), pose (4,), command (4,)) per control tick, when asked for (~0.5 kB per tick)
         self.flight_log: list[tuple] | None = [] if flight_log else None
         self.ticks = {"control": 0, "plan": 0, "search": 0, "hover": 0, "moving": 0, "arm_refused": 0}
-        self._arm_fresh_t = clock()  # the arm's last fresh joint state (the preflight checks the first)
+        self._arm_fresh_t = clock()  # the arm's last fresh joint state (the preflight waits for the first)
         self._operator_lost_t: float | None = None  # since when the operator's device reports disconnected
+        self._operator_seen = False  # the device reported connected at least once
 
     # ------------------------------------------------------------------ faults
     def fault(self, what: str) -> None:
@@ -190,10 +191,10 @@ class HardwareRun:
     # ------------------------------------------------------------------ control (120 Hz)
     def health(self) -> tuple[Health, Stamped]:
         """This tick's `Health` and the command it judged (one snapshot of both)."""
-        now = self.clock()
         pose, pose_age = self.mocap.latest()
         with self.lock:
             cmd, faults = self.command, tuple(self.faults)
+        now = self.clock()  # after the snapshot: a command stamped while it was taken is not from the future
         return Health(
             command_age=None if cmd.t is None else now - cmd.t,
             command_ok=cmd.ok,
@@ -261,13 +262,15 @@ class HardwareRun:
             return
         if inp is None:
             return
-        if getattr(inp, "connected", True) is False:  # a gamepad unplugged: its land button is gone too
+        connected = getattr(inp, "connected", True) is not False
+        if connected:
+            self._operator_seen, self._operator_lost_t = True, None
+        elif self._operator_seen:  # unplugged in flight: its land button is gone too (never plugged: allowed)
             now = self.clock()
             self._operator_lost_t = now if self._operator_lost_t is None else self._operator_lost_t
             if now - self._operator_lost_t > self.limits.operator_lost_s:
                 self.fault(f"the operator's input device disconnected {now - self._operator_lost_t:.1f} s ago")
-        else:
-            self._operator_lost_t = None
+                self._operator_seen = False  # one fault
         try:
             actions = [a for a in (getattr(inp, "actions", ()) or ()) if a in ACTIONS]
             twist = np.asarray(getattr(inp, "twist", np.zeros(6)), float)
@@ -387,6 +390,13 @@ class HardwareRun:
             pose, age = self.mocap.latest()
         if pose is None or age > self.limits.pose_hover_s:
             raise PreflightError("no fresh motion-capture pose of the drone: not taking off")
+        if self.franka is not None:
+            q, q_age = self.franka.state()
+            while (q is None or q_age is None or not q_age <= 0.2) and self.clock() < deadline:
+                time.sleep(0.02)
+                q, q_age = self.franka.state()
+            if q is None or q_age is None or not q_age <= 0.2:
+                raise PreflightError("no fresh joint state from the arm: not taking off")
         battery = self.tello.battery()
         if battery is not None and battery <= self.limits.min_battery_pct:
             raise PreflightError(f"battery {battery:.0f} %: not taking off")

@@ -13,11 +13,13 @@ After a gap longer than ``reanchor_after_s`` the drone really has moved, so the
 jump test is not made against the old anchor; instead ``confirm`` consecutive
 poses that agree with each other (each within flight range of the one before)
 are needed, and only the last of them becomes the new anchor: one bad pose
-after a dropout is never trusted. ``persistent_jumps`` jumps in a row with no
-pose accepted between them are not glitches but the tracked position moving (the
-anchor's reach grows with time, so it would soon let the offset in): from then on
-every pose is refused ("persistent jump"), so the pose goes stale and the drone
-hovers, then lands, instead of flying on an offset position. The very first pose is accepted at once but
+after a dropout is never trusted. While poses are refused as jumps, the anchor's
+reach stops growing (it would let a persistent offset in within a fraction of a
+second), and true poses near the anchor still pass; a gap that the gate's own jump
+refusals made (poses kept arriving for ``reanchor_after_s``, none near the anchor)
+is not a dropout but the tracked position moving: from then on every pose is
+refused ("persistent jump"), so the pose goes stale and the drone hovers, then
+lands, instead of flying on an offset position. The very first pose is accepted at once but
 only provisionally: until a second pose agrees with it, poses that disagree
 with it may replace it the same way, so a bad first pose cannot lock out the
 true one.
@@ -66,11 +68,12 @@ class PoseGate:
     reanchor_after_s: float = 0.5  # a longer gap since the last accepted pose: re-anchor
     confirm: int = 3  # consecutive agreeing poses that re-anchor
     max_lead_s: float = 0.05  # a capture time this far past ``t_now`` is in the future
-    persistent_jumps: int = 10  # this many jumps in a row, none accepted between: refuse for good
+    burst_speed_mps: float = 1.0  # the reach's growth while poses are refused as jumps (a Tello tracks at 0.4)
 
     anchor: StampedPose | None = dataclasses.field(default=None, init=False)
     confirmed: bool = dataclasses.field(default=False, init=False)  # a later pose agreed with the anchor
     jumps: int = dataclasses.field(default=0, init=False)  # poses refused as jumps since the anchor
+    _first_jump_t: float = dataclasses.field(default=0.0, init=False, repr=False)  # capture time of the first
     _chain: list[StampedPose] = dataclasses.field(default_factory=list, init=False, repr=False)
 
     def __post_init__(self):
@@ -83,14 +86,12 @@ class PoseGate:
                 raise ValueError("PoseGate: the workspace bounds are 3 numbers (m) each")
             if not all(lo < hi for lo, hi in zip(self.workspace_min, self.workspace_max, strict=True)):
                 raise ValueError("PoseGate: workspace_min must be below workspace_max")
-        for name in ("margin_m", "max_speed_mps", "position_noise_m", "max_yaw_rate_rps", "yaw_noise_rad"):
+        speeds = ("max_speed_mps", "burst_speed_mps", "max_yaw_rate_rps")
+        for name in ("margin_m", "position_noise_m", "yaw_noise_rad", *speeds):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
                 raise ValueError(f"PoseGate: {name} must be a finite number >= 0")
-        counts_ok = self.confirm >= 1 and self.persistent_jumps >= 1
-        if not (self.reanchor_after_s > 0 and self.max_lead_s >= 0 and counts_ok):
-            raise ValueError(
-                "PoseGate: reanchor_after_s > 0, max_lead_s >= 0, confirm >= 1 and persistent_jumps >= 1 are needed"
-            )
+        if not (self.reanchor_after_s > 0 and self.max_lead_s >= 0 and self.confirm >= 1):
+            raise ValueError("PoseGate: reanchor_after_s > 0, max_lead_s >= 0 and confirm >= 1 are needed")
 
     def static_reason(self, pose: Sequence[float]) -> str | None:
         """Why ``pose`` is refused on its own (shape, finiteness, workspace), or None."""
@@ -123,18 +124,34 @@ class PoseGate:
         if sample.t <= self.anchor.t:
             return "replay"
         recent = sample.t - self.anchor.t <= self.reanchor_after_s
-        if self.jumps >= self.persistent_jumps:
-            # poses kept arriving, all far from the anchor: not glitches but the tracked position moving
-            # (a rigid body swapped onto other markers, a calibration glitch). The anchor's reach grows
-            # with time (max_speed_mps), so waiting would let the offset in and fly the drone on it.
-            # Refused for good: the pose goes stale, and the supervisor hovers, then lands.
+        if self.jumps and not recent:
+            # poses kept arriving for reanchor_after_s, none near the anchor: not a dropout to recover
+            # from but the tracked position moving (a rigid body swapped onto other markers, a
+            # calibration glitch). Refused for good: the pose goes stale, the supervisor hovers, then lands
             return "persistent jump"
-        if recent and within_reach(self.anchor, sample, self):
+        if recent and self._reachable(sample):
             return self._accept(sample, confirmed=True)
         if recent and self.confirmed:
+            if not self.jumps:
+                self._first_jump_t = sample.t
             self.jumps += 1
             return "jump"
         return self._extend_chain(sample)
+
+    def _reachable(self, sample: StampedPose) -> bool:
+        """Within reach of the anchor. While poses are being refused as jumps, the reach grows at
+        ``burst_speed_mps`` only, not ``max_speed_mps`` (which would let a persistent offset in
+        within a fraction of a second); true poses of a drone flying on through the burst still pass."""
+        if not self.jumps:
+            return within_reach(self.anchor, sample, self)
+        head = self.max_speed_mps * (self._first_jump_t - self.anchor.t)
+        step = math.dist(self.anchor.pose[:3], sample.pose[:3])
+        turn = abs(wrap_angle(sample.pose[3] - self.anchor.pose[3]))
+        dt = sample.t - self.anchor.t
+        return (
+            step <= head + self.burst_speed_mps * (sample.t - self._first_jump_t) + self.position_noise_m
+            and turn <= self.max_yaw_rate_rps * dt + self.yaw_noise_rad
+        )
 
     def _accept(self, sample: StampedPose, confirmed: bool) -> None:
         self.anchor, self.confirmed, self.jumps = sample, confirmed, 0

@@ -109,12 +109,15 @@ def outside_geofence(pose, lo, hi, margin: float) -> bool:
     return bool(np.any(p < np.asarray(lo) - margin) or np.any(p > np.asarray(hi) + margin))
 
 
+AGE_JITTER_S = 0.05  # s: an age this far below zero is clock jitter between threads, not garbage
+
+
 def _finite_non_negative(v) -> bool:
     try:
         f = float(v)
     except (TypeError, ValueError):
         return False
-    return math.isfinite(f) and f >= 0.0
+    return math.isfinite(f) and f >= -AGE_JITTER_S
 
 
 def land_reason(h: Health, limits: SafetyLimits, geofence=None) -> str | None:

@@ -72,6 +72,9 @@ class UdpOperator:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         with contextlib.suppress(OSError):  # room for a burst, so a land behind it is not dropped by the kernel
             self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECV_BUFFER)
+        # Linux caps it at net.core.rmem_max (stock 212992, doubled for bookkeeping): a longer flood still
+        # drops datagrams, so an operator's sender should repeat a land until the flight ends
+        self.recv_buffer = self.sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
         self.sock.bind((host, port))
         self.sock.setblocking(False)
         self.port = self.sock.getsockname()[1]
