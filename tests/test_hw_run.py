@@ -95,6 +95,15 @@ def test_rc_calibration_refuses_a_log_that_shows_nothing():
         fit_rc_scale(t, np.tile([20.0, 0, 10, 5], (500, 1)), np.tile([0, 0, 1.0, 0], (500, 1)))
     with pytest.raises(ValueError, match="finite"):
         fit_rc_scale(t, np.full((500, 4), np.nan), np.zeros((500, 4)))
+    # found by a fault hunt: time stamps in nanoseconds fitted 1e11 rc per m/s, which the hardware YAML took
+    log = rc_step_log(10.0, PDGains(), seed=0)
+    with pytest.raises(ValueError, match="in seconds"):
+        fit_rc_scale(log["t"] * 1e9, log["rc"], log["drone"])
+    from jaxview.hw.config import HardwareConfig, HardwareConfigError
+
+    with pytest.raises(HardwareConfigError, match="per_mps_h"):
+        HardwareConfig.from_dict({"rc": {"per_mps_h": 1.0e11}}, "lab.yaml")
+    assert HardwareConfig.from_dict({"rc": {"per_mps_h": 90.0}}, "lab.yaml").rc.per_mps_h == 90.0
 
 
 def test_characterize_rc_cli(tmp_path):

@@ -118,7 +118,13 @@ def load_hardware_config(path: str | Path) -> HardwareConfig:
     return hw
 
 
-_RANGES = {"port": (1, 65535), "listen_port": (0, 65535), "restarts": (1, validate.MAX_RESTARTS)}
+_RANGES = {
+    "port": (1, 65535),
+    "listen_port": (0, 65535),
+    "restarts": (1, validate.MAX_RESTARTS),
+    # the rc calibration: the config's own pd bounds (rc integers per m/s or rad/s)
+    **{k: (0, 1000.0) for k in ("per_mps_h", "per_mps_v", "per_radps")},
+}
 
 
 def _value(kind, value, where: str, name: str):

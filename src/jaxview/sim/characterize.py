@@ -124,6 +124,9 @@ def fit_rc_scale(t, rc, pose, lags_s=LAGS_S, smooth_s: float = 0.1) -> dict[str,
         raise ValueError(f"need t (N,), rc (N, 4) and drone (N, 4); got {t.shape}, {rc.shape}, {pose.shape}")
     if len(t) < 100 or not (np.all(np.isfinite(rc)) and np.all(np.isfinite(pose)) and np.all(np.diff(t) > 0)):
         raise ValueError("the log needs >= 100 finite samples at increasing times")
+    step = float(np.median(np.diff(t)))
+    if not 1e-4 <= step <= 1.0:  # nanoseconds, or a frame counter, fit nonsense scales
+        raise ValueError(f"the log's median time step is {step:.3g}: t must be in seconds at a control rate")
     v = body_velocity(t, pose, smooth_s)
     axes = {"h": [0, 1], "v": [2], "yaw": [3]}
     best = None
@@ -142,6 +145,8 @@ def fit_rc_scale(t, rc, pose, lags_s=LAGS_S, smooth_s: float = 0.1) -> dict[str,
     for name, (gain, _) in fit.items():
         if not gain > 0:
             raise ValueError(f"axis {name}: the log does not show the drone moving with its rc commands")
+        if not 1.0 / gain <= 1000.0:  # the config's bound on rc per m/s (rad/s)
+            raise ValueError(f"axis {name}: a fitted {1.0 / gain:.3g} rc per unit speed, beyond the 1000 allowed")
     return {
         "rc_per_mps_h": 1.0 / fit["h"][0],
         "rc_per_mps_v": 1.0 / fit["v"][0],
