@@ -199,6 +199,7 @@ CONFIGS = [
     ("400-digit-int", "search: {global_restarts: " + "9" * 400 + "}\n", "digits"),
     ("5000-digit-hex-int", "search: {global_restarts: 0x" + "F" * 5000 + "}\n", "characters"),
     ("camera-integer-key", "cost: {camera: {1: 2, zoom: 3}}\n", "camera key"),
+    ("repeated-key", "cost: {w1: 60}\ncost: {w2: 70}\n", "appears twice"),
     ("search-faster-than-local-step", "rates: {global_hz: 500}\n", "must not exceed rates.local_hz"),
 ]
 

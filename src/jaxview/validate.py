@@ -31,7 +31,8 @@ MAX_VOLUME_RESOLUTION = 256  # cells per side of a cost volume: 256^3 x 3 float3
 
 
 class _BoundedLoader(yaml.SafeLoader):
-    """PyYAML's safe loader without aliases, with a depth limit and bounded integers."""
+    """PyYAML's safe loader without aliases, with a depth limit, bounded integers and no
+    repeated keys (PyYAML keeps the last of them silently: a typo'd copy would win)."""
 
     def compose_node(self, parent, index):
         if self.check_event(yaml.AliasEvent):
@@ -46,6 +47,20 @@ class _BoundedLoader(yaml.SafeLoader):
             return super().compose_node(parent, index)
         finally:
             self._depth -= 1
+
+    def construct_mapping(self, node, deep=False):
+        if isinstance(node, yaml.MappingNode):
+            seen = set()
+            for key_node, _ in node.value:
+                key = self.construct_object(key_node, deep=True)
+                if isinstance(key, list | dict):
+                    continue  # unhashable: PyYAML's own error follows
+                if key in seen:
+                    raise yaml.constructor.ConstructorError(
+                        None, None, f"the key {key!r} appears twice in one mapping", key_node.start_mark
+                    )
+                seen.add(key)
+        return super().construct_mapping(node, deep=deep)
 
     def construct_yaml_int(self, node):
         digits = len(str(node.value))  # every character of the literal: 0x.., 0o.. and 0b.. too
