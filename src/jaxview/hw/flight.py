@@ -41,6 +41,12 @@ log = logging.getLogger("jaxview.hw")
 
 ACTIONS = ("takeoff", "land", "toggle_next", "toggle_prev", "select", "gripper")
 TWIST_HOLD_S = 0.2  # an operator twist older than this is zero (input lost: the arm stops)
+ARM_FRESH_S = 0.2  # an arm joint state older than this is not followed (the arm holds)
+
+
+def fresh_arm_state(q, age) -> bool:
+    """Whether an arm backend's ``state()`` (joint angles, age s) is fresh enough to act on."""
+    return q is not None and age is not None and age <= ARM_FRESH_S
 
 
 class PreflightError(RuntimeError):
@@ -205,7 +211,7 @@ class HardwareRun:
             battery_pct=self.tello.battery(),
             faults=faults,
             land_requested=self.land_requested,
-            rc_age=self.tello.rc_age() if hasattr(self.tello, "rc_age") else None,
+            rc_age=self.tello.rc_age(),
         ), cmd
 
     def control_tick(self) -> bool:
@@ -326,7 +332,7 @@ class HardwareRun:
         if self.franka is None:
             return
         q, q_age = self.franka.state()
-        if q is None or q_age is None or not q_age <= 0.2:
+        if not fresh_arm_state(q, q_age):
             # no fresh joint state: send nothing, the arm holds; the planner would keep avoiding the arm
             # where it last was, so an arm silent for arm_silent_s is a fault (hover, then land)
             if self.clock() - self._arm_fresh_t > self.limits.arm_silent_s:
@@ -392,10 +398,10 @@ class HardwareRun:
             raise PreflightError("no fresh motion-capture pose of the drone: not taking off")
         if self.franka is not None:
             q, q_age = self.franka.state()
-            while (q is None or q_age is None or not q_age <= 0.2) and self.clock() < deadline:
+            while not fresh_arm_state(q, q_age) and self.clock() < deadline:
                 time.sleep(0.02)
                 q, q_age = self.franka.state()
-            if q is None or q_age is None or not q_age <= 0.2:
+            if not fresh_arm_state(q, q_age):
                 raise PreflightError("no fresh joint state from the arm: not taking off")
         battery = self.tello.battery()
         if battery is not None and battery <= self.limits.min_battery_pct:

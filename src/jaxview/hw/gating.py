@@ -43,15 +43,14 @@ class StampedPose:
     t: float  # capture time (s)
 
 
-def within_reach(a: StampedPose, b: StampedPose, gate: PoseGate) -> bool:
-    """Whether the drone can get from ``a`` to ``b`` (b later) at the gate's speed and yaw-rate limits."""
+def within_reach(a: StampedPose, b: StampedPose, gate: PoseGate, travel_m: float | None = None) -> bool:
+    """Whether the drone can get from ``a`` to ``b`` (b later) at the gate's speed and yaw-rate limits;
+    ``travel_m``: how far (m) it may have flown instead of ``max_speed_mps`` times the time between."""
     dt = b.t - a.t
     step = math.dist(a.pose[:3], b.pose[:3])
     turn = abs(wrap_angle(b.pose[3] - a.pose[3]))
-    return (
-        step <= gate.max_speed_mps * dt + gate.position_noise_m
-        and turn <= gate.max_yaw_rate_rps * dt + gate.yaw_noise_rad
-    )
+    travel = gate.max_speed_mps * dt if travel_m is None else travel_m
+    return step <= travel + gate.position_noise_m and turn <= gate.max_yaw_rate_rps * dt + gate.yaw_noise_rad
 
 
 @dataclasses.dataclass
@@ -144,14 +143,9 @@ class PoseGate:
         within a fraction of a second); true poses of a drone flying on through the burst still pass."""
         if not self.jumps:
             return within_reach(self.anchor, sample, self)
-        head = self.max_speed_mps * (self._first_jump_t - self.anchor.t)
-        step = math.dist(self.anchor.pose[:3], sample.pose[:3])
-        turn = abs(wrap_angle(sample.pose[3] - self.anchor.pose[3]))
-        dt = sample.t - self.anchor.t
-        return (
-            step <= head + self.burst_speed_mps * (sample.t - self._first_jump_t) + self.position_noise_m
-            and turn <= self.max_yaw_rate_rps * dt + self.yaw_noise_rad
-        )
+        travel = self.max_speed_mps * (self._first_jump_t - self.anchor.t)
+        travel += self.burst_speed_mps * (sample.t - self._first_jump_t)
+        return within_reach(self.anchor, sample, self, travel_m=travel)
 
     def _accept(self, sample: StampedPose, confirmed: bool) -> None:
         self.anchor, self.confirmed, self.jumps = sample, confirmed, 0

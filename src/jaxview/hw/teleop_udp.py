@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import socket
 import time
 
@@ -23,6 +24,8 @@ import numpy as np
 
 from jaxview.hw.gamepad import OperatorInput
 from jaxview.teleop import FRAMES
+
+log = logging.getLogger("jaxview.hw.teleop_udp")
 
 MAX_DATAGRAM = 4096
 MAX_PER_POLL = 256  # datagrams read per poll
@@ -75,6 +78,8 @@ class UdpOperator:
         # Linux caps it at net.core.rmem_max (stock 212992, doubled for bookkeeping): a longer flood still
         # drops datagrams, so an operator's sender should repeat a land until the flight ends
         self.recv_buffer = self.sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+        if self.recv_buffer < RECV_BUFFER:
+            log.warning("operator socket: the kernel gave %d of %d receive bytes", self.recv_buffer, RECV_BUFFER)
         self.sock.bind((host, port))
         self.sock.setblocking(False)
         self.port = self.sock.getsockname()[1]

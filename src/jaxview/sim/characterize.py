@@ -46,7 +46,6 @@ def characterize_log(
     for k in ("command", "drone", "t"):
         if k not in data:
             raise ValueError(f"{path}: missing array {k!r}")
-    for k in ("command", "drone", "t"):
         if data[k].dtype.kind not in "iuf":  # bool, complex, strings, structured records, objects
             raise ValueError(f"{path}: array {k!r} must hold real numbers, got dtype {data[k].dtype}")
     t = np.asarray(data["t"], float)
