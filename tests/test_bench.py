@@ -11,6 +11,7 @@ from jaxview.bench import (
     alternate_objective,
     dense_reference,
     local_budget,
+    large_buffers,
     step_op_counts,
     summary,
     term_costs,
@@ -47,6 +48,20 @@ def test_step_op_counts_profile_the_compiled_loop(panel_scene):
     counts = step_op_counts(planner, panel_scene.drone_start, np.asarray(panel_scene.q0))
     assert counts["loop_body_ops"] > counts["loop_body_fusions"] > 50
     assert counts["entry_ops"] > counts["entry_fusions"] > 0
+    # no buffer over XLA:CPU's sequential threshold: the step's kernels run on the calling thread
+    assert counts["large_buffers"] == 0
+
+
+def test_large_buffers_finds_arrays_over_the_threshold():
+    """Top-level results over 512 bytes are found, with their size; fusion insides are not."""
+
+    def text(n):
+        return jax.jit(lambda x: jnp.sin(x) * 2.0).lower(jnp.zeros(n, jnp.float32)).compile().as_text()
+
+    assert large_buffers(text(128)) == []  # 512 bytes: at the threshold
+    found = large_buffers(text(200))
+    assert found and found[0][0] == 800
+    assert large_buffers(text(200), limit=1000) == []
 
 
 def test_term_costs_time_the_terms_and_their_sum(panel_scene):

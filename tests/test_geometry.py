@@ -462,7 +462,7 @@ def _refine_case(rng, n=12):
 def test_refine_nearest_is_a_lower_bound_exact_below_the_cap(rng, k):
     for _ in range(50):
         bound, exact = _refine_case(rng)
-        got = np.asarray(geo.refine_nearest(bound, lambda idx, exact=exact: exact[idx], k))
+        got = np.asarray(geo.refine_nearest(bound, lambda take, exact=exact: take(exact), k))
         b, e = np.asarray(bound), np.asarray(exact)
         cap = np.sort(b)[k]  # the (k+1)-th smallest bound
         assert np.all(got >= b - 1e-12) and np.all(got <= e + 1e-12)
@@ -478,7 +478,7 @@ def test_refine_nearest_is_continuous_where_the_ranking_swaps(rng):
 
     def at(b0):
         b = bound.at[0].set(b0).at[1].set(0.5)
-        return np.asarray(geo.refine_nearest(b, lambda idx: jnp.maximum(exact[idx], b[idx]), k))
+        return np.asarray(geo.refine_nearest(b, lambda take: jnp.maximum(take(exact), take(b)), k))
 
     bound = bound.at[2:].set(jnp.asarray([0.7, 0.75]))
     before, after = at(0.5 - 1e-7), at(0.5 + 1e-7)
@@ -489,9 +489,9 @@ def test_refine_nearest_skips_invalid_items_and_takes_all_when_k_covers_them(rng
     bound, exact = _refine_case(rng, n=6)
     valid = jnp.asarray([False, True, True, True, True, True])
     bound = bound.at[0].set(-1.0)  # the nearest, but padding
-    got = np.asarray(geo.refine_nearest(bound, lambda idx: exact[idx], 2, valid))
+    got = np.asarray(geo.refine_nearest(bound, lambda take: take(exact), 2, valid))
     assert got[0] == -1.0  # not refined: left at its bound
-    np.testing.assert_allclose(geo.refine_nearest(bound, lambda idx: exact if idx is None else exact[idx], 6), exact)
+    np.testing.assert_allclose(geo.refine_nearest(bound, lambda take: exact if take is None else take(exact), 6), exact)
 
 
 def test_nearest_plane_distances_match_every_plane_exact(rng, panel_scene):
@@ -530,13 +530,13 @@ def test_nearest_refinement_takes_numpy_inputs(panel_scene):
 def test_refine_nearest_with_few_valid_items_k0_and_its_gradient(rng):
     bound, exact = _refine_case(rng, n=6)
     valid = jnp.asarray([True, True, False, False, False, False])
-    got = np.asarray(geo.refine_nearest(bound, lambda idx: exact[idx], 4, valid))
+    got = np.asarray(geo.refine_nearest(bound, lambda take: take(exact), 4, valid))
     np.testing.assert_allclose(got[:2], np.asarray(exact)[:2])  # both valid items refined, exact
-    np.testing.assert_array_equal(geo.refine_nearest(bound, lambda idx: exact[idx], 0), bound)  # k = 0: the bounds
+    np.testing.assert_array_equal(geo.refine_nearest(bound, lambda take: take(exact), 0), bound)  # k = 0: the bounds
 
     def f(scale):  # a smooth path through the refinement: its gradient against central differences
         b = bound * scale
-        return jnp.sum(geo.refine_nearest(b, lambda idx: b[idx] * 1.3, 3))
+        return jnp.sum(geo.refine_nearest(b, lambda take: take(b) * 1.3, 3))
 
     g = jax.grad(f)(1.0)
     fd = (f(1.0 + 1e-6) - f(1.0 - 1e-6)) / 2e-6
@@ -555,3 +555,75 @@ def test_interior_edges_distance_is_the_line_distance_only_inside_both_edges():
     # broadcasting over pairs, and a finite gradient in both branches
     grad = jax.grad(lambda p: jnp.sum(geo.interior_edges_distance(p1, d1, jnp.stack([p, p + 0.8 * d2 * 2]), d2)))(p2)
     assert np.isfinite(np.asarray(grad)).all() and float(grad[2]) == pytest.approx(1.0, abs=1e-6)
+
+
+# --------------------------------------------------------------------------- blocked and one-hot forms
+@pytest.mark.parametrize("drone_side", [False, True])
+def test_blocked_ray_penetration_equals_one_block(rng, drone_side):
+    """`rays_planes_penetration` in blocks of 8 rays x 16 planes (9 rays, 20 planes in a
+    capacity of 32: two blocks each way) equals the one-block computation, value and gradient."""
+    planes = Planes.from_list([random_plane(rng, f"p{i}", spread=0.6) for i in range(20)], capacity=32, dtype=F64)
+    apex = jnp.asarray([0.1, 0.0, 0.05])
+    cut = 0
+    for _ in range(20):
+        cam = jnp.asarray(rng.uniform(-1.0, 1.0, 3))
+
+        def depth(c, fn):
+            return fn(geo.viewing_ray_origins(c, jnp.asarray([0.05, 0.05, 0.02])), apex, planes, drone_side)
+
+        blocked, whole = depth(cam, geo.rays_planes_penetration), depth(cam, geo.ray_block_penetration)
+        np.testing.assert_array_equal(blocked, whole)
+        cut += int(np.sum(np.asarray(whole) > 0.0))
+        g_blocked = jax.grad(lambda c: depth(c, geo.rays_planes_penetration).sum())(cam)
+        g_whole = jax.grad(lambda c: depth(c, geo.ray_block_penetration).sum())(cam)
+        np.testing.assert_allclose(g_blocked, g_whole, atol=1e-12)
+    assert cut >= 10  # planes do cut the hulls: the comparison is not of zeros alone
+
+
+def test_nearest_ranks_are_a_stable_argsort(rng):
+    for _ in range(50):
+        key = jnp.asarray(rng.integers(0, 5, 12).astype(float))  # many ties
+        key = key.at[rng.integers(0, 12)].set(jnp.inf)
+        expected = np.empty(12, int)
+        expected[np.argsort(np.asarray(key), kind="stable")] = np.arange(12)
+        np.testing.assert_array_equal(geo.nearest_ranks(key), expected)
+
+
+@pytest.mark.parametrize("k", [0, 1, 3, 5])
+def test_refine_nearest_one_hot_equals_gather(rng, k):
+    """The two picks refine the same items in the same order: equal values and gradients,
+    with ties and invalid items, under jit and vmap."""
+    bound = jnp.asarray(np.round(rng.uniform(0.0, 1.0, (64, 8)), 1))  # rounded: ties
+    valid = jnp.asarray(rng.uniform(size=(64, 8)) > 0.2)
+
+    def refined(b, v, pick):
+        return geo.refine_nearest(b, lambda take: take(b) * 1.3 + 0.01 * take(jnp.arange(8.0)), k, v, pick)
+
+    one_hot = jax.jit(jax.vmap(lambda b, v: refined(b, v, "one_hot")))(bound, valid)
+    gather = jax.jit(jax.vmap(lambda b, v: refined(b, v, "gather")))(bound, valid)
+    np.testing.assert_array_equal(one_hot, gather)
+    g1 = jax.grad(lambda b: refined(b, valid[0], "one_hot").sum())(bound[0])
+    g2 = jax.grad(lambda b: refined(b, valid[0], "gather").sum())(bound[0])
+    np.testing.assert_array_equal(g1, g2)
+    with pytest.raises(ValueError, match="pick"):
+        geo.refine_nearest(bound[0], lambda take: take(bound[0]), 2, pick="sort")
+
+
+def test_signed_distances_are_the_same_with_either_pick(rng, panel_scene):
+    """c1's and c2's distances (the nearest 4 slabs, the nearest 3 segments) with one-hot picks
+    equal the gathered ones on random drone positions of the bundled scene."""
+    planes = panel_scene.to_planes(dtype=F64)
+    half = jnp.asarray([0.14, 0.14, 0.04])
+    pts = jnp.asarray(np.linspace([0.0, 0.0, 0.2], [0.4, 0.1, 1.0], 7))
+    centers = jnp.asarray(rng.uniform([-1.5, -1.5, 0.2], [1.5, 1.5, 1.8], (300, 3)))
+
+    def both(c, pick):
+        return (
+            geo.signed_box_planes_distance(c, half, planes, nearest=4, pick=pick),
+            geo.signed_polyline_box_distance(pts, c, half, nearest=3, pick=pick),
+        )
+
+    a = jax.jit(jax.vmap(lambda c: both(c, "one_hot")))(centers)
+    b = jax.jit(jax.vmap(lambda c: both(c, "gather")))(centers)
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_allclose(x, y, rtol=0, atol=1e-12)

@@ -113,11 +113,36 @@ def dense_reference(planner: ViewpointPlanner, drone, q, resolution: int, refine
     }
 
 
+# XLA:CPU runs a computation's kernels in sequence on the calling thread when none of its
+# buffers is larger than this (bytes; its thunk executor's threshold, jaxlib 0.10.2), and hands
+# each kernel to its thread pool otherwise, which costs a single pose's solve about 1.6x
+SEQUENTIAL_BUFFER_BYTES = 512
+_DTYPE_BYTES = {"pred": 1, "s8": 1, "u8": 1, "f16": 2, "bf16": 2, "s16": 2, "u16": 2, "f64": 8, "s64": 8, "u64": 8}
+
+
+def large_buffers(hlo_text: str, limit: int = SEQUENTIAL_BUFFER_BYTES) -> list[tuple[int, str]]:
+    """(bytes, instruction) of every array result larger than ``limit`` bytes in compiled HLO
+    text, largest first: the top-level instructions of its computations (not the insides of
+    fusions, which stay in registers; tuples are not counted)."""
+    out = []
+    for block in re.split(r"\n(?=\S.*\{\n)", hlo_text):
+        if block.lstrip().startswith("%fused_computation"):
+            continue
+        for m in re.finditer(r"^\s*(?:ROOT )?%(\S+) = (\w+)\[([\d,]*)\]\S* [\w-]+\(", block, flags=re.M):
+            name, dtype, dims = m.groups()
+            size = int(np.prod([int(d) for d in dims.split(",") if d])) * _DTYPE_BYTES.get(dtype, 4)
+            if size > limit:
+                out.append((size, name))
+    return sorted(out, reverse=True)
+
+
 def step_op_counts(planner: ViewpointPlanner, drone, q) -> dict:
     """A static profile of the compiled local step: how many top-level HLO instructions (and
     of them fusions, each one kernel XLA:CPU dispatches) its solver loop body and its entry
-    computation hold. A single state's evaluation is overhead-bound, so the body's
-    instruction count sets an iteration's cost."""
+    computation hold, and how many of their buffers are larger than
+    `SEQUENTIAL_BUFFER_BYTES` (any one makes XLA:CPU dispatch the step's kernels to its thread
+    pool). A single state's evaluation is overhead-bound, so the body's instruction count
+    sets an iteration's cost."""
     drone = np.asarray(drone, float)
     args = (planner._pose(drone, "drone"), drone.astype(np.float32), planner.arm_state(q), planner.planes)
     text = planner._step.lower(*args, *planner._params()).compile().as_text()
@@ -135,6 +160,7 @@ def step_op_counts(planner: ViewpointPlanner, drone, q) -> dict:
         "loop_body_fusions": body["fusion"],
         "entry_ops": sum(entry.values()),
         "entry_fusions": entry["fusion"],
+        "large_buffers": len(large_buffers(text)),
     }
 
 

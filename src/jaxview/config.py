@@ -91,6 +91,9 @@ class CostParams:
     segments, nearest by their SAT lower bound, get the exact distance in c1 and c2
     (`geometry.refine_nearest`; the others keep the bound, which g only sees when that
     many pairs lie within its reach of 3 sigma). A large value makes every pair exact.
+    ``exact_pick`` (static): how those are picked, ``"one_hot"`` (default: fewer kernels,
+    faster for the solves) or ``"gather"`` (faster in batches of many thousands; the
+    cost maps use it whatever this says); the same values either way.
 
     View constants: ``f_fov`` (-), ``d_min`` (m), ``sigma`` (m) and ``P`` (-)
     of g(x) = exp(-(x^2/(2 sigma^2))^P), ``theta_ref`` (rad), ``eps`` (m).
@@ -120,6 +123,7 @@ class CostParams:
     occlusion_model: str = static("rays")
     exact_planes: int = static(4)
     exact_segments: int = static(3)
+    exact_pick: str = static("one_hot")
     f_fov: float = 2.0
     d_min: float = 0.3
     sigma: float = 0.1
@@ -471,6 +475,7 @@ PAPER_OVERRIDES: dict[str, Any] = {"objectives": "paper", "w7": 100.0, "occlusio
 CHOICES: dict[str, tuple[str, ...]] = {
     "cost.objectives": ("jaxview", "paper"),
     "cost.occlusion_model": ("rays", "cone"),
+    "cost.exact_pick": ("one_hot", "gather"),
 }
 
 # The allowed range of every field (dotted path -> bounds of `validate.number`; tuples element-wise).

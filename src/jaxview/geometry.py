@@ -215,8 +215,33 @@ def relative_projection(points: jax.Array, axes: jax.Array, centers: jax.Array) 
     return per_point + points[:, None, 2] * axes[None, :, 2] - dot3(centers, axes)[None, :]
 
 
+SMALL_BLOCK = (8, 16)  # rays x planes per block of `rays_planes_penetration`: 128 float32, 512 bytes
+
+
 def rays_planes_penetration(origins: jax.Array, apex: jax.Array, planes: Planes, drone_side: bool = False) -> jax.Array:
-    """(C,) how deep each plane cuts the viewing hull (m, >= 0), from its rays.
+    """(C,) how deep each plane cuts the viewing hull (m, >= 0), from its rays
+    (`ray_block_penetration`), computed in blocks of at most `SMALL_BLOCK` rays x planes.
+
+    Why blocks: XLA:CPU runs a compiled loop's kernels one after another on the calling
+    thread when every buffer is at most 512 bytes, and hands each kernel to its thread pool
+    otherwise; the 9 rays x 16 planes of the viewing hull (576 bytes) were the only larger
+    buffers in the local step, which then cost 0.93-1.06 ms and 1.4 ms of CPU a step
+    against 0.58-0.65 ms and 0.67 ms in blocks (jaxlib 0.10.2; README, "Performance").
+    The same values: the blocks' maxima over rays, concatenated over planes."""
+    n_rays, n_planes = SMALL_BLOCK
+    columns = []
+    for j in range(0, planes.center.shape[0], n_planes):
+        block = jax.tree_util.tree_map(lambda a, j=j: a[j : j + n_planes], planes)
+        depth = None
+        for i in range(0, origins.shape[0], n_rays):
+            d = ray_block_penetration(origins[i : i + n_rays], apex, block, drone_side)
+            depth = d if depth is None else jnp.maximum(depth, d)
+        columns.append(depth)
+    return columns[0] if len(columns) == 1 else jnp.concatenate(columns)
+
+
+def ray_block_penetration(origins: jax.Array, apex: jax.Array, planes: Planes, drone_side: bool = False) -> jax.Array:
+    """(C,) how deep each plane cuts the viewing hull (m, >= 0), from its rays, in one block.
 
     For each ray (origin -> apex) and plane rectangle (mid-surface) this is
     the exact minimum translation that separates them: the ray stops touching
@@ -540,12 +565,38 @@ def segment_box_distance(p, q, center, half) -> jax.Array:
     return jnp.minimum(jnp.min(ends), jnp.min(segments_distance(p, q, starts, stops)))
 
 
-def refine_nearest(bound: jax.Array, exact_at, k: int, valid: jax.Array | None = None) -> jax.Array:
+def nearest_ranks(key: jax.Array) -> jax.Array:
+    """(N,) int32 rank of each item of ``key`` (N,) in ascending order, ties to the lower
+    index (the order of a stable sort, and of `jax.lax.top_k` on ``-key``), from N^2
+    elementwise comparisons instead of a sort."""
+    n = key.shape[-1]
+    index = jnp.arange(n)
+    before = (key[None, :] < key[:, None]) | ((key[None, :] == key[:, None]) & (index[None, :] < index[:, None]))
+    return jnp.sum(before, axis=-1, dtype=jnp.int32)
+
+
+def one_hot_take(hot: jax.Array, a: jax.Array) -> jax.Array:
+    """(k, ...) the items of ``a`` (N, ...) that the one-hot rows ``hot`` (k, N) pick, by a
+    select and a sum (exact: one term is non-zero) instead of a gather."""
+    a = jnp.asarray(a)
+    mask = hot.reshape(hot.shape + (1,) * (a.ndim - 1))
+    if a.dtype == jnp.bool_:
+        return jnp.any(mask & a[None], axis=1)
+    return jnp.sum(jnp.where(mask, a[None], jnp.zeros((), a.dtype)), axis=1)
+
+
+PICKS = ("one_hot", "gather")  # how `refine_nearest` picks its k items
+
+
+def refine_nearest(
+    bound: jax.Array, exact_at, k: int, valid: jax.Array | None = None, pick: str = "one_hot"
+) -> jax.Array:
     """(N,) distances (m) from cheap lower bounds ``bound`` (N,), refined by an exact
-    distance for the ``k`` nearest by bound: ``exact_at(idx)`` gives the exact (signed)
-    distances (k,) of the items ``idx`` (k,), or of all N for ``idx=None``. Invalid items
-    (``valid`` False) rank last: they are picked only when fewer than k + 1 items are valid,
-    and their values are then whatever ``exact_at`` gives (callers mask them).
+    distance for the ``k`` nearest by bound: ``exact_at(take)`` gives the exact (signed)
+    distances (k,) of the items that ``take`` picks (``take(a)`` maps any per-item array
+    a (N, ...) to theirs, (k, ...), nearest first), or of all N for ``take=None``. Invalid
+    items (``valid`` False) rank last: they are picked only when fewer than k + 1 items are
+    valid, and their values are then whatever ``exact_at`` gives (callers mask them).
 
     Refined item i: max(bound_i, min(exact_i, cap)), cap = the (k+1)-th smallest bound;
     the others keep their bound. So the result is a lower bound of the exact distance,
@@ -553,22 +604,38 @@ def refine_nearest(bound: jax.Array, exact_at, k: int, valid: jax.Array | None =
     k is closer than cap), and continuous where the ranking changes (the item leaving and
     the one entering both read cap there). The collision terms use it because their g
     vanishes beyond a few sigma: with cap past that reach, they are exact at the cost of k
-    exact distances instead of N. With k >= N, every item is exact."""
+    exact distances instead of N. With k >= N, every item is exact.
+
+    ``pick``: ``"one_hot"`` ranks by `nearest_ranks` and picks by `one_hot_take` (no sort,
+    gather or scatter: fewer, fusible kernels, which is what a single pose's solve is bound
+    by; the local step 0.94-1.12 -> 0.80-0.83 ms); ``"gather"``, a top-k, a gather and a
+    scatter (cheaper per pose in batches of many thousands, as the cost map). The same
+    items in the same order either way (ties to the lower index), so the same values."""
     n = bound.shape[-1]
     if k >= n:
         return exact_at(None)
+    if pick not in PICKS:
+        raise ValueError(f"pick must be one of {PICKS}, got {pick!r}")
     key = bound if valid is None else jnp.where(valid, bound, jnp.inf)
-    neg, idx = jax.lax.top_k(-key, k + 1)
-    near, cap = idx[:k], -neg[k]
-    refined = jnp.maximum(bound[near], jnp.minimum(exact_at(near), cap))
-    return bound.at[near].set(refined)
+    if pick == "gather":
+        neg, idx = jax.lax.top_k(-key, k + 1)
+        near, cap = idx[:k], -neg[k]
+        refined = jnp.maximum(bound[near], jnp.minimum(exact_at(lambda a: jnp.asarray(a)[near]), cap))
+        return bound.at[near].set(refined)
+    rank = nearest_ranks(key)
+    hot = rank[None, :] == jnp.arange(k)[:, None]  # (k, N): row r picks the item of rank r
+    cap = jnp.sum(jnp.where(rank == k, key, jnp.zeros((), key.dtype)))  # the (k+1)-th smallest key
+
+    def take(a):
+        return one_hot_take(hot, a)
+
+    refined = jnp.maximum(take(bound), jnp.minimum(exact_at(take), cap))
+    return jnp.where(rank < k, one_hot_take(hot.T, refined), bound)
 
 
-def _take_planes(planes: Planes, idx: jax.Array) -> Planes:
-    return jax.tree_util.tree_map(lambda a: jnp.asarray(a)[idx], planes)
-
-
-def signed_box_planes_distance(center: jax.Array, half: jax.Array, planes: Planes, nearest: int | None = None):
+def signed_box_planes_distance(
+    center: jax.Array, half: jax.Array, planes: Planes, nearest: int | None = None, pick: str = "one_hot"
+):
     """(C,) signed distance (m) of an axis-aligned box to every plane slab: the exact
     Euclidean distance when disjoint, minus the exact penetration depth when they overlap
     (the sign and the depth from the SAT of `box_planes_separation`). Tested against a
@@ -576,19 +643,21 @@ def signed_box_planes_distance(center: jax.Array, half: jax.Array, planes: Plane
 
     ``nearest``: only the ``nearest`` slabs by SAT bound get the exact distance
     (`refine_nearest`: exact for every slab closer than the next SAT bound, a lower
-    bound beyond); None: all of them."""
+    bound beyond; ``pick`` as there); None: all of them."""
     sat = box_planes_separation(center, half, planes)
 
-    def exact_at(idx):
-        sub, s = (planes, sat) if idx is None else (_take_planes(planes, idx), sat[idx])
+    def exact_at(take):
+        sub, s = (planes, sat) if take is None else (jax.tree_util.tree_map(take, planes), take(sat))
         return jnp.where(s > 0.0, box_slabs_distance(center, half, sub), s)
 
     if nearest is None:
         return exact_at(None)
-    return refine_nearest(sat, exact_at, nearest, planes.mask)
+    return refine_nearest(sat, exact_at, nearest, planes.mask, pick)
 
 
-def signed_polyline_box_distance(points: jax.Array, center, half, nearest: int | None = None) -> jax.Array:
+def signed_polyline_box_distance(
+    points: jax.Array, center, half, nearest: int | None = None, pick: str = "one_hot"
+) -> jax.Array:
     """(K-1,) signed distance (m) of each segment of a polyline (K, 3) to an
     axis-aligned box: exact when disjoint, minus the SAT depth when overlapping;
     ``nearest`` as in `signed_box_planes_distance` (the segments nearest by SAT exact)."""
@@ -596,10 +665,10 @@ def signed_polyline_box_distance(points: jax.Array, center, half, nearest: int |
     p, q = points[:-1], points[1:]
     sat = jax.vmap(lambda a, b: segment_box_separation(a, b, center, half))(p, q)
 
-    def exact_at(idx):
-        a, b, s = (p, q, sat) if idx is None else (p[idx], q[idx], sat[idx])
+    def exact_at(take):
+        a, b, s = (p, q, sat) if take is None else (take(p), take(q), take(sat))
         return jnp.where(s > 0.0, jax.vmap(lambda a, b: segment_box_distance(a, b, center, half))(a, b), s)
 
     if nearest is None:
         return exact_at(None)
-    return refine_nearest(sat, exact_at, nearest)
+    return refine_nearest(sat, exact_at, nearest, pick=pick)

@@ -58,7 +58,7 @@ def d_dr_pl(x, ctx: Context, cfg: CostParams) -> jax.Array:
     minus the exact penetration depth when intersecting, for the ``exact_planes`` nearest
     slabs by SAT bound; for the others (farther than the next bound) their SAT lower bound."""
     return geo.signed_box_planes_distance(
-        x[:3], collision_half_extents(cfg, x.dtype), ctx.planes, nearest=cfg.exact_planes
+        x[:3], collision_half_extents(cfg, x.dtype), ctx.planes, nearest=cfg.exact_planes, pick=cfg.exact_pick
     )
 
 
@@ -67,7 +67,9 @@ def d_dr_mc(x, ctx: Context, cfg: CostParams) -> jax.Array:
     capsules of radius ``robot_width``; exact when apart, minus the depth inside (the
     ``exact_segments`` segments nearest by SAT bound exact, as in `d_dr_pl`)."""
     half = collision_half_extents(cfg, x.dtype)
-    seg = geo.signed_polyline_box_distance(ctx.collision_polyline, x[:3], half, nearest=cfg.exact_segments)
+    seg = geo.signed_polyline_box_distance(
+        ctx.collision_polyline, x[:3], half, nearest=cfg.exact_segments, pick=cfg.exact_pick
+    )
     return jnp.min(seg) - cfg.robot_width
 
 

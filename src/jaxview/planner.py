@@ -10,6 +10,7 @@ keypoints. Kernels receive only the config sections they read: `CostParams`
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from collections.abc import Callable
 from functools import partial
@@ -206,7 +207,9 @@ def _view_costs(ctx: ob.Context, cost: CostParams, states: jax.Array) -> jax.Arr
 
 
 def view_cost_points(arm_state: ArmState, planes: Planes, cost: CostParams, positions, *, arm: ArmFn):
-    """View + collision cost (c1..c7, fov) at positions (..., 3) (m), yaw facing the EE."""
+    """View + collision cost (c1..c7, fov) at positions (..., 3) (m), yaw facing the EE
+    (nearest pairs picked by gather: cheaper in maps of many thousands of positions)."""
+    cost = dataclasses.replace(cost, exact_pick="gather")
     ctx = arm_context(arm, arm_state, planes, jnp.zeros(4, positions.dtype))
     ee = ctx.arm_points[-1]
     flat = positions.reshape(-1, 3)
