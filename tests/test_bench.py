@@ -10,8 +10,8 @@ import jaxview as jv
 from jaxview.bench import (
     alternate_objective,
     dense_reference,
-    local_budget,
     large_buffers,
+    local_budget,
     step_op_counts,
     summary,
     term_costs,
