@@ -43,9 +43,10 @@ def minimize_box(
     tiny, huge = 1e-10, 1e10
 
     def body(i, state):
-        """Iteration 0 evaluates the start (inside the loop: XLA:CPU runs a loop body as one
-        sequence, where straight-line code pays a thread hand-off per op, measured 4x the
-        cost of an iteration); then each iteration tries one projected BB step."""
+        """Iteration 0 evaluates the start (inside the loop: one compiled body for every
+        evaluation; measured 4x cheaper than a separate evaluation before the loop while the
+        step's kernels still went to XLA's thread pool, see `geometry.rays_planes_penetration`);
+        then each iteration tries one projected BB step."""
         z, v, g, alpha, accepted, v0 = state
         first = i == 0
         z_try = jnp.where(first, z, jnp.clip(z - alpha * g, lo, hi))
