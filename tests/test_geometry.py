@@ -564,19 +564,22 @@ def test_blocked_ray_penetration_equals_one_block(rng, drone_side):
     capacity of 32: two blocks each way) equals the one-block computation, value and gradient."""
     planes = Planes.from_list([random_plane(rng, f"p{i}", spread=0.6) for i in range(20)], capacity=32, dtype=F64)
     apex = jnp.asarray([0.1, 0.0, 0.05])
+
+    def depth(c, fn):
+        return fn(geo.viewing_ray_origins(c, jnp.asarray([0.05, 0.05, 0.02])), apex, planes, drone_side)
+
+    blocked_depth = jax.jit(lambda c: depth(c, geo.rays_planes_penetration))
+    whole_depth = jax.jit(lambda c: depth(c, geo.ray_block_penetration))
+    blocked_grad = jax.jit(jax.grad(lambda c: depth(c, geo.rays_planes_penetration).sum()))
+    whole_grad = jax.jit(jax.grad(lambda c: depth(c, geo.ray_block_penetration).sum()))
     cut = 0
     for _ in range(20):
         cam = jnp.asarray(rng.uniform(-1.0, 1.0, 3))
 
-        def depth(c, fn):
-            return fn(geo.viewing_ray_origins(c, jnp.asarray([0.05, 0.05, 0.02])), apex, planes, drone_side)
-
-        blocked, whole = depth(cam, geo.rays_planes_penetration), depth(cam, geo.ray_block_penetration)
+        blocked, whole = blocked_depth(cam), whole_depth(cam)
         np.testing.assert_array_equal(blocked, whole)
         cut += int(np.sum(np.asarray(whole) > 0.0))
-        g_blocked = jax.grad(lambda c: depth(c, geo.rays_planes_penetration).sum())(cam)
-        g_whole = jax.grad(lambda c: depth(c, geo.ray_block_penetration).sum())(cam)
-        np.testing.assert_allclose(g_blocked, g_whole, atol=1e-12)
+        np.testing.assert_allclose(blocked_grad(cam), whole_grad(cam), atol=1e-12)
     assert cut >= 10  # planes do cut the hulls: the comparison is not of zeros alone
 
 
