@@ -198,16 +198,14 @@ def test_segments_distance_against_scipy_on_1000_cases(rng):
 def test_hull_slab_sign_against_lp_and_rays_bound_exact(rng):
     half = np.array([0.05, 0.05, 0.02])
     missed_depths, agree = [], 0
+    separation = jax.jit(geo.hull_slab_separation)
+    penetration = jax.jit(lambda cam, h, apex, P: geo.rays_planes_penetration(geo.viewing_ray_origins(cam, h), apex, P))
     for _ in range(1000):
         plane = random_plane(rng)
         P, slab = slab_of(plane)
         cam, apex = rng.uniform(-1, 1, 3), rng.uniform(-0.6, 0.6, 3)
-        exact = float(geo.hull_slab_separation(jnp.asarray(cam), jnp.asarray(half), jnp.asarray(apex), *slab))
-        rays = float(
-            geo.rays_planes_penetration(
-                geo.viewing_ray_origins(jnp.asarray(cam), jnp.asarray(half)), jnp.asarray(apex), P
-            )[0]
-        )
+        exact = float(separation(jnp.asarray(cam), jnp.asarray(half), jnp.asarray(apex), *slab))
+        rays = float(penetration(jnp.asarray(cam), jnp.asarray(half), jnp.asarray(apex), P)[0])
         lp = ref_hull_intersects_slab(cam, half, apex, plane)
         if abs(exact) > 1e-7:
             assert (exact < 0) == lp
