@@ -120,12 +120,17 @@ SEQUENTIAL_BUFFER_BYTES = 512
 _DTYPE_BYTES = {"pred": 1, "s8": 1, "u8": 1, "f16": 2, "bf16": 2, "s16": 2, "u16": 2, "f64": 8, "s64": 8, "u64": 8}
 
 
+def hlo_computations(hlo_text: str) -> list[str]:
+    """Compiled HLO text split into its computations (each block starts with its header line)."""
+    return re.split(r"\n(?=\S.*\{\n)", hlo_text)
+
+
 def large_buffers(hlo_text: str, limit: int = SEQUENTIAL_BUFFER_BYTES) -> list[tuple[int, str]]:
     """(bytes, instruction) of every array result larger than ``limit`` bytes in compiled HLO
     text, largest first: the top-level instructions of its computations (not the insides of
     fusions, which stay in registers; tuples are not counted)."""
     out = []
-    for block in re.split(r"\n(?=\S.*\{\n)", hlo_text):
+    for block in hlo_computations(hlo_text):
         if block.lstrip().startswith("%fused_computation"):
             continue
         for m in re.finditer(r"^\s*(?:ROOT )?%(\S+) = (\w+)\[([\d,]*)\]\S* [\w-]+\(", block, flags=re.M):
@@ -146,7 +151,7 @@ def step_op_counts(planner: ViewpointPlanner, drone, q) -> dict:
     drone = np.asarray(drone, float)
     args = (planner._pose(drone, "drone"), drone.astype(np.float32), planner.arm_state(q), planner.planes)
     text = planner._step.lower(*args, *planner._params()).compile().as_text()
-    blocks = re.split(r"\n(?=\S.*\{\n)", text)
+    blocks = hlo_computations(text)
 
     def ops(block: str) -> collections.Counter:
         return collections.Counter(re.findall(r"^\s*(?:ROOT )?%\S+ = \S+ ([\w-]+)\(", block, flags=re.M))
