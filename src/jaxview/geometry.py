@@ -307,8 +307,12 @@ def segments_closest(p1, q1, p2, q2) -> tuple[jax.Array, jax.Array, jax.Array]:
     The math runs on the x, y, z components as separate arrays, so that the broadcast
     axes (rays x segments, say) are the innermost, vectorised ones and no (..., 3)
     intermediate is formed (measured 1.5-2x on the vmapped gradients of c2 and c7)."""
+    return segments_closest_components(*([jnp.asarray(a)[..., i] for i in range(3)] for a in (p1, q1, p2, q2)))
+
+
+def segments_closest_components(p1, q1, p2, q2) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """`segments_closest` of points given as [x, y, z] lists of broadcasting arrays."""
     small = 1e-12
-    p1, q1, p2, q2 = ([jnp.asarray(a)[..., i] for i in range(3)] for a in (p1, q1, p2, q2))
     d1 = [q - p for p, q in zip(p1, q1, strict=True)]
     d2 = [q - p for p, q in zip(p2, q2, strict=True)]
     r = [a - b for a, b in zip(p1, p2, strict=True)]

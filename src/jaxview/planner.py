@@ -10,7 +10,6 @@ keypoints. Kernels receive only the config sections they read: `CostParams`
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 from collections.abc import Callable
 from functools import partial
@@ -20,6 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxview import batched, xla_flags
 from jaxview import geometry as geo
 from jaxview import objectives as ob
 from jaxview.alternates import distinct_best
@@ -207,15 +207,19 @@ def _view_costs(ctx: ob.Context, cost: CostParams, states: jax.Array) -> jax.Arr
 
 
 def view_cost_points(arm_state: ArmState, planes: Planes, cost: CostParams, positions, *, arm: ArmFn):
-    """View + collision cost (c1..c7, fov) at positions (..., 3) (m), yaw facing the EE
-    (nearest pairs picked by gather: cheaper in maps of many thousands of positions)."""
-    cost = dataclasses.replace(cost, exact_pick="gather")
+    """View + collision cost (c1..c7, fov) at positions (..., 3) (m), yaw facing the EE.
+
+    Maps hold many thousands of positions, so c1 and c2 run in the pose-innermost layout
+    of `jaxview.batched` (the same values to float32 rounding; the cost map 500^2 1.05 ->
+    0.63 s, and 0.43 s with XLA's fusion emitters, which `compiled_kernels` turns on for
+    this kernel alone). The flight's own costs (`view_cost_poses`, the local step, the
+    search) stay on the per-pose path, so that they compare bit for bit."""
     ctx = arm_context(arm, arm_state, planes, jnp.zeros(4, positions.dtype))
     ee = ctx.arm_points[-1]
     flat = positions.reshape(-1, 3)
     yaw = jnp.arctan2(ee[1] - flat[:, 1], ee[0] - flat[:, 0])
     states = jnp.concatenate([flat, yaw[:, None]], axis=1)
-    return _view_costs(ctx, cost, states).reshape(positions.shape[:-1])
+    return batched.total_costs(states, ctx, cost, ob.VIEW_COLLISION_TERMS).reshape(positions.shape[:-1])
 
 
 def view_cost_poses(arm_state: ArmState, planes: Planes, cost: CostParams, poses, *, arm: ArmFn):
@@ -253,7 +257,7 @@ def compiled_kernels(arm: ArmFn, mesh=None) -> SimpleNamespace:
         search=jax.jit(partial(global_candidates, arm=arm, mesh=mesh), static_argnames=("n",)),
         distinct=jax.jit(distinct_best, static_argnames=("k",)),
         cost=jax.jit(partial(weighted_cost_kernel, arm=arm), static_argnames=("terms",)),
-        points_cost=jax.jit(partial(view_cost_points, arm=arm)),
+        points_cost=jax.jit(partial(view_cost_points, arm=arm), compiler_options=xla_flags.map_compiler_options()),
         poses_cost=jax.jit(partial(view_cost_poses, arm=arm)),
         track=jax.jit(partial(track_step, arm=arm)),
         clearance=jax.jit(partial(clearance_points, arm=arm)),

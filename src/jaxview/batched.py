@@ -1,0 +1,281 @@
+"""Many poses at once: the view + collision cost of N drone states with the pose batch in
+the innermost, vectorised dimension (the cost maps' kernel).
+
+`jax.vmap` of the per-pose objectives puts the batch first and the x, y, z axis last,
+so every (N, C, 3) intermediate is read with a stride of 3 and XLA materialises most of
+them: c1 over a 500^2 cost map took 0.7 s, its SAT bound of 16 planes alone 107 ms.
+Here a vector is a list of its three components, each an array of shape (N, 1) for the
+poses or (C,) for the planes, so that every distance is elementwise over (N, C) and
+fuses into a few loops (that SAT bound: 5 ms; c1 0.16 s with every slab's exact
+distance). Same formulas as `jaxview.geometry` and `jaxview.objectives`, step for step,
+and tested equal to them (``tests/test_batched.py``). Only c1 and c2 gain from it: the
+viewing-ray terms c6 and c7 and the pose-only ones (c3, c4, c5, fov) measured as fast or
+faster vmapped per pose, so `total_costs` vmaps those.
+
+Forward values only: the solvers differentiate the per-pose objectives, and the flight's
+own costs stay on that path so that they compare bit for bit.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from jaxview import geometry as geo
+from jaxview import objectives as ob
+from jaxview.config import CostParams
+from jaxview.types import Context, Planes
+
+Vec = list  # [x, y, z]: three arrays that broadcast together
+
+
+
+def components(a: jax.Array) -> Vec:
+    """[a[..., 0], a[..., 1], a[..., 2]]."""
+    return [a[..., i] for i in range(3)]
+
+
+def vdot(a: Vec, b: Vec) -> jax.Array:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def vcross(a: Vec, b: Vec) -> Vec:
+    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+
+
+def vnorm(a: Vec) -> jax.Array:
+    return geo.safe_sqrt(vdot(a, a))
+
+
+def _cross_e(k: int, s: Vec) -> Vec:
+    """e_k x s, as `geometry._cross_e`."""
+    zero = jnp.zeros_like(s[0])
+    x, y, z = s
+    return [(zero, -z, y), (z, zero, -x), (-y, x, zero)][k]
+
+
+def _signs():
+    return [tuple(float(v) for v in s) for s in geo._CORNER_SIGNS]
+
+
+# --------------------------------------------------------------------------- c1: box vs plane slabs
+def box_planes_separation(p: Vec, half, planes: Planes) -> jax.Array:
+    """(N, C) `geometry.box_planes_separation` of the boxes centred at p ((N, 1) each)."""
+    c, u, v, n = (components(x) for x in (planes.center, planes.u, planes.v, planes.normal))
+    a, b, t = planes.half_size[:, 0], planes.half_size[:, 1], planes.half_thickness
+    delta = [c[i] - p[i] for i in range(3)]
+    au, av, an = ([jnp.abs(x) for x in s] for s in (u, v, n))
+    gap = None
+
+    def keep(g):
+        nonlocal gap
+        gap = g if gap is None else jnp.maximum(gap, g)
+
+    # box normals e_k (max over k first, as the reference's max over its last axis)
+    box_gap = None
+    for k in range(3):
+        g = jnp.abs(delta[k]) - half[k] - (au[k] * a + av[k] * b + an[k] * t)
+        box_gap = g if box_gap is None else jnp.maximum(box_gap, g)
+    keep(box_gap)
+    for s_axis, abs_s, s_half in ((u, au, a), (v, av, b), (n, an, t)):
+        keep(jnp.abs(vdot(delta, s_axis)) - (abs_s[0] * half[0] + abs_s[1] * half[1] + abs_s[2] * half[2]) - s_half)
+    slab_r_cross = {
+        "u": [an[k] * b + av[k] * t for k in range(3)],
+        "v": [an[k] * a + au[k] * t for k in range(3)],
+        "n": [av[k] * a + au[k] * b for k in range(3)],
+    }
+    for key, s_axis, abs_s in (("u", u, au), ("v", v, av), ("n", n, an)):
+        box_r = [
+            abs_s[2] * half[1] + abs_s[1] * half[2],
+            abs_s[2] * half[0] + abs_s[0] * half[2],
+            abs_s[1] * half[0] + abs_s[0] * half[1],
+        ]
+        s_cross_delta = vcross(s_axis, delta)
+        cross_gap = None
+        for k in range(3):
+            w_sq = 1.0 - s_axis[k] * s_axis[k]
+            ok = w_sq > geo.AXIS_EPS
+            w_norm = jnp.sqrt(jnp.where(ok, w_sq, 1.0))
+            g = jnp.where(ok, (jnp.abs(s_cross_delta[k]) - box_r[k] - slab_r_cross[key][k]) / w_norm, geo.NEG)
+            cross_gap = g if cross_gap is None else jnp.maximum(cross_gap, g)
+        keep(cross_gap)
+    return gap
+
+
+def _interior_edges_distance(p1: Vec, d1: Vec, p2: Vec, d2: Vec) -> jax.Array:
+    """`geometry.interior_edges_distance` on component lists."""
+    r = [p1[i] - p2[i] for i in range(3)]
+    a, e, b = vdot(d1, d1), vdot(d2, d2), vdot(d1, d2)
+    c, f = vdot(d1, r), vdot(d2, r)
+    normal = vcross(d1, d2)
+    denom = vdot(normal, normal)
+    ok = denom > geo.AXIS_EPS * a * e
+    safe = jnp.where(ok, denom, 1.0)
+    s = (b * f - c * e) / safe
+    t = (a * f - b * c) / safe
+    inside = ok & (jnp.abs(s) <= 1.0) & (jnp.abs(t) <= 1.0)
+    return jnp.where(inside, jnp.abs(vdot(r, normal)) * jax.lax.rsqrt(safe), geo.FAR)
+
+
+def box_slabs_distance(p: Vec, half, planes: Planes) -> jax.Array:
+    """(N, C) `geometry.box_slabs_distance` (exact when disjoint) of the boxes at p."""
+    c, u, v, n = (components(x) for x in (planes.center, planes.u, planes.v, planes.normal))
+    a, b, t = planes.half_size[:, 0], planes.half_size[:, 1], planes.half_thickness
+    slab_axes, slab_half = (u, v, n), (a, b, t)
+    d = [c[i] - p[i] for i in range(3)]
+    best = None
+
+    def keep(x):
+        nonlocal best
+        best = x if best is None else jnp.minimum(best, x)
+
+    for s in _signs():  # the box's corners to each slab
+        r = [s[i] * half[i] - d[i] for i in range(3)]
+        keep(vnorm([jnp.maximum(jnp.abs(vdot(r, ax)) - h, 0.0) for ax, h in zip(slab_axes, slab_half, strict=True)]))
+    for s in _signs():  # each slab's corners to the box
+        corner = [d[i] + s[0] * a * u[i] + s[1] * b * v[i] + s[2] * t * n[i] for i in range(3)]
+        keep(vnorm([jnp.maximum(jnp.abs(corner[i]) - half[i], 0.0) for i in range(3)]))
+    zero = jnp.zeros_like(d[0])
+    for k in range(3):  # edge pairs along each axis w = e_k x s
+        free = [1.0 if i == k else 0.0 for i in range(3)]
+        for j in range(3):
+            s_axis, s_half = slab_axes[j], slab_half[j]
+            w = _cross_e(k, s_axis)
+            flip = jnp.where(vdot(w, d) < 0.0, -1.0, 1.0)
+            w = [w[i] * flip for i in range(3)]
+            tie = geo.TIE_TOL * jnp.sqrt(vdot(w, w))
+
+            def box_support(toward, w=w, tie=tie, free=free):
+                side = [jnp.where(jnp.abs(w[i]) <= tie, jnp.sign(toward[i] - p[i]), jnp.sign(w[i])) for i in range(3)]
+                return [p[i] + (1.0 - free[i]) * side[i] * half[i] for i in range(3)]
+
+            def slab_support(toward, w=w, tie=tie, j=j):
+                mid = list(c)
+                rel = [toward[i] - c[i] for i in range(3)]
+                for i, (ax, h) in enumerate(zip(slab_axes, slab_half, strict=True)):
+                    if i == j:
+                        continue
+                    wa = vdot(w, ax)
+                    side = jnp.where(jnp.abs(wa) <= tie, -jnp.sign(vdot(rel, ax)), jnp.sign(wa))
+                    mid = [mid[m] - side * h * ax[m] for m in range(3)]
+                return mid
+
+            slab_mid = slab_support(box_support(c))
+            box_mid = box_support(slab_mid)
+            slab_mid = slab_support(box_mid)
+            box_mid = box_support(slab_mid)
+            box_half_edge = [zero + free[i] * half[i] for i in range(3)]
+            slab_half_edge = [s_half * s_axis[i] for i in range(3)]
+            keep(_interior_edges_distance(box_mid, box_half_edge, slab_mid, slab_half_edge))
+    return best
+
+
+def nearest_ranks(key: jax.Array) -> jax.Array:
+    """(N, C) `geometry.nearest_ranks` of each row of ``key`` (N, C)."""
+    idx = jnp.arange(key.shape[-1])
+    before = (key[:, None, :] < key[:, :, None]) | (
+        (key[:, None, :] == key[:, :, None]) & (idx[None, None, :] < idx[None, :, None])
+    )
+    return jnp.sum(before, axis=-1, dtype=jnp.int32)
+
+
+def refine_nearest(bound: jax.Array, exact: jax.Array, k: int, valid=None) -> jax.Array:
+    """(N, C) `geometry.refine_nearest` per row, from the exact values of every item."""
+    if k >= bound.shape[-1]:
+        return exact
+    key = bound if valid is None else jnp.where(valid, bound, jnp.inf)
+    rank = nearest_ranks(key)
+    cap = jnp.sum(jnp.where(rank == k, key, jnp.zeros((), key.dtype)), axis=-1, keepdims=True)
+    return jnp.where(rank < k, jnp.maximum(bound, jnp.minimum(exact, cap)), bound)
+
+
+def d_dr_pl(p: Vec, half, planes: Planes, cfg: CostParams) -> jax.Array:
+    """(N, C) `objectives.d_dr_pl` of the drones at p."""
+    sat = box_planes_separation(p, half, planes)
+    exact = jnp.where(sat > 0.0, box_slabs_distance(p, half, planes), sat)
+    return refine_nearest(sat, exact, cfg.exact_planes, planes.mask)
+
+
+def c1_environment_collision(p: Vec, ctx: Context, cfg: CostParams) -> jax.Array:
+    """(N,) `objectives.c1_environment_collision`."""
+    half = ob.collision_half_extents(cfg, p[0].dtype)
+    d = d_dr_pl(p, half, ctx.planes, cfg)
+    return jnp.sum(jnp.where(ctx.planes.mask, ob.collision_cost(d, cfg), 0.0), axis=-1)
+
+
+# --------------------------------------------------------------------------- c2: box vs the arm's capsules
+def segment_box_separation(p: Vec, seg_p: Vec, seg_q: Vec, half) -> jax.Array:
+    """(N, S) `geometry.segment_box_separation` of the segments [seg_p, seg_q] ((S,) each)
+    from the boxes at p: the 6 axes e_k and (q - p) x e_k, normalised, degenerate ones dropped."""
+    d = [seg_q[i] - seg_p[i] for i in range(3)]
+    eye = [[1.0 if i == k else 0.0 for i in range(3)] for k in range(3)]
+    raw = [[jnp.zeros_like(d[0]) + e[i] for i in range(3)] for e in eye] + [vcross(d, e) for e in eye]
+    gap = None
+    for axis in raw:
+        sq = vdot(axis, axis)
+        ok = sq > geo.AXIS_EPS
+        unit = [jnp.where(ok, axis[i] / jnp.sqrt(jnp.where(ok, sq, 1.0)), 0.0) for i in range(3)]
+        a, b = vdot(unit, seg_p), vdot(unit, seg_q)
+        lo_a, hi_a = jnp.minimum(a, b), jnp.maximum(a, b)
+        centre = vdot(unit, p)
+        radius = jnp.abs(unit[0]) * half[0] + jnp.abs(unit[1]) * half[1] + jnp.abs(unit[2]) * half[2]
+        g = jnp.where(ok, jnp.maximum(centre - radius - hi_a, lo_a - (centre + radius)), geo.NEG)
+        gap = g if gap is None else jnp.maximum(gap, g)
+    return gap
+
+
+def segment_box_distance(p: Vec, seg_p: Vec, seg_q: Vec, half) -> jax.Array:
+    """(N, S) `geometry.segment_box_distance` (exact when disjoint): the segment's ends to
+    the boxes at p, and the segment to each box's 12 edges."""
+    best = None
+
+    def keep(x):
+        nonlocal best
+        best = x if best is None else jnp.minimum(best, x)
+
+    for end in (seg_p, seg_q):
+        keep(vnorm([jnp.maximum(jnp.abs(end[i] - p[i]) - half[i], 0.0) for i in range(3)]))
+    for direction, offset in zip(geo._EDGE_DIRS, geo._EDGE_OFFSETS, strict=True):
+        start = [p[i] + float(offset[i] - direction[i]) * half[i] for i in range(3)]
+        stop = [p[i] + float(offset[i] + direction[i]) * half[i] for i in range(3)]
+        keep(geo.segments_closest_components(seg_p, seg_q, start, stop)[2])
+    return best
+
+
+def c2_manipulator_collision(p: Vec, ctx: Context, cfg: CostParams) -> jax.Array:
+    """(N,) `objectives.c2_manipulator_collision`."""
+    half = ob.collision_half_extents(cfg, p[0].dtype)
+    pts = ctx.collision_polyline
+    seg_p, seg_q = components(pts[:-1]), components(pts[1:])
+    sat = segment_box_separation(p, seg_p, seg_q, half)
+    exact = jnp.where(sat > 0.0, segment_box_distance(p, seg_p, seg_q, half), sat)
+    d = jnp.min(refine_nearest(sat, exact, cfg.exact_segments), axis=-1) - cfg.robot_width
+    return ob.collision_cost(d, cfg)
+
+
+# --------------------------------------------------------------------------- the weighted sum
+VECTORISED_TERMS = {"c1": c1_environment_collision, "c2": c2_manipulator_collision}
+CHUNK = 4096  # poses per chunk: a chunk's (CHUNK, C) intermediates stay in the L2 cache
+
+
+def _chunk_costs(states: jax.Array, ctx: Context, cfg: CostParams, terms: tuple[str, ...]) -> jax.Array:
+    weights = cfg.weights()
+    p = [states[:, i : i + 1] for i in range(3)]
+    total = sum(weights[name] * VECTORISED_TERMS[name](p, ctx, cfg) for name in terms if name in VECTORISED_TERMS)
+    rest = tuple(name for name in terms if name not in VECTORISED_TERMS)
+    if rest:
+        total = total + jax.vmap(lambda x: ob.total_cost(x, ctx, cfg, rest))(states)
+    return total
+
+
+def total_costs(states: jax.Array, ctx: Context, cfg: CostParams, terms: tuple[str, ...]) -> jax.Array:
+    """(N,) `objectives.total_cost` of each state (N, 4) over ``terms``: c1 and c2 in the
+    pose-innermost layout, the other terms vmapped per pose, in chunks of `CHUNK` poses
+    (the last padded with copies of the final state)."""
+    n = states.shape[0]
+    size = min(CHUNK, n)
+    pad = -n % size
+    if pad:
+        states = jnp.concatenate([states, jnp.broadcast_to(states[-1:], (pad, states.shape[1]))])
+    out = jax.lax.map(lambda chunk: _chunk_costs(chunk, ctx, cfg, terms), states.reshape(-1, size, states.shape[1]))
+    return out.reshape(-1)[:n]
