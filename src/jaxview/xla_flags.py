@@ -3,7 +3,8 @@
 MJX forward kinematics of a 7-joint arm takes ~15 ms per call under XLA's
 CPU fusion emitters and ~0.1 ms without them (measured with jaxlib 0.10.2);
 the local step and the search are no faster with them. XLA aborts on unknown flags,
-so the flag is only added for jaxlib versions known to accept it.
+so the flag is only added for jaxlib versions known to accept it. `configure` also
+makes CPU computations run on the thread that calls them (`run_inline`).
 
 The cost maps' kernel is the exception (`map_compiler_options`): its vectorised forward
 pass over many thousands of poses runs 1.5x faster under the fusion emitters (cost map
@@ -21,20 +22,37 @@ KNOWN_GOOD = ("0.10.",)
 
 
 def configure() -> bool:
-    """Add the flag to XLA_FLAGS (call before the first JAX computation). Returns
-    True if it is set. Opt out with JAXVIEW_KEEP_XLA_FLAGS=1."""
+    """Add the flag to XLA_FLAGS and run CPU computations on the calling thread
+    (`run_inline`); call before the first JAX computation. Returns True if the flag is
+    set. Opt out of both with JAXVIEW_KEEP_XLA_FLAGS=1."""
     if os.environ.get("JAXVIEW_KEEP_XLA_FLAGS"):
         return False
-    try:
-        version = metadata.version("jaxlib")
-    except metadata.PackageNotFoundError:
-        return False
+    run_inline()
     flags = os.environ.get("XLA_FLAGS", "")
     if FLAG in flags:
         return True
-    if not version.startswith(KNOWN_GOOD):
+    if not _known_good():
         return False
     os.environ["XLA_FLAGS"] = (flags + " " + FLAG).strip()
+    return True
+
+
+def run_inline() -> bool:
+    """Turn off JAX's asynchronous dispatch on the CPU (``jax_cpu_enable_async_dispatch``),
+    so that a computation runs on the thread that calls it instead of being handed to a
+    worker thread and waited for. The local step is a chain of microsecond kernels whose
+    result the caller needs at once: the hand-off cost it 0.09-0.15 ms of 0.59-0.61
+    (p50 0.45-0.50 ms inline, CPU 0.48-0.54 against 0.67-0.70 ms a step), and 0.3 ms a
+    tick in the simulator, where the search thread keeps the cores busy (step p50 in flight
+    0.98-1.01 -> 0.65-0.67 ms; jaxlib 0.10.2). The GIL is released while a computation
+    runs, so other threads go on. Read when JAX creates its CPU client: call before the
+    first computation. Returns False when this JAX has no such option."""
+    import jax
+
+    try:
+        jax.config.update("jax_cpu_enable_async_dispatch", False)
+    except (AttributeError, KeyError, ValueError):
+        return False
     return True
 
 
