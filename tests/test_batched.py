@@ -7,10 +7,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import ARM_POINTS, random_plane
 
 import jaxview as jv
-from jaxview import batched, geometry, objectives as ob
+from helpers import ARM_POINTS, random_plane
+from jaxview import batched, geometry
+from jaxview import objectives as ob
 from jaxview.config import CostParams
 from jaxview.planner import arm_context, shared_arm
 from jaxview.types import Planes

@@ -29,7 +29,6 @@ from jaxview.types import Context, Planes
 Vec = list  # [x, y, z]: three arrays that broadcast together
 
 
-
 def components(a: jax.Array) -> Vec:
     """[a[..., 0], a[..., 1], a[..., 2]]."""
     return [a[..., i] for i in range(3)]

@@ -92,8 +92,9 @@ class CostParams:
     (`geometry.refine_nearest`; the others keep the bound, which g only sees when that
     many pairs lie within its reach of 3 sigma). A large value makes every pair exact.
     ``exact_pick`` (static): how those are picked, ``"one_hot"`` (default: fewer kernels,
-    faster for the solves) or ``"gather"`` (faster in batches of many thousands; the
-    cost maps use it whatever this says); the same values either way.
+    faster for the solves) or ``"gather"`` (faster in vmapped batches of many thousands);
+    the same values either way. The cost maps compute every pair's exact distance in the
+    pose-innermost layout of `jaxview.batched` and keep the same refinement rule.
 
     View constants: ``f_fov`` (-), ``d_min`` (m), ``sigma`` (m) and ``P`` (-)
     of g(x) = exp(-(x^2/(2 sigma^2))^P), ``theta_ref`` (rad), ``eps`` (m).

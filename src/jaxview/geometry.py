@@ -613,7 +613,7 @@ def refine_nearest(
     ``pick``: ``"one_hot"`` ranks by `nearest_ranks` and picks by `one_hot_take` (no sort,
     gather or scatter: fewer, fusible kernels, which is what a single pose's solve is bound
     by; the local step 0.94-1.12 -> 0.80-0.83 ms); ``"gather"``, a top-k, a gather and a
-    scatter (cheaper per pose in batches of many thousands, as the cost map). The same
+    scatter (cheaper per pose in vmapped batches of many thousands). The same
     items in the same order either way (ties to the lower index), so the same values."""
     n = bound.shape[-1]
     if k >= n:
