@@ -38,8 +38,9 @@ def random_world():
     return ctx, _states_near(rng, centres, 3000)
 
 
-@pytest.mark.parametrize("exact_planes", [1, 4, 16])
-@pytest.mark.parametrize("objectives", ["jaxview", "paper"])
+@pytest.mark.parametrize(  # 6, 7 of the 8 slots: masked slabs rank among the nearest
+    ("exact_planes", "objectives"), [(1, "jaxview"), (4, "paper"), (6, "jaxview"), (7, "paper"), (16, "jaxview")]
+)
 def test_plane_distances_and_c1_match_the_per_pose_terms(random_world, exact_planes, objectives):
     ctx, states = random_world
     cfg = dataclasses.replace(CostParams(), exact_planes=exact_planes, objectives=objectives)
@@ -55,15 +56,18 @@ def test_plane_distances_and_c1_match_the_per_pose_terms(random_world, exact_pla
     assert np.count_nonzero(np.asarray(c1_ref)) > 100
 
 
-def test_arm_distances_and_c2_match_the_per_pose_terms(random_world):
+@pytest.mark.parametrize(("exact_segments", "objectives"), [(1, "paper"), (3, "jaxview"), (6, "paper")])
+def test_arm_distances_and_c2_match_the_per_pose_terms(random_world, exact_segments, objectives):
     """The hand-made polyline repeats a point: its zero-length segment has degenerate axes."""
     ctx, states = random_world
-    cfg = CostParams()
+    cfg = dataclasses.replace(CostParams(), exact_segments=exact_segments, objectives=objectives)
+    d_ref = jax.jit(jax.vmap(lambda x: ob.d_dr_mc(x, ctx, cfg)))(states)
+    d = jax.jit(lambda s: batched.d_dr_mc(_columns(s)[:3], ctx, cfg))(states)
+    np.testing.assert_allclose(np.asarray(d), np.asarray(d_ref), rtol=1e-5, atol=2e-6)
+    assert (np.asarray(d_ref) < 0).any() and (np.asarray(d_ref) > 0.3).any()
     c2_ref = jax.jit(jax.vmap(lambda x: ob.c2_manipulator_collision(x, ctx, cfg)))(states)
     c2 = jax.jit(lambda s: batched.c2_manipulator_collision(_columns(s), ctx, cfg))(states)
     np.testing.assert_allclose(np.asarray(c2), np.asarray(c2_ref), rtol=1e-4, atol=1e-5)
-    d_ref = jax.vmap(lambda x: ob.d_dr_mc(x, ctx, cfg))(states)
-    assert (np.asarray(d_ref) < 0).any() and (np.asarray(d_ref) > 0.3).any()
 
 
 def test_nearest_ranks_per_row_match_the_geometry_with_ties():
@@ -72,19 +76,50 @@ def test_nearest_ranks_per_row_match_the_geometry_with_ties():
     np.testing.assert_array_equal(np.asarray(batched.nearest_ranks(key)), want)
 
 
-@pytest.mark.parametrize("n", [1, 777, batched.CHUNK + 5])
-def test_total_costs_match_the_vmapped_objectives_on_the_bundled_scene(panel_scene, n):
-    """Every view + collision term, over states in the workspace (the last chunk padded)."""
+def _bundled(panel_scene):
     arm = shared_arm(None)
     cfg = jv.Config.for_scene(panel_scene)
     planes = Planes.from_list(panel_scene.planes)
     q = jnp.asarray(panel_scene.q0, jnp.float32)
-    ctx = arm_context(arm, jv.ArmState(joints=q), planes, jnp.zeros(4, jnp.float32))
+    return cfg, arm_context(arm, jv.ArmState(joints=q), planes, jnp.zeros(4, jnp.float32))
+
+
+def _workspace_states(cfg, n, seed):
     lo, hi = np.asarray(cfg.search.workspace_min), np.asarray(cfg.search.workspace_max)
-    rng = np.random.default_rng(n)
-    states = jnp.asarray(np.c_[rng.uniform(lo, hi, (n, 3)), rng.uniform(-np.pi, np.pi, n)], jnp.float32)
+    rng = np.random.default_rng(seed)
+    return jnp.asarray(np.c_[rng.uniform(lo, hi, (n, 3)), rng.uniform(-np.pi, np.pi, n)], jnp.float32)
+
+
+def test_c1_and_c2_match_term_by_term_on_the_bundled_scene(panel_scene):
+    """Its panels are axis-aligned, so the edge-pair ties of `box_slabs_distance` arise."""
+    cfg, ctx = _bundled(panel_scene)
+    rng = np.random.default_rng(3)
+    centres = np.r_[np.asarray(ctx.planes.center)[np.asarray(ctx.planes.mask)], np.asarray(ctx.arm_points)]
+    states = _states_near(rng, centres, 4000, spread=0.4)
+    for name, fn in (("c1", batched.c1_environment_collision), ("c2", batched.c2_manipulator_collision)):
+        ref = np.asarray(jax.jit(jax.vmap(lambda x, name=name: ob.TERM_FUNCTIONS[name](x, ctx, cfg.cost)))(states))
+        got = np.asarray(jax.jit(lambda s, fn=fn: fn(_columns(s), ctx, cfg.cost))(states))
+        np.testing.assert_allclose(got, ref, rtol=1e-4, atol=1e-5, err_msg=name)
+        assert np.count_nonzero(ref > 1e-3) > 100, name
+
+
+@pytest.mark.parametrize("n", [1, batched.CHUNK + 5])
+def test_total_costs_match_the_vmapped_objectives_on_the_bundled_scene(panel_scene, n):
+    """Every view + collision term, over states in the workspace (the last chunk padded)."""
+    cfg, ctx = _bundled(panel_scene)
+    states = _workspace_states(cfg, n, n)
     terms = ob.VIEW_COLLISION_TERMS
     ref = jax.jit(jax.vmap(lambda x: ob.total_cost(x, ctx, cfg.cost, terms)))(states)
     got = jax.jit(lambda s: batched.total_costs(s, ctx, cfg.cost, terms))(states)
     assert got.shape == (n,)
     np.testing.assert_allclose(np.asarray(got), np.asarray(ref), rtol=1e-4, atol=1e-3)
+
+
+def test_total_costs_of_no_states_is_empty(panel_scene):
+    cfg, ctx = _bundled(panel_scene)
+    assert batched.total_costs(jnp.zeros((0, 4), jnp.float32), ctx, cfg.cost, ob.VIEW_COLLISION_TERMS).shape == (0,)
+
+
+def test_chunks_shrink_with_the_plane_count():
+    assert batched.chunk_size(10, 16) == 10 and batched.chunk_size(250_000, 16) == batched.CHUNK
+    assert batched.chunk_size(250_000, 64) == batched.CHUNK // 16 and batched.chunk_size(250_000, 1024) == 64

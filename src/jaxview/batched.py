@@ -8,9 +8,10 @@ Here a vector is a list of its three components, each an array of shape (N, 1) f
 poses or (C,) for the planes, so that every distance is elementwise over (N, C) and
 fuses into a few loops (that SAT bound: 5 ms; c1 0.16 s with every slab's exact
 distance). Same formulas as `jaxview.geometry` and `jaxview.objectives`, step for step,
-and tested equal to them (``tests/test_batched.py``). Only c1 and c2 gain from it: the
-viewing-ray terms c6 and c7 and the pose-only ones (c3, c4, c5, fov) measured as fast or
-faster vmapped per pose, so `total_costs` vmaps those.
+and tested equal to them (``tests/test_batched.py``). Only c1 and c2 gain much from it:
+the viewing-ray terms gained little or lost (c6 13 % faster, c7 36 % slower over a 500^2
+map), not worth a second copy of their geometry, so `total_costs` vmaps them and the
+pose-only terms (c3, c4, c5, fov) per pose.
 
 Forward values only: the solvers differentiate the per-pose objectives, and the flight's
 own costs stay on that path so that they compare bit for bit.
@@ -241,26 +242,40 @@ def segment_box_distance(p: Vec, seg_p: Vec, seg_q: Vec, half) -> jax.Array:
     return best
 
 
-def c2_manipulator_collision(p: Vec, ctx: Context, cfg: CostParams) -> jax.Array:
-    """(N,) `objectives.c2_manipulator_collision`."""
+def d_dr_mc(p: Vec, ctx: Context, cfg: CostParams) -> jax.Array:
+    """(N,) `objectives.d_dr_mc` of the drones at p."""
     half = ob.collision_half_extents(cfg, p[0].dtype)
     pts = ctx.collision_polyline
     seg_p, seg_q = components(pts[:-1]), components(pts[1:])
     sat = segment_box_separation(p, seg_p, seg_q, half)
     exact = jnp.where(sat > 0.0, segment_box_distance(p, seg_p, seg_q, half), sat)
-    d = jnp.min(refine_nearest(sat, exact, cfg.exact_segments), axis=-1) - cfg.robot_width
-    return ob.collision_cost(d, cfg)
+    return jnp.min(refine_nearest(sat, exact, cfg.exact_segments), axis=-1) - cfg.robot_width
+
+
+def c2_manipulator_collision(p: Vec, ctx: Context, cfg: CostParams) -> jax.Array:
+    """(N,) `objectives.c2_manipulator_collision`."""
+    return ob.collision_cost(d_dr_mc(p, ctx, cfg), cfg)
 
 
 # --------------------------------------------------------------------------- the weighted sum
 VECTORISED_TERMS = {"c1": c1_environment_collision, "c2": c2_manipulator_collision}
-CHUNK = 4096  # poses per chunk: a chunk's (CHUNK, C) intermediates stay in the L2 cache
+CHUNK = 4096  # poses per chunk at 16 planes; fewer with more planes (`chunk_size`)
+
+
+def chunk_size(n: int, planes: int) -> int:
+    """Poses per chunk for ``n`` poses against ``planes`` plane slabs: `CHUNK` at 16 planes,
+    shrinking as the planes grow so that a chunk's (poses x planes) intermediates and its
+    (poses x planes x planes) rank comparisons stay bounded (at least 64, at most n)."""
+    return max(1, min(n, max(64, CHUNK * 16 * 16 // max(planes, 16) ** 2)))
 
 
 def _chunk_costs(states: jax.Array, ctx: Context, cfg: CostParams, terms: tuple[str, ...]) -> jax.Array:
     weights = cfg.weights()
     p = [states[:, i : i + 1] for i in range(3)]
-    total = sum(weights[name] * VECTORISED_TERMS[name](p, ctx, cfg) for name in terms if name in VECTORISED_TERMS)
+    total = jnp.zeros(states.shape[0], states.dtype)
+    for name in terms:
+        if name in VECTORISED_TERMS:
+            total = total + weights[name] * VECTORISED_TERMS[name](p, ctx, cfg)
     rest = tuple(name for name in terms if name not in VECTORISED_TERMS)
     if rest:
         total = total + jax.vmap(lambda x: ob.total_cost(x, ctx, cfg, rest))(states)
@@ -269,10 +284,12 @@ def _chunk_costs(states: jax.Array, ctx: Context, cfg: CostParams, terms: tuple[
 
 def total_costs(states: jax.Array, ctx: Context, cfg: CostParams, terms: tuple[str, ...]) -> jax.Array:
     """(N,) `objectives.total_cost` of each state (N, 4) over ``terms``: c1 and c2 in the
-    pose-innermost layout, the other terms vmapped per pose, in chunks of `CHUNK` poses
-    (the last padded with copies of the final state)."""
+    pose-innermost layout, the other terms vmapped per pose, in chunks of `chunk_size`
+    poses (the last padded with copies of the final state); (0,) for no states."""
     n = states.shape[0]
-    size = min(CHUNK, n)
+    if n == 0:
+        return jnp.zeros(0, states.dtype)
+    size = chunk_size(n, ctx.planes.center.shape[0])
     pad = -n % size
     if pad:
         states = jnp.concatenate([states, jnp.broadcast_to(states[-1:], (pad, states.shape[1]))])

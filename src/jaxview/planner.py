@@ -210,10 +210,11 @@ def view_cost_points(arm_state: ArmState, planes: Planes, cost: CostParams, posi
     """View + collision cost (c1..c7, fov) at positions (..., 3) (m), yaw facing the EE.
 
     Maps hold many thousands of positions, so c1 and c2 run in the pose-innermost layout
-    of `jaxview.batched` (the same values to float32 rounding; the cost map 500^2 1.05 ->
-    0.63 s, and 0.43 s with XLA's fusion emitters, which `compiled_kernels` turns on for
-    this kernel alone). The flight's own costs (`view_cost_poses`, the local step, the
-    search) stay on the per-pose path, so that they compare bit for bit."""
+    of `jaxview.batched` (the same values to float32 rounding; the cost map 500^2 1.12 ->
+    0.63 s, and 0.45 s with XLA's fusion emitters, which `compiled_kernels` turns on for
+    this kernel alone with the analytic Panda; MJX's kinematics are slow under them). The
+    flight's own costs (`view_cost_poses`, the local step, the search) stay on the per-pose
+    path, so that they compare bit for bit."""
     ctx = arm_context(arm, arm_state, planes, jnp.zeros(4, positions.dtype))
     ee = ctx.arm_points[-1]
     flat = positions.reshape(-1, 3)
@@ -246,6 +247,13 @@ def shared_arm(model=None) -> Arm:
     return Arm(model)
 
 
+def map_options(arm: ArmFn) -> dict:
+    """Compiler options of the cost maps' kernel: `xla_flags.map_compiler_options` for the
+    analytic Panda; none for an MJX arm, whose forward kinematics take ~15 ms a call under
+    XLA's fusion emitters (once per map, but the recording logs a map a second)."""
+    return xla_flags.map_compiler_options() if getattr(arm, "backend", None) == "analytic" else {}
+
+
 @functools.lru_cache(maxsize=32)
 def compiled_kernels(arm: ArmFn, mesh=None) -> SimpleNamespace:
     """The jitted kernels of one arm (and search mesh), shared by every planner that uses it:
@@ -257,7 +265,7 @@ def compiled_kernels(arm: ArmFn, mesh=None) -> SimpleNamespace:
         search=jax.jit(partial(global_candidates, arm=arm, mesh=mesh), static_argnames=("n",)),
         distinct=jax.jit(distinct_best, static_argnames=("k",)),
         cost=jax.jit(partial(weighted_cost_kernel, arm=arm), static_argnames=("terms",)),
-        points_cost=jax.jit(partial(view_cost_points, arm=arm), compiler_options=xla_flags.map_compiler_options()),
+        points_cost=jax.jit(partial(view_cost_points, arm=arm), compiler_options=map_options(arm)),
         poses_cost=jax.jit(partial(view_cost_poses, arm=arm)),
         track=jax.jit(partial(track_step, arm=arm)),
         clearance=jax.jit(partial(clearance_points, arm=arm)),

@@ -46,14 +46,27 @@ def run_inline() -> bool:
     tick in the simulator, where the search thread keeps the cores busy (step p50 in flight
     0.98-1.01 -> 0.65-0.67 ms; jaxlib 0.10.2). The GIL is released while a computation
     runs, so other threads go on. Read when JAX creates its CPU client: call before the
-    first computation. Returns False when this JAX has no such option."""
+    first computation. Returns False when this JAX has no such option, or (with a
+    RuntimeWarning) when its CPU client already runs asynchronously."""
+    import warnings
+
     import jax
+    from jax._src import xla_bridge
 
     try:
+        was_async = jax.config.read("jax_cpu_enable_async_dispatch")
         jax.config.update("jax_cpu_enable_async_dispatch", False)
     except (AttributeError, KeyError, ValueError):
         return False
-    return True
+    started = was_async and getattr(xla_bridge, "backends_are_initialized", lambda: False)()
+    if started:  # the CPU client exists and was made asynchronous
+        warnings.warn(
+            "jaxview.xla_flags.configure() called after JAX started its CPU client: computations "
+            "keep JAX's asynchronous dispatch (call it before the first JAX computation)",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+    return not started
 
 
 def _known_good() -> bool:
