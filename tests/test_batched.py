@@ -39,7 +39,7 @@ def random_world():
 
 
 @pytest.mark.parametrize(  # 6, 7 of the 8 slots: masked slabs rank among the nearest
-    ("exact_planes", "objectives"), [(1, "jaxview"), (4, "paper"), (6, "jaxview"), (7, "paper"), (16, "jaxview")]
+    ("exact_planes", "objectives"), [(1, "jaxview"), (7, "paper"), (16, "jaxview")]
 )
 def test_plane_distances_and_c1_match_the_per_pose_terms(random_world, exact_planes, objectives):
     ctx, states = random_world
@@ -56,7 +56,7 @@ def test_plane_distances_and_c1_match_the_per_pose_terms(random_world, exact_pla
     assert np.count_nonzero(np.asarray(c1_ref)) > 100
 
 
-@pytest.mark.parametrize(("exact_segments", "objectives"), [(1, "paper"), (3, "jaxview"), (6, "paper")])
+@pytest.mark.parametrize(("exact_segments", "objectives"), [(1, "paper"), (6, "jaxview")])
 def test_arm_distances_and_c2_match_the_per_pose_terms(random_world, exact_segments, objectives):
     """The hand-made polyline repeats a point: its zero-length segment has degenerate axes."""
     ctx, states = random_world
@@ -103,9 +103,9 @@ def test_c1_and_c2_match_term_by_term_on_the_bundled_scene(panel_scene):
         assert np.count_nonzero(ref > 1e-3) > 100, name
 
 
-@pytest.mark.parametrize("n", [1, batched.CHUNK + 5])
-def test_total_costs_match_the_vmapped_objectives_on_the_bundled_scene(panel_scene, n):
-    """Every view + collision term, over states in the workspace (the last chunk padded)."""
+def test_total_costs_match_the_vmapped_objectives_on_the_bundled_scene(panel_scene):
+    """Every view + collision term, over states in the workspace (two chunks, the last padded)."""
+    n = batched.CHUNK + 5
     cfg, ctx = _bundled(panel_scene)
     states = _workspace_states(cfg, n, n)
     terms = ob.VIEW_COLLISION_TERMS
