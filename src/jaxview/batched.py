@@ -19,66 +19,57 @@ own costs stay on that path so that they compare bit for bit.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 
 from jaxview import geometry as geo
 from jaxview import objectives as ob
 from jaxview.config import CostParams
+from jaxview.geometry import components, vcross, vdot
 from jaxview.types import Context, Planes
 
-Vec = list  # [x, y, z]: three arrays that broadcast together
-
-
-def components(a: jax.Array) -> Vec:
-    """[a[..., 0], a[..., 1], a[..., 2]]."""
-    return [a[..., i] for i in range(3)]
-
-
-def vdot(a: Vec, b: Vec) -> jax.Array:
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-
-
-def vcross(a: Vec, b: Vec) -> Vec:
-    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+Vec = list  # [x, y, z]: three arrays that broadcast together (`geometry.components`)
 
 
 def vnorm(a: Vec) -> jax.Array:
     return geo.safe_sqrt(vdot(a, a))
 
 
-def _cross_e(k: int, s: Vec) -> Vec:
-    """e_k x s, as `geometry._cross_e`."""
-    zero = jnp.zeros_like(s[0])
-    x, y, z = s
-    return [(zero, -z, y), (z, zero, -x), (-y, x, zero)][k]
+def max_of(xs) -> jax.Array:
+    """Elementwise maximum of arrays."""
+    return functools.reduce(jnp.maximum, xs)
+
+
+def min_of(xs) -> jax.Array:
+    """Elementwise minimum of arrays."""
+    return functools.reduce(jnp.minimum, xs)
 
 
 def _signs():
     return [tuple(float(v) for v in s) for s in geo._CORNER_SIGNS]
 
 
+def slab_parts(planes: Planes) -> tuple:
+    """The slabs' centre, u, v and normal in component form, their half-sizes a, b and
+    half-thickness t ((C,) each)."""
+    c, u, v, n = (components(x) for x in (planes.center, planes.u, planes.v, planes.normal))
+    return c, u, v, n, planes.half_size[:, 0], planes.half_size[:, 1], planes.half_thickness
+
+
 # --------------------------------------------------------------------------- c1: box vs plane slabs
 def box_planes_separation(p: Vec, half, planes: Planes) -> jax.Array:
     """(N, C) `geometry.box_planes_separation` of the boxes centred at p ((N, 1) each)."""
-    c, u, v, n = (components(x) for x in (planes.center, planes.u, planes.v, planes.normal))
-    a, b, t = planes.half_size[:, 0], planes.half_size[:, 1], planes.half_thickness
+    c, u, v, n, a, b, t = slab_parts(planes)
     delta = [c[i] - p[i] for i in range(3)]
     au, av, an = ([jnp.abs(x) for x in s] for s in (u, v, n))
-    gap = None
-
-    def keep(g):
-        nonlocal gap
-        gap = g if gap is None else jnp.maximum(gap, g)
-
-    # box normals e_k (max over k first, as the reference's max over its last axis)
-    box_gap = None
-    for k in range(3):
-        g = jnp.abs(delta[k]) - half[k] - (au[k] * a + av[k] * b + an[k] * t)
-        box_gap = g if box_gap is None else jnp.maximum(box_gap, g)
-    keep(box_gap)
+    # box normals e_k (their max first, as the reference's max over its last axis)
+    gaps = [max_of(jnp.abs(delta[k]) - half[k] - (au[k] * a + av[k] * b + an[k] * t) for k in range(3))]
     for s_axis, abs_s, s_half in ((u, au, a), (v, av, b), (n, an, t)):
-        keep(jnp.abs(vdot(delta, s_axis)) - (abs_s[0] * half[0] + abs_s[1] * half[1] + abs_s[2] * half[2]) - s_half)
+        gaps.append(
+            jnp.abs(vdot(delta, s_axis)) - (abs_s[0] * half[0] + abs_s[1] * half[1] + abs_s[2] * half[2]) - s_half
+        )
     slab_r_cross = {
         "u": [an[k] * b + av[k] * t for k in range(3)],
         "v": [an[k] * a + au[k] * t for k in range(3)],
@@ -91,56 +82,36 @@ def box_planes_separation(p: Vec, half, planes: Planes) -> jax.Array:
             abs_s[1] * half[0] + abs_s[0] * half[1],
         ]
         s_cross_delta = vcross(s_axis, delta)
-        cross_gap = None
+        cross_gaps = []
         for k in range(3):
             w_sq = 1.0 - s_axis[k] * s_axis[k]
             ok = w_sq > geo.AXIS_EPS
             w_norm = jnp.sqrt(jnp.where(ok, w_sq, 1.0))
-            g = jnp.where(ok, (jnp.abs(s_cross_delta[k]) - box_r[k] - slab_r_cross[key][k]) / w_norm, geo.NEG)
-            cross_gap = g if cross_gap is None else jnp.maximum(cross_gap, g)
-        keep(cross_gap)
-    return gap
-
-
-def _interior_edges_distance(p1: Vec, d1: Vec, p2: Vec, d2: Vec) -> jax.Array:
-    """`geometry.interior_edges_distance` on component lists."""
-    r = [p1[i] - p2[i] for i in range(3)]
-    a, e, b = vdot(d1, d1), vdot(d2, d2), vdot(d1, d2)
-    c, f = vdot(d1, r), vdot(d2, r)
-    normal = vcross(d1, d2)
-    denom = vdot(normal, normal)
-    ok = denom > geo.AXIS_EPS * a * e
-    safe = jnp.where(ok, denom, 1.0)
-    s = (b * f - c * e) / safe
-    t = (a * f - b * c) / safe
-    inside = ok & (jnp.abs(s) <= 1.0) & (jnp.abs(t) <= 1.0)
-    return jnp.where(inside, jnp.abs(vdot(r, normal)) * jax.lax.rsqrt(safe), geo.FAR)
+            g = (jnp.abs(s_cross_delta[k]) - box_r[k] - slab_r_cross[key][k]) / w_norm
+            cross_gaps.append(jnp.where(ok, g, geo.NEG))
+        gaps.append(max_of(cross_gaps))
+    return max_of(gaps)
 
 
 def box_slabs_distance(p: Vec, half, planes: Planes) -> jax.Array:
     """(N, C) `geometry.box_slabs_distance` (exact when disjoint) of the boxes at p."""
-    c, u, v, n = (components(x) for x in (planes.center, planes.u, planes.v, planes.normal))
-    a, b, t = planes.half_size[:, 0], planes.half_size[:, 1], planes.half_thickness
+    c, u, v, n, a, b, t = slab_parts(planes)
     slab_axes, slab_half = (u, v, n), (a, b, t)
     d = [c[i] - p[i] for i in range(3)]
-    best = None
-
-    def keep(x):
-        nonlocal best
-        best = x if best is None else jnp.minimum(best, x)
-
+    found = []
     for s in _signs():  # the box's corners to each slab
         r = [s[i] * half[i] - d[i] for i in range(3)]
-        keep(vnorm([jnp.maximum(jnp.abs(vdot(r, ax)) - h, 0.0) for ax, h in zip(slab_axes, slab_half, strict=True)]))
+        out = [jnp.maximum(jnp.abs(vdot(r, ax)) - h, 0.0) for ax, h in zip(slab_axes, slab_half, strict=True)]
+        found.append(vnorm(out))
     for s in _signs():  # each slab's corners to the box
         corner = [d[i] + s[0] * a * u[i] + s[1] * b * v[i] + s[2] * t * n[i] for i in range(3)]
-        keep(vnorm([jnp.maximum(jnp.abs(corner[i]) - half[i], 0.0) for i in range(3)]))
+        found.append(vnorm([jnp.maximum(jnp.abs(corner[i]) - half[i], 0.0) for i in range(3)]))
     zero = jnp.zeros_like(d[0])
     for k in range(3):  # edge pairs along each axis w = e_k x s
         free = [1.0 if i == k else 0.0 for i in range(3)]
         for j in range(3):
             s_axis, s_half = slab_axes[j], slab_half[j]
-            w = _cross_e(k, s_axis)
+            w = geo.cross_e_components(k, s_axis)
             flip = jnp.where(vdot(w, d) < 0.0, -1.0, 1.0)
             w = [w[i] * flip for i in range(3)]
             tie = geo.TIE_TOL * jnp.sqrt(vdot(w, w))
@@ -166,8 +137,8 @@ def box_slabs_distance(p: Vec, half, planes: Planes) -> jax.Array:
             box_mid = box_support(slab_mid)
             box_half_edge = [zero + free[i] * half[i] for i in range(3)]
             slab_half_edge = [s_half * s_axis[i] for i in range(3)]
-            keep(_interior_edges_distance(box_mid, box_half_edge, slab_mid, slab_half_edge))
-    return best
+            found.append(geo.interior_edges_distance_components(box_mid, box_half_edge, slab_mid, slab_half_edge))
+    return min_of(found)
 
 
 def nearest_ranks(key: jax.Array) -> jax.Array:
@@ -210,7 +181,7 @@ def segment_box_separation(p: Vec, seg_p: Vec, seg_q: Vec, half) -> jax.Array:
     d = [seg_q[i] - seg_p[i] for i in range(3)]
     eye = [[1.0 if i == k else 0.0 for i in range(3)] for k in range(3)]
     raw = [[jnp.zeros_like(d[0]) + e[i] for i in range(3)] for e in eye] + [vcross(d, e) for e in eye]
-    gap = None
+    gaps = []
     for axis in raw:
         sq = vdot(axis, axis)
         ok = sq > geo.AXIS_EPS
@@ -219,27 +190,19 @@ def segment_box_separation(p: Vec, seg_p: Vec, seg_q: Vec, half) -> jax.Array:
         lo_a, hi_a = jnp.minimum(a, b), jnp.maximum(a, b)
         centre = vdot(unit, p)
         radius = jnp.abs(unit[0]) * half[0] + jnp.abs(unit[1]) * half[1] + jnp.abs(unit[2]) * half[2]
-        g = jnp.where(ok, jnp.maximum(centre - radius - hi_a, lo_a - (centre + radius)), geo.NEG)
-        gap = g if gap is None else jnp.maximum(gap, g)
-    return gap
+        gaps.append(jnp.where(ok, jnp.maximum(centre - radius - hi_a, lo_a - (centre + radius)), geo.NEG))
+    return max_of(gaps)
 
 
 def segment_box_distance(p: Vec, seg_p: Vec, seg_q: Vec, half) -> jax.Array:
     """(N, S) `geometry.segment_box_distance` (exact when disjoint): the segment's ends to
     the boxes at p, and the segment to each box's 12 edges."""
-    best = None
-
-    def keep(x):
-        nonlocal best
-        best = x if best is None else jnp.minimum(best, x)
-
-    for end in (seg_p, seg_q):
-        keep(vnorm([jnp.maximum(jnp.abs(end[i] - p[i]) - half[i], 0.0) for i in range(3)]))
+    found = [vnorm([jnp.maximum(jnp.abs(end[i] - p[i]) - half[i], 0.0) for i in range(3)]) for end in (seg_p, seg_q)]
     for direction, offset in zip(geo._EDGE_DIRS, geo._EDGE_OFFSETS, strict=True):
         start = [p[i] + float(offset[i] - direction[i]) * half[i] for i in range(3)]
         stop = [p[i] + float(offset[i] + direction[i]) * half[i] for i in range(3)]
-        keep(geo.segments_closest_components(seg_p, seg_q, start, stop)[2])
-    return best
+        found.append(geo.segments_closest_components(seg_p, seg_q, start, stop)[2])
+    return min_of(found)
 
 
 def d_dr_mc(p: Vec, ctx: Context, cfg: CostParams) -> jax.Array:

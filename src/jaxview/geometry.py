@@ -108,6 +108,22 @@ def cross3(a: jax.Array, b: jax.Array) -> jax.Array:
     )
 
 
+def components(a: jax.Array) -> list[jax.Array]:
+    """[a[..., 0], a[..., 1], a[..., 2]]: a vector as its x, y, z arrays (the component form
+    of the `*_components` functions, whose broadcast axes are then the innermost ones)."""
+    return [a[..., i] for i in range(3)]
+
+
+def vdot(a: list, b: list) -> jax.Array:
+    """`dot3` of vectors in component form."""
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def vcross(a: list, b: list) -> list:
+    """`cross3` of vectors in component form."""
+    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+
+
 def normalize_axes(axes: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Unit axes (M, 3) and a validity mask (M,) that drops degenerate ones."""
     sq = dot3(axes, axes)[..., None]
@@ -307,7 +323,7 @@ def segments_closest(p1, q1, p2, q2) -> tuple[jax.Array, jax.Array, jax.Array]:
     The math runs on the x, y, z components as separate arrays, so that the broadcast
     axes (rays x segments, say) are the innermost, vectorised ones and no (..., 3)
     intermediate is formed (measured 1.5-2x on the vmapped gradients of c2 and c7)."""
-    return segments_closest_components(*([jnp.asarray(a)[..., i] for i in range(3)] for a in (p1, q1, p2, q2)))
+    return segments_closest_components(*(components(jnp.asarray(a)) for a in (p1, q1, p2, q2)))
 
 
 def segments_closest_components(p1, q1, p2, q2) -> tuple[jax.Array, jax.Array, jax.Array]:
@@ -316,12 +332,8 @@ def segments_closest_components(p1, q1, p2, q2) -> tuple[jax.Array, jax.Array, j
     d1 = [q - p for p, q in zip(p1, q1, strict=True)]
     d2 = [q - p for p, q in zip(p2, q2, strict=True)]
     r = [a - b for a, b in zip(p1, p2, strict=True)]
-
-    def dot(x, y):
-        return x[0] * y[0] + x[1] * y[1] + x[2] * y[2]
-
-    a, e, f = dot(d1, d1), dot(d2, d2), dot(d2, r)
-    b, c = dot(d1, d2), dot(d1, r)
+    a, e, f = vdot(d1, d1), vdot(d2, d2), vdot(d2, r)
+    b, c = vdot(d1, d2), vdot(d1, r)
     denom = a * e - b * b
     s = jnp.clip(_safe_div(b * f - c * e, denom, 1e-9 * a * e + small), 0.0, 1.0)
     t_free = _safe_div(b * s + f, e, small)
@@ -456,9 +468,14 @@ def box_box_distance_brute(center_a, axes_a, half_a, center_b, axes_b, half_b) -
 
 def _cross_e(k: int, s: jax.Array) -> jax.Array:
     """e_k x s for a unit basis vector e_k and vectors s (..., 3)."""
-    zero = jnp.zeros_like(s[..., 0])
-    x, y, z = s[..., 0], s[..., 1], s[..., 2]
-    return jnp.stack([(zero, -z, y), (z, zero, -x), (-y, x, zero)][k], axis=-1)
+    return jnp.stack(cross_e_components(k, components(s)), axis=-1)
+
+
+def cross_e_components(k: int, s: list) -> list:
+    """`_cross_e` of a vector in component form."""
+    zero = jnp.zeros_like(s[0])
+    x, y, z = s
+    return [(zero, -z, y), (z, zero, -x), (-y, x, zero)][k]
 
 
 def box_slabs_distance(center: jax.Array, half: jax.Array, planes: Planes) -> jax.Array:
@@ -547,17 +564,22 @@ def interior_edges_distance(p1, d1, p2, d2) -> jax.Array:
     cost: when a closest point is an edge's end, that end is a corner of its shape, whose
     distance to the other shape (which the caller takes anyway) is no larger; edges within
     sqrt(AXIS_EPS) rad of parallel (the SAT's degenerate axes) are left to the corners too."""
-    r = p1 - p2
-    a, e, b = dot3(d1, d1), dot3(d2, d2), dot3(d1, d2)
-    c, f = dot3(d1, r), dot3(d2, r)
-    normal = cross3(d1, d2)
-    denom = dot3(normal, normal)  # = a e - b^2, without the cancellation
+    return interior_edges_distance_components(*(components(jnp.asarray(x)) for x in (p1, d1, p2, d2)))
+
+
+def interior_edges_distance_components(p1, d1, p2, d2) -> jax.Array:
+    """`interior_edges_distance` of points and half-edges in component form."""
+    r = [p1[i] - p2[i] for i in range(3)]
+    a, e, b = vdot(d1, d1), vdot(d2, d2), vdot(d1, d2)
+    c, f = vdot(d1, r), vdot(d2, r)
+    normal = vcross(d1, d2)
+    denom = vdot(normal, normal)  # = a e - b^2, without the cancellation
     ok = denom > AXIS_EPS * a * e
     safe = jnp.where(ok, denom, 1.0)
     s = (b * f - c * e) / safe
     t = (a * f - b * c) / safe
     inside = ok & (jnp.abs(s) <= 1.0) & (jnp.abs(t) <= 1.0)
-    return jnp.where(inside, jnp.abs(dot3(r, normal)) * jax.lax.rsqrt(safe), FAR)
+    return jnp.where(inside, jnp.abs(vdot(r, normal)) * jax.lax.rsqrt(safe), FAR)
 
 
 def segment_box_distance(p, q, center, half) -> jax.Array:
