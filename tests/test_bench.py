@@ -97,10 +97,12 @@ def test_summary_puts_each_figure_beside_its_target():
         "ratios": {"restarts_per_s_vs_scipy_at_1024": 900.0, "solves_per_s_vs_scipy_at_1024": 60.0},
         "cost_map_500": {"p50_ms": 1500.0},
         "search_quality": {"arms": {"q0": {"gap_pct_at_budget_ms": {"10": None, "30": 1.25, "100": 0.1}}}},
-        "logging": {"task": "task1", "tick_ms_without": 2.5, "tick_ms_with": 4.0},
+        "logging": {"task": "task1", "seconds": 5.0, "tick_ms_without": 2.5, "tick_ms_with": 4.0},
+        "simulator": {"task": "task1", "duration_s": 27.0, "realtime_factor": 5.43},
     }
     rows = summary(results)
-    assert rows["simulator, task1"] == "4.0x real time (2.5x recording; target 5)"
+    assert rows["simulator, task1 (27 s, as jaxview sim)"] == "5.4x real time (target 5)"
+    assert rows["simulator in the bench's process, task1 5 s"] == "4.0x real time (2.5x recording)"
     assert rows["global search 256 / 1024 / 4096"].startswith("26 / 102 / 410 ms")
     assert rows["cost map 500^2"] == "1.50 s (target 0.25)"
     assert rows["search gap at q0, 30 / 100 ms"] == "1.25 % / 0.10 %"

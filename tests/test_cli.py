@@ -22,6 +22,8 @@ def test_sim_outputs_exist_parse_and_agree(sim_run):
     # strict JSON: a NaN or Infinity (e.g. a rate of no samples) fails here
     metrics = json.loads((sim_run / "metrics.json").read_text(), parse_constant=lambda c: pytest.fail(f"{c} in JSON"))
     assert metrics["global_search_hz"] > 0
+    # 32 starts screened to a quarter: 8 optimised, under the simulator's cap of 16
+    assert metrics["global_restarts"] == 32 and metrics["global_optimised"] == 8
     a = np.load(sim_run / "trajectory.npz")
     n = len(a["t"])
     assert n == 300

@@ -1,5 +1,6 @@
 """What `jaxview.xla_flags` sets up for every entry point (the tests' conftest calls it)."""
 
+import os
 import subprocess
 import sys
 
@@ -47,3 +48,35 @@ def test_configuring_after_jax_started_warns_and_says_so():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
     assert out.stdout.split() == ["False", "True"]
+
+
+FLIGHT_POOL = """
+import os, sys
+os.environ.pop("PJRT_NPROC", None); os.environ.pop("LP_NUM_THREADS", None)
+if sys.argv[1] == "preset":
+    os.environ["LP_NUM_THREADS"] = "2"
+from jaxview import xla_flags
+print(xla_flags.configure(flight=sys.argv[1] != "plain") or True, os.environ.get("LP_NUM_THREADS"))
+import jax, jax.numpy as jnp
+x = jnp.ones((512, 512))
+(x @ x).block_until_ready()  # a computation big enough for XLA's pool
+names = [open(f"/proc/self/task/{t}/comm").read().strip() for t in os.listdir("/proc/self/task")]
+print(sum(n.startswith("tf_XLAEigen") for n in names))
+"""
+
+
+def test_a_flight_process_gets_one_xla_worker_thread_and_inline_llvmpipe():
+    """`configure(flight=True)` sizes XLA's CPU pool at one thread (jaxlib reads PJRT_NPROC when
+    it makes its CPU client; checked on the process's own thread list) and asks llvmpipe to draw on
+    the calling thread; a variable already set wins, and a plain `configure` leaves both alone."""
+
+    def run(mode):
+        out = subprocess.run([sys.executable, "-c", FLIGHT_POOL, mode], capture_output=True, text=True, timeout=120)
+        assert out.returncode == 0, out.stderr
+        first, pool = out.stdout.strip().splitlines()
+        return first.split()[1], int(pool)
+
+    assert run("flight") == ("0", 1)
+    assert run("preset")[0] == "2"
+    lp, pool = run("plain")
+    assert lp == "None" and pool == len(os.sched_getaffinity(0))

@@ -363,6 +363,41 @@ def sharding_scaling(scene: Scene, counts=(1024, 4096), devices: int = 2) -> dic
     return out
 
 
+FLIGHT_SIM_SCRIPT = """
+import json, os, sys, tempfile, time
+from pathlib import Path
+from jaxview import xla_flags
+xla_flags.configure(flight=True)
+from jaxview.sim.loop import run_sim
+from jaxview.sim.tasks import load_task
+task, seconds = load_task(sys.argv[1]), float(sys.argv[2]) if sys.argv[2] != "all" else None
+with tempfile.TemporaryDirectory() as tmp:
+    c0, w0 = os.times(), time.perf_counter()
+    m = run_sim(task, Path(tmp), progress=False, record=False, max_seconds=seconds)
+    c1, w1 = os.times(), time.perf_counter()
+keys = ("realtime_factor", "duration_s", "global_restarts", "global_optimised", "global_search_hz", "compile_s")
+out = {k: m[k] for k in keys}
+out["process_cpu_s"] = (c1.user + c1.system) - (c0.user + c0.system)
+out["threads"] = {k: os.environ.get(k) for k in xla_flags.FLIGHT_THREADS}
+print(json.dumps(out))
+"""
+
+
+def flight_simulator(task: str = "task1", seconds: float | None = None) -> dict:
+    """A simulated run as `jaxview sim` flies it, in a fresh process (`xla_flags.flight_threads`
+    act only before XLA and the renderer start): its real-time factor, with its search
+    settings and the process's CPU seconds (compiles included). Not recording; ``seconds``
+    of simulated time (None: the whole task)."""
+    import subprocess
+    import sys
+
+    cmd = [sys.executable, "-c", FLIGHT_SIM_SCRIPT, task, "all" if seconds is None else str(seconds)]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
+    if res.returncode != 0:  # reported, not fatal
+        return {"error": res.stderr.strip().splitlines()[-1] if res.stderr.strip() else f"exit {res.returncode}"}
+    return {"task": task, **json.loads(res.stdout.strip().splitlines()[-1])}
+
+
 def logger_cpu(run_dir: Path, scene: Scene, ticks: int | None = None) -> dict:
     """The logging alone, replayed from a run's trajectory.npz into a `jaxview.viz.RunLogger` on this
     thread (renders, cost maps, columns, all of it, at the default `LogRates`): process CPU ms per
@@ -597,6 +632,9 @@ def run_bench(scene: Scene, quick: bool = False) -> dict:
     planner.cost_map(q, resolution=500)
     results["cost_map_500"] = _pcts(_timed(lambda: planner.cost_map(q, resolution=500), 3))
 
+    # the simulator as `jaxview sim` runs it (its own process, flight thread pools)
+    results["simulator"] = flight_simulator(seconds=10.0 if quick else None)
+
     # rerun logging: simulated ticks with and without the recording
     results["logging"] = logging_overhead(seconds=2.0 if quick else 5.0, repeats=1 if quick else 2)
 
@@ -640,10 +678,15 @@ def summary(results: dict) -> dict:
         f"(solves/s {ratios['solves_per_s_vs_scipy_at_1024']:.0f}x)",
         "cost map 500^2": f"{results['cost_map_500']['p50_ms'] / 1e3:.2f} s (target 0.25)",
     }
+    sim = results.get("simulator", {})
+    if "realtime_factor" in sim:
+        rows[f"simulator, {sim['task']} ({sim['duration_s']:.0f} s, as jaxview sim)"] = (
+            f"{sim['realtime_factor']:.1f}x real time (target 5)"
+        )
     if "logging" in results:  # a 10 ms tick: real time over the loop's ms per tick
         log = results["logging"]
-        rows[f"simulator, {log['task']}"] = (
-            f"{10.0 / log['tick_ms_without']:.1f}x real time ({10.0 / log['tick_ms_with']:.1f}x recording; target 5)"
+        rows[f"simulator in the bench's process, {log['task']} {log['seconds']:.0f} s"] = (
+            f"{10.0 / log['tick_ms_without']:.1f}x real time ({10.0 / log['tick_ms_with']:.1f}x recording)"
         )
     for arm, row in results.get("search_quality", {}).get("arms", {}).items():
         gaps = row["gap_pct_at_budget_ms"]

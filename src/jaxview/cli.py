@@ -16,6 +16,9 @@ from pathlib import Path
 
 DEFAULT_SCENE = "panel_workspace"  # bundled (jaxview.bundled); any scene YAML path works too
 DEFAULT_TASK = "task1"
+# commands that fly a loop beside its search and renders: their thread pools are sized for it
+# (`jaxview.xla_flags.flight_threads`)
+FLIGHT_COMMANDS = ("sim", "evaluate")
 
 
 def _enable_cache() -> None:
@@ -85,6 +88,7 @@ def cmd_sim(args) -> int:
             seed=args.seed,
             uncertainty=not args.no_uncertainty,
             restarts=args.restarts,
+            optimised=args.optimised,
             progress=not args.quiet,
             max_seconds=args.max_seconds,
             sinks=_sinks(args, save),
@@ -143,6 +147,7 @@ def cmd_evaluate(args) -> int:
             tmp,
             seeds=args.seeds,
             restarts=args.restarts,
+            optimised=args.optimised,
             progress=not args.quiet,
             ablation_seeds=args.ablation_seeds,
         )
@@ -355,11 +360,13 @@ def _viewer_flags(p, save_help: str, rrd: bool = False) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from jaxview.config import SIM_OPTIMISED, SIM_RESTARTS
     from jaxview.validate import MAX_MAP_RESOLUTION, MAX_RESTARTS
 
     parser = argparse.ArgumentParser(prog="jaxview", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     restarts = _bounded(int, 1, MAX_RESTARTS)
+    optimised = _bounded(int, 1, MAX_RESTARTS)
     p = sub.add_parser("sim", help="simulate a task (default: Task 1); writes run.rrd, trajectory.npz, metrics.json")
     p.add_argument("--scene", help="scene YAML (default: the task's scene)")
     p.add_argument("--task", help=f"task YAML or bundled task name (default {DEFAULT_TASK})")
@@ -372,7 +379,8 @@ def main(argv: list[str] | None = None) -> int:
         choices=("jaxview", "paper"),
         help="paper: the paper's c1, c2, c6, c7 and Table I w7 (the ablation); default: the config's",
     )
-    p.add_argument("--restarts", type=restarts, default=128, help="global-search restarts per 5 Hz call")
+    p.add_argument("--restarts", type=restarts, default=SIM_RESTARTS, help="global-search restarts per 5 Hz call")
+    p.add_argument("--optimised", type=optimised, default=SIM_OPTIMISED, help="of them, how many are optimised")
     p.add_argument(
         "--max-seconds", type=_bounded(float, 0.0, MAX_SIM_S, lo_open=True), help="stop after this much simulated time"
     )
@@ -396,7 +404,8 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="seeds of the ablation arms: ours without Delta-p, the paper's with and without (default: --seeds)",
     )
-    p.add_argument("--restarts", type=restarts, default=128)
+    p.add_argument("--restarts", type=restarts, default=SIM_RESTARTS)
+    p.add_argument("--optimised", type=optimised, default=SIM_OPTIMISED)
     p.add_argument("--out", default="out/evaluate")
     p.add_argument("--quiet", action="store_true")
     _force(p)
@@ -438,7 +447,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     from jaxview import xla_flags
 
-    xla_flags.configure()
+    xla_flags.configure(flight=args.command in FLIGHT_COMMANDS)
     _enable_cache()
     try:
         return args.fn(args)

@@ -174,6 +174,14 @@ class SearchParams:
     global_optimised: int = static(64)
 
 
+# the search of a simulated run: 128 random starts per 5 Hz call (as the hardware script) of which the
+# cheapest 16 are optimised (`SearchParams.global_optimised`, 64 elsewhere). 16 halve the search's time
+# (32: 30-33 ms, 16: 16 ms on one core of this 2-core VM), the loop's critical path, since each search
+# must end before the tick its alternates are merged at (README, Performance)
+SIM_RESTARTS = 128
+SIM_OPTIMISED = 16
+
+
 @pytree
 @dataclasses.dataclass(frozen=True)
 class PDGains:

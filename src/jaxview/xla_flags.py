@@ -10,6 +10,10 @@ The cost maps' kernel is the exception (`map_compiler_options`): its vectorised 
 pass over many thousands of poses runs 1.5x faster under the fusion emitters (cost map
 500^2: 0.63 -> 0.43 s), and it holds one forward kinematics per call, so its kernel alone
 is compiled with them.
+
+Flight processes (`jaxview sim` and `jaxview evaluate`) also pass ``flight=True``
+(`flight_threads`): one XLA CPU worker thread and llvmpipe rendering on the calling
+thread, which leave the loop's core to the loop (see `FLIGHT_THREADS`).
 """
 
 from __future__ import annotations
@@ -19,14 +23,27 @@ from importlib import metadata
 
 FLAG = "--xla_cpu_use_fusion_emitters=false"
 KNOWN_GOOD = ("0.10.",)
+# A flight process's thread pools (environment variables, read when each pool starts):
+# - PJRT_NPROC: the size of XLA's CPU worker pool (default: one thread per core). With two,
+#   the simulator's 5 Hz search used 47-64 ms of CPU for 27-37 ms of wall time alone (the pool's
+#   threads spin while they wait for work), and took the same 30-33 ms on one core; in the
+#   simulator that CPU came out of the loop's and the judge's core.
+# - LP_NUM_THREADS: Mesa llvmpipe's rasterizer threads (OSMesa). 0 draws on the calling thread:
+#   the camera judge's frame 4.5-4.9 ms of wall and CPU against 6.1 ms wall, 6.9 ms CPU.
+# A value already in the environment wins. The figures: jaxlib 0.10.2, 2 cores (README, Performance).
+FLIGHT_THREADS = {"PJRT_NPROC": "1", "LP_NUM_THREADS": "0"}
 
 
-def configure() -> bool:
+def configure(flight: bool = False) -> bool:
     """Add the flag to XLA_FLAGS and run CPU computations on the calling thread
-    (`run_inline`); call before the first JAX computation. Returns True if the flag is
-    set. Opt out of both with JAXVIEW_KEEP_XLA_FLAGS=1."""
+    (`run_inline`); with ``flight``, also size the thread pools for a flight loop
+    (`flight_threads`). Call before the first JAX computation (and, for ``flight``,
+    before the first MuJoCo renderer). Returns True if the flag is set. Opt out of all of
+    it with JAXVIEW_KEEP_XLA_FLAGS=1."""
     if os.environ.get("JAXVIEW_KEEP_XLA_FLAGS"):
         return False
+    if flight:
+        flight_threads()
     run_inline()
     flags = os.environ.get("XLA_FLAGS", "")
     if FLAG in flags:
@@ -35,6 +52,19 @@ def configure() -> bool:
         return False
     os.environ["XLA_FLAGS"] = (flags + " " + FLAG).strip()
     return True
+
+
+def flight_threads() -> dict[str, str]:
+    """Set `FLIGHT_THREADS` in the environment where not already set, for a process that
+    flies a loop beside its search and its renders: XLA's CPU pool of one thread (so the
+    search's kernels run one at a time on one core instead of spinning on both) and llvmpipe
+    drawing on the calling thread. Results are the same (the same kernels, run in a
+    different order); cost maps run single-threaded (500^2: 0.25 -> 0.38 s), so an
+    interactive process should not call it. Must precede JAX's CPU client and the first GL
+    context: later, it changes nothing. Returns the variables as they now are."""
+    for name, value in FLIGHT_THREADS.items():
+        os.environ.setdefault(name, value)
+    return {name: os.environ[name] for name in FLIGHT_THREADS}
 
 
 def run_inline() -> bool:

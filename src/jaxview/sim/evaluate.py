@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxview.config import Config, CostParams
+from jaxview.config import SIM_OPTIMISED, SIM_RESTARTS, Config, CostParams
 from jaxview.sim.judge import OCCLUDED_BELOW
 from jaxview.sim.loop import run_sim
 from jaxview.sim.tasks import load_task
@@ -31,9 +31,10 @@ def evaluate(
     task_dir: Path,
     out: Path,
     seeds: int = 10,
-    restarts: int = 128,
+    restarts: int = SIM_RESTARTS,
     progress: bool = True,
     ablation_seeds: int | None = None,
+    optimised: int = SIM_OPTIMISED,
 ) -> dict:
     """Each task x (our objectives, the paper's) x (with, without Delta-p) x seeds.
 
@@ -58,6 +59,7 @@ def evaluate(
                         seed=seed,
                         uncertainty=uncertainty,
                         restarts=restarts,
+                        optimised=optimised,
                         progress=progress,
                         record=(seed == 0),
                         config=objectives_config(objectives),

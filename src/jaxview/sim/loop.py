@@ -32,10 +32,10 @@ import jax
 import numpy as np
 
 from jaxview import viz
-from jaxview.config import Config
+from jaxview.config import SIM_OPTIMISED, SIM_RESTARTS, Config
 from jaxview.ik import IK
 from jaxview.pilot import Pilot
-from jaxview.planner import shared_arm
+from jaxview.planner import optimised_count, shared_arm
 from jaxview.sim.drone import SimulatedTello, TelloParams
 from jaxview.sim.judge import OCCLUDED_BELOW
 from jaxview.sim.tasks import Task, TaskError, plan_goals
@@ -94,7 +94,7 @@ def run_sim(
     out: Path | None,
     seed: int = 0,
     uncertainty: bool = True,
-    restarts: int = 128,
+    restarts: int = SIM_RESTARTS,
     progress: bool = True,
     config: Config | None = None,
     policy: OperatorPolicy | None = None,
@@ -103,8 +103,12 @@ def run_sim(
     judge_hz: float = JUDGE_HZ,
     log_rates: viz.LogRates | None = None,
     sinks: dict | None = None,
+    optimised: int = SIM_OPTIMISED,
 ) -> dict:
     """Run a task; writes trajectory.npz, metrics.json and run.rrd to ``out``. Returns the metrics.
+
+    Each 5 Hz global search screens ``restarts`` random starts and optimises the cheapest
+    ``optimised`` of them (at most restarts / ``global_screen``); both override ``config``.
 
     ``uncertainty=False`` sets Delta-p = 0 in the optimizer only (the simulated
     drone still wobbles by Delta-p): the paper's ablation. ``judge_hz``: how often
@@ -115,7 +119,7 @@ def run_sim(
     Each global search runs on a worker thread while the loop ticks on; its alternates are
     merged one search period (200 ms) later."""
     scene = task.scene
-    cfg = Config.for_scene(scene, base=config).replace(global_restarts=restarts)
+    cfg = Config.for_scene(scene, base=config).replace(global_restarts=restarts, global_optimised=optimised)
     policy = policy or OperatorPolicy()
     arm = shared_arm(scene.arm_model)
     q = np.asarray(scene.q0, float)
@@ -289,6 +293,7 @@ def run_sim(
                 "uncertainty": uncertainty,
                 "objectives": cfg.cost.objectives,
                 "global_restarts": restarts,
+                "global_optimised": optimised_count(restarts, cfg.search),
                 "compile_s": compile_s,
             }
         )
