@@ -6,6 +6,7 @@ import sys
 
 import jax
 import jax.numpy as jnp
+import pytest
 
 from jaxview import xla_flags
 from jaxview.arm import Arm
@@ -52,31 +53,41 @@ def test_configuring_after_jax_started_warns_and_says_so():
 
 FLIGHT_POOL = """
 import os, sys
-os.environ.pop("PJRT_NPROC", None); os.environ.pop("LP_NUM_THREADS", None)
-if sys.argv[1] == "preset":
-    os.environ["LP_NUM_THREADS"] = "2"
 from jaxview import xla_flags
-print(xla_flags.configure(flight=sys.argv[1] != "plain") or True, os.environ.get("LP_NUM_THREADS"))
+print(xla_flags.configure(flight=sys.argv[1] != "plain"), os.environ.get("LP_NUM_THREADS"))
 import jax, jax.numpy as jnp
 x = jnp.ones((512, 512))
 (x @ x).block_until_ready()  # a computation big enough for XLA's pool
 names = [open(f"/proc/self/task/{t}/comm").read().strip() for t in os.listdir("/proc/self/task")]
 print(sum(n.startswith("tf_XLAEigen") for n in names))
+print(xla_flags.flight_threads())  # JAX has started: too late, nothing set
 """
 
 
+def _pool_env(**extra) -> dict:
+    """The environment without anything that sizes XLA's pool or opts out of `configure`."""
+    drop = ("PJRT_NPROC", "NPROC", "LP_NUM_THREADS", "JAX_NUM_CPU_DEVICES", "JAXVIEW_KEEP_XLA_FLAGS", "XLA_FLAGS")
+    return {**{k: v for k, v in os.environ.items() if k not in drop}, **extra}
+
+
+@pytest.mark.skipif(not xla_flags._known_good(), reason="XLA's pool sizing is checked on the jaxlib versions we know")
 def test_a_flight_process_gets_one_xla_worker_thread_and_inline_llvmpipe():
     """`configure(flight=True)` sizes XLA's CPU pool at one thread (jaxlib reads PJRT_NPROC when
     it makes its CPU client; checked on the process's own thread list) and asks llvmpipe to draw on
-    the calling thread; a variable already set wins, and a plain `configure` leaves both alone."""
+    the calling thread; a variable already set wins, a plain `configure` leaves both alone, and once
+    JAX has started `flight_threads` sets nothing."""
 
-    def run(mode):
-        out = subprocess.run([sys.executable, "-c", FLIGHT_POOL, mode], capture_output=True, text=True, timeout=120)
+    def run(mode, **env):
+        out = subprocess.run(
+            [sys.executable, "-c", FLIGHT_POOL, mode], capture_output=True, text=True, timeout=120, env=_pool_env(**env)
+        )
         assert out.returncode == 0, out.stderr
-        first, pool = out.stdout.strip().splitlines()
-        return first.split()[1], int(pool)
+        first, pool, late = out.stdout.strip().splitlines()
+        ok, lp = first.split()
+        assert ok == "True" and late == "{}"
+        return lp, int(pool)
 
     assert run("flight") == ("0", 1)
-    assert run("preset")[0] == "2"
+    assert run("flight", LP_NUM_THREADS="2")[0] == "2"
     lp, pool = run("plain")
-    assert lp == "None" and pool == len(os.sched_getaffinity(0))
+    assert lp == "None" and pool == min(256, len(os.sched_getaffinity(0)))

@@ -392,10 +392,16 @@ def flight_simulator(task: str = "task1", seconds: float | None = None) -> dict:
     import sys
 
     cmd = [sys.executable, "-c", FLIGHT_SIM_SCRIPT, task, "all" if seconds is None else str(seconds)]
-    res = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
-    if res.returncode != 0:  # reported, not fatal
+    try:  # reported, not fatal: the other figures stand on their own
+        res = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
+    except subprocess.TimeoutExpired:
+        return {"error": "timed out after 900 s"}
+    if res.returncode != 0:
         return {"error": res.stderr.strip().splitlines()[-1] if res.stderr.strip() else f"exit {res.returncode}"}
-    return {"task": task, **json.loads(res.stdout.strip().splitlines()[-1])}
+    try:
+        return {"task": task, **json.loads(res.stdout.strip().splitlines()[-1])}
+    except (IndexError, ValueError):
+        return {"error": f"no result on stdout: {res.stdout[-200:]!r}"}
 
 
 def logger_cpu(run_dir: Path, scene: Scene, ticks: int | None = None) -> dict:

@@ -380,7 +380,13 @@ def main(argv: list[str] | None = None) -> int:
         help="paper: the paper's c1, c2, c6, c7 and Table I w7 (the ablation); default: the config's",
     )
     p.add_argument("--restarts", type=restarts, default=SIM_RESTARTS, help="global-search restarts per 5 Hz call")
-    p.add_argument("--optimised", type=optimised, default=SIM_OPTIMISED, help="of them, how many are optimised")
+    p.add_argument(
+        "--optimised",
+        type=optimised,
+        default=SIM_OPTIMISED,
+        help=f"at most this many of them are optimised (default {SIM_OPTIMISED}, capped at restarts / "
+        "search.global_screen); like --restarts, it overrides the --config file's value",
+    )
     p.add_argument(
         "--max-seconds", type=_bounded(float, 0.0, MAX_SIM_S, lo_open=True), help="stop after this much simulated time"
     )
@@ -405,7 +411,7 @@ def main(argv: list[str] | None = None) -> int:
         help="seeds of the ablation arms: ours without Delta-p, the paper's with and without (default: --seeds)",
     )
     p.add_argument("--restarts", type=restarts, default=SIM_RESTARTS)
-    p.add_argument("--optimised", type=optimised, default=SIM_OPTIMISED)
+    p.add_argument("--optimised", type=optimised, default=SIM_OPTIMISED, help="see jaxview sim --optimised")
     p.add_argument("--out", default="out/evaluate")
     p.add_argument("--quiet", action="store_true")
     _force(p)

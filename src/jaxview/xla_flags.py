@@ -61,7 +61,15 @@ def flight_threads() -> dict[str, str]:
     drawing on the calling thread. Results are the same (the same kernels, run in a
     different order); cost maps run single-threaded (500^2: 0.25 -> 0.38 s), so an
     interactive process should not call it. Must precede JAX's CPU client and the first GL
-    context: later, it changes nothing. Returns the variables as they now are."""
+    context: once JAX has started it sets nothing (so that a process which runs
+    ``jaxview.cli.main(["sim", ...])`` after other JAX work, as the tests do, keeps its
+    environment and its children's). XLA keeps at least one worker per host device, so a
+    process with ``--xla_force_host_platform_device_count=2`` keeps two. Returns the
+    variables it set, as they now are ({} when too late)."""
+    from jax._src import xla_bridge
+
+    if getattr(xla_bridge, "backends_are_initialized", lambda: False)():
+        return {}  # too late for XLA's pool, and the variables would only reach this process's children
     for name, value in FLIGHT_THREADS.items():
         os.environ.setdefault(name, value)
     return {name: os.environ[name] for name in FLIGHT_THREADS}
