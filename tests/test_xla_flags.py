@@ -6,7 +6,6 @@ import sys
 
 import jax
 import jax.numpy as jnp
-import pytest
 
 from jaxview import xla_flags
 from jaxview.arm import Arm
@@ -70,7 +69,6 @@ def _pool_env(**extra) -> dict:
     return {**{k: v for k, v in os.environ.items() if k not in drop}, **extra}
 
 
-@pytest.mark.skipif(not xla_flags._known_good(), reason="XLA's pool sizing is checked on the jaxlib versions we know")
 def test_a_flight_process_gets_one_xla_worker_thread_and_inline_llvmpipe():
     """`configure(flight=True)` sizes XLA's CPU pool at one thread (jaxlib reads PJRT_NPROC when
     it makes its CPU client; checked on the process's own thread list) and asks llvmpipe to draw on
@@ -84,7 +82,7 @@ def test_a_flight_process_gets_one_xla_worker_thread_and_inline_llvmpipe():
         assert out.returncode == 0, out.stderr
         first, pool, late = out.stdout.strip().splitlines()
         ok, lp = first.split()
-        assert ok == "True" and late == "{}"
+        assert ok == str(xla_flags._known_good()) and late == "{}"  # the flag is set on known jaxlibs only
         return lp, int(pool)
 
     assert run("flight") == ("0", 1)

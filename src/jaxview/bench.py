@@ -341,24 +341,38 @@ def sharded_search_times(scene_path: str, counts: list[int]) -> dict:
     return out
 
 
-def sharding_scaling(scene: Scene, counts=(1024, 4096), devices: int = 2) -> dict:
-    """`sharded_search_times` in a fresh process with ``devices`` host XLA devices (the
-    device count is fixed when XLA starts): the search's speed-up from sharding its restarts."""
+def fresh_process_json(script: str, args: list[str], env: dict | None = None, timeout_s: float = 900.0) -> dict:
+    """Run ``script`` (Python source) in a fresh interpreter and parse the JSON object on its
+    last stdout line. A failure is reported as {"error": ...}, not raised: a bench figure that
+    needs its own process stands apart from the others."""
     import subprocess
     import sys
 
+    try:
+        res = subprocess.run(
+            [sys.executable, "-c", script, *args], env=env, capture_output=True, text=True, timeout=timeout_s
+        )
+    except subprocess.TimeoutExpired:
+        return {"error": f"timed out after {timeout_s:g} s"}
+    if res.returncode != 0:
+        return {"error": res.stderr.strip().splitlines()[-1] if res.stderr.strip() else f"exit {res.returncode}"}
+    try:
+        return json.loads(res.stdout.strip().splitlines()[-1])
+    except (IndexError, ValueError):
+        return {"error": f"no result on stdout: {res.stdout[-200:]!r}"}
+
+
+def sharding_scaling(scene: Scene, counts=(1024, 4096), devices: int = 2) -> dict:
+    """`sharded_search_times` in a fresh process with ``devices`` host XLA devices (the
+    device count is fixed when XLA starts): the search's speed-up from sharding its restarts."""
     if not Path(scene.source).is_file():
         return {"skipped": f"the scene ({scene.source}) is not a file a fresh process can load"}
     env = {
         **os.environ,
         "XLA_FLAGS": (os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={devices}").strip(),
     }
-    cmd = [sys.executable, "-c", SHARDING_SCRIPT, str(scene.source), *map(str, counts)]
-    res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
-    if res.returncode != 0:  # reported, not fatal: the other figures stand on their own
-        return {"error": res.stderr.strip().splitlines()[-1] if res.stderr.strip() else f"exit {res.returncode}"}
-    out = json.loads(res.stdout.strip().splitlines()[-1])
-    if "skipped" not in out:
+    out = fresh_process_json(SHARDING_SCRIPT, [str(scene.source), *map(str, counts)], env)
+    if "skipped" not in out and "error" not in out:
         out["speedup"] = {n: t["1"] / t[str(out["devices"])] for n, t in out["ms"].items()}
     return out
 
@@ -388,20 +402,8 @@ def flight_simulator(task: str = "task1", seconds: float | None = None) -> dict:
     act only before XLA and the renderer start): its real-time factor, with its search
     settings and the process's CPU seconds (compiles included). Not recording; ``seconds``
     of simulated time (None: the whole task)."""
-    import subprocess
-    import sys
-
-    cmd = [sys.executable, "-c", FLIGHT_SIM_SCRIPT, task, "all" if seconds is None else str(seconds)]
-    try:  # reported, not fatal: the other figures stand on their own
-        res = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
-    except subprocess.TimeoutExpired:
-        return {"error": "timed out after 900 s"}
-    if res.returncode != 0:
-        return {"error": res.stderr.strip().splitlines()[-1] if res.stderr.strip() else f"exit {res.returncode}"}
-    try:
-        return {"task": task, **json.loads(res.stdout.strip().splitlines()[-1])}
-    except (IndexError, ValueError):
-        return {"error": f"no result on stdout: {res.stdout[-200:]!r}"}
+    out = fresh_process_json(FLIGHT_SIM_SCRIPT, [task, "all" if seconds is None else str(seconds)])
+    return out if "error" in out else {"task": task, **out}
 
 
 def logger_cpu(run_dir: Path, scene: Scene, ticks: int | None = None) -> dict:

@@ -366,7 +366,6 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="jaxview", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     restarts = _bounded(int, 1, MAX_RESTARTS)
-    optimised = _bounded(int, 1, MAX_RESTARTS)
     p = sub.add_parser("sim", help="simulate a task (default: Task 1); writes run.rrd, trajectory.npz, metrics.json")
     p.add_argument("--scene", help="scene YAML (default: the task's scene)")
     p.add_argument("--task", help=f"task YAML or bundled task name (default {DEFAULT_TASK})")
@@ -382,7 +381,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--restarts", type=restarts, default=SIM_RESTARTS, help="global-search restarts per 5 Hz call")
     p.add_argument(
         "--optimised",
-        type=optimised,
+        type=restarts,
         default=SIM_OPTIMISED,
         help=f"at most this many of them are optimised (default {SIM_OPTIMISED}, capped at restarts / "
         "search.global_screen); like --restarts, it overrides the --config file's value",
@@ -411,7 +410,7 @@ def main(argv: list[str] | None = None) -> int:
         help="seeds of the ablation arms: ours without Delta-p, the paper's with and without (default: --seeds)",
     )
     p.add_argument("--restarts", type=restarts, default=SIM_RESTARTS)
-    p.add_argument("--optimised", type=optimised, default=SIM_OPTIMISED, help="see jaxview sim --optimised")
+    p.add_argument("--optimised", type=restarts, default=SIM_OPTIMISED, help="see jaxview sim --optimised")
     p.add_argument("--out", default="out/evaluate")
     p.add_argument("--quiet", action="store_true")
     _force(p)

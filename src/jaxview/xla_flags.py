@@ -66,9 +66,7 @@ def flight_threads() -> dict[str, str]:
     environment and its children's). XLA keeps at least one worker per host device, so a
     process with ``--xla_force_host_platform_device_count=2`` keeps two. Returns the
     variables it set, as they now are ({} when too late)."""
-    from jax._src import xla_bridge
-
-    if getattr(xla_bridge, "backends_are_initialized", lambda: False)():
+    if _jax_started():
         return {}  # too late for XLA's pool, and the variables would only reach this process's children
     for name, value in FLIGHT_THREADS.items():
         os.environ.setdefault(name, value)
@@ -89,14 +87,13 @@ def run_inline() -> bool:
     import warnings
 
     import jax
-    from jax._src import xla_bridge
 
     try:
         was_async = jax.config.read("jax_cpu_enable_async_dispatch")
         jax.config.update("jax_cpu_enable_async_dispatch", False)
     except (AttributeError, KeyError, ValueError):
         return False
-    started = was_async and getattr(xla_bridge, "backends_are_initialized", lambda: False)()
+    started = was_async and _jax_started()
     if started:  # the CPU client exists and was made asynchronous
         warnings.warn(
             "jaxview.xla_flags.configure() called after JAX started its CPU client: computations "
@@ -105,6 +102,13 @@ def run_inline() -> bool:
             stacklevel=3,
         )
     return not started
+
+
+def _jax_started() -> bool:
+    """Whether JAX has made its backends (its CPU client) in this process."""
+    from jax._src import xla_bridge
+
+    return getattr(xla_bridge, "backends_are_initialized", lambda: False)()
 
 
 def _known_good() -> bool:
