@@ -7,8 +7,10 @@ import subprocess
 import numpy as np
 import pytest
 
+import jaxview as jv
 from helpers import ROOT
 from jaxview.cli import main
+from jaxview.config import SIM_ITERS
 
 
 @pytest.fixture(scope="module")
@@ -22,8 +24,10 @@ def test_sim_outputs_exist_parse_and_agree(sim_run):
     # strict JSON: a NaN or Infinity (e.g. a rate of no samples) fails here
     metrics = json.loads((sim_run / "metrics.json").read_text(), parse_constant=lambda c: pytest.fail(f"{c} in JSON"))
     assert metrics["global_search_hz"] > 0
-    # 32 starts screened to a quarter: 8 optimised, under the simulator's cap of 16
+    # 32 starts screened to a quarter: 8 optimised, under the simulator's cap of 24
     assert metrics["global_restarts"] == 32 and metrics["global_optimised"] == 8
+    assert metrics["warm_starts"] == jv.Config().bank.warm_starts == 0
+    assert metrics["global_iters"] == SIM_ITERS
     a = np.load(sim_run / "trajectory.npz")
     n = len(a["t"])
     assert n == 300

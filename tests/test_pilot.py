@@ -130,6 +130,35 @@ def test_search_from_then_merge_equals_refresh(pilot, panel_scene):
         np.testing.assert_array_equal(ea.pose, eb.pose)
 
 
+def test_each_search_reoptimises_the_banks_alternates(pilot, panel_scene):
+    """`bank.warm_starts`: the bank's alternates seed the next search (taken when it starts),
+    and the best stored alternate comes back from it, re-optimised; with 0 the
+    search is the paper's, random starts only."""
+    q = np.asarray(panel_scene.q0)
+    pose = np.asarray(panel_scene.drone_start, float)
+    cfg = pilot.config.replace(warm_starts=5)
+    a, b = (jv.Pilot(panel_scene, cfg, clock=FakeClock(), seed=11) for _ in range(2))
+    a.planner = b.planner = pilot.planner  # compiled
+    assert a.warm_starts().shape == (0, 4)
+    for p in (a, b):
+        p.refresh(pose, q)
+    stored = a.warm_starts()
+    assert stored.shape == (min(len(a.bank), a.config.bank.warm_starts), 4) and len(stored)
+    by_default = a.search_from(pose, q)  # the bank as of the call
+    explicit = b.search_from(pose, q, stored)
+    np.testing.assert_array_equal(np.asarray(by_default.poses), np.asarray(explicit.poses))
+    best = a.bank.entries[0]
+    again = np.asarray(by_default.poses)
+    i = int(np.argmin(np.linalg.norm(again[:, :3] - best.pose[:3], axis=1)))
+    assert np.linalg.norm(again[i, :3] - best.pose[:3]) < a.config.bank.merge_radius
+    # not costlier (to within the float32 round trip through the search's box units)
+    assert float(by_default.costs[i]) <= best.cost * (1 + 1e-2)
+    paper = jv.Pilot(panel_scene, pilot.config, clock=FakeClock(), seed=11)  # the default
+    assert pilot.config.bank.warm_starts == 0 and paper.warm_starts() is None
+    with pytest.raises(ValueError, match="seeds"):
+        a.search_from(pose, q, "banks")
+
+
 def test_batched_costs_equal_one_pose_at_a_time(pilot, panel_scene):
     q = np.asarray(panel_scene.q0)
     rng = np.random.default_rng(0)

@@ -121,6 +121,36 @@ def test_screening_optimises_at_most_global_optimised(panel_scene):
     np.testing.assert_array_less(gaps, 1e-4 * np.maximum(1.0, np.abs(np.asarray(c_cap))))
 
 
+def test_warm_starts_are_optimised_and_empty_ones_change_nothing(planner, panel_scene):
+    """A seeded search re-optimises each seed (its result is never costlier than the
+    seed itself); NaN rows are no start (a search without seeds runs the same kernel with
+    every row NaN), and the other slots hold the unseeded search's cheapest starts."""
+    q = np.asarray(panel_scene.q0)
+    key, drone = jax.random.PRNGKey(7), panel_scene.drone_start
+    plain_p, plain_c = planner.search_candidates(key, drone, q, n=128)
+    nan_p, nan_c = planner.search_candidates(key, drone, q, n=128, seeds=np.full((3, 4), np.nan))
+    np.testing.assert_array_equal(np.asarray(nan_p), np.asarray(plain_p))
+    np.testing.assert_array_equal(np.asarray(nan_c), np.asarray(plain_c))
+    # seeds: three optima of another search (key 1) that this one's random starts miss
+    other_p, other_c = (np.asarray(a) for a in planner.search_candidates(jax.random.PRNGKey(1), drone, q, n=128))
+    missed = [
+        i for i, x in enumerate(other_p) if np.linalg.norm(np.asarray(plain_p)[:, :3] - x[:3], axis=1).min() > 0.3
+    ]
+    assert len(missed) >= 3
+    seeds, seed_costs = other_p[missed[:3]], other_c[missed[:3]]
+    seeded_p, seeded_c = (np.asarray(a) for a in planner.search_candidates(key, drone, q, n=128, seeds=seeds))
+    assert seeded_p.shape == plain_p.shape  # the seeds take slots of the optimised batch
+    slots = []
+    for seed, seed_cost in zip(seeds, seed_costs, strict=True):
+        near = np.linalg.norm(seeded_p[:, :3] - seed[:3], axis=1)
+        slots.append(i := int(np.argmin(near)))
+        # found again where it was (a local optimum moves little), re-optimised: never costlier
+        assert near[i] < 0.15 and seeded_c[i] <= seed_cost * (1 + 1e-5), (seed, seeded_p[i], seed_cost)
+    # the other slots hold results of the unseeded search (its best-screened starts)
+    rest = np.delete(seeded_c, slots)
+    assert np.isin(np.round(rest, 4), np.round(np.asarray(plain_c), 4)).all()
+
+
 def test_distinct_best_keeps_cheapest_and_spreads():
     poses = jnp.asarray([[0, 0, 1, 0], [0.05, 0, 1, 0], [1, 0, 1, 0], [1, 1, 1, 0.0]])
     costs = jnp.asarray([1.0, 0.5, 2.0, jnp.nan])

@@ -89,6 +89,7 @@ def cmd_sim(args) -> int:
             uncertainty=not args.no_uncertainty,
             restarts=args.restarts,
             optimised=args.optimised,
+            iters=args.iters,
             progress=not args.quiet,
             max_seconds=args.max_seconds,
             sinks=_sinks(args, save),
@@ -148,6 +149,7 @@ def cmd_evaluate(args) -> int:
             seeds=args.seeds,
             restarts=args.restarts,
             optimised=args.optimised,
+            iters=args.iters,
             progress=not args.quiet,
             ablation_seeds=args.ablation_seeds,
         )
@@ -360,12 +362,13 @@ def _viewer_flags(p, save_help: str, rrd: bool = False) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from jaxview.config import SIM_OPTIMISED, SIM_RESTARTS
+    from jaxview.config import SIM_ITERS, SIM_OPTIMISED, SIM_RESTARTS
     from jaxview.validate import MAX_MAP_RESOLUTION, MAX_RESTARTS
 
     parser = argparse.ArgumentParser(prog="jaxview", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     restarts = _bounded(int, 1, MAX_RESTARTS)
+    iterations = _bounded(int, 1, 1000)  # config: search.global_iters
     p = sub.add_parser("sim", help="simulate a task (default: Task 1); writes run.rrd, trajectory.npz, metrics.json")
     p.add_argument("--scene", help="scene YAML (default: the task's scene)")
     p.add_argument("--task", help=f"task YAML or bundled task name (default {DEFAULT_TASK})")
@@ -385,6 +388,12 @@ def main(argv: list[str] | None = None) -> int:
         default=SIM_OPTIMISED,
         help=f"at most this many of them are optimised (default {SIM_OPTIMISED}, capped at restarts / "
         "search.global_screen); like --restarts, it overrides the --config file's value",
+    )
+    p.add_argument(
+        "--iters",
+        type=iterations,
+        default=SIM_ITERS,
+        help=f"solver iterations of each optimised start (default {SIM_ITERS}); overrides the --config file's value",
     )
     p.add_argument(
         "--max-seconds", type=_bounded(float, 0.0, MAX_SIM_S, lo_open=True), help="stop after this much simulated time"
@@ -411,6 +420,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--restarts", type=restarts, default=SIM_RESTARTS)
     p.add_argument("--optimised", type=restarts, default=SIM_OPTIMISED, help="see jaxview sim --optimised")
+    p.add_argument("--iters", type=iterations, default=SIM_ITERS, help="see jaxview sim --iters")
     p.add_argument("--out", default="out/evaluate")
     p.add_argument("--quiet", action="store_true")
     _force(p)

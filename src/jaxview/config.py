@@ -175,11 +175,13 @@ class SearchParams:
 
 
 # the search of a simulated run: 128 random starts per 5 Hz call (as the hardware script) of which the
-# cheapest 16 are optimised (`SearchParams.global_optimised`, 64 elsewhere). 16 halve the search's time
-# (32: 30-33 ms, 16: 16 ms on one core of this 2-core VM), the loop's critical path, since each search
-# must end before the tick its alternates are merged at (README, Performance)
+# cheapest 24 are optimised (`SearchParams.global_optimised`, 64 elsewhere) for 20 iterations
+# (`global_iters`, 30 elsewhere). The search is the loop's critical path, since each search must end
+# before the tick its alternates are merged at: 32 starts of 30 iterations ran task 1 at 4.6x real time,
+# 24 of 20 at 5.6x with the same occluded share over 20 seeds (+0.06 +- 0.06 points; README, Performance)
 SIM_RESTARTS = 128
-SIM_OPTIMISED = 16
+SIM_OPTIMISED = 24
+SIM_ITERS = 20
 
 
 @pytree
@@ -230,12 +232,16 @@ class PDGains:
 class BankParams:
     """The alternate-viewpoint bank: merge candidates closer than ``merge_radius``
     (m), keep the ``keep`` best, expire entries older than ``expire_s`` (s); a move
-    to one climbs at least to ``climb_height`` (m) when it climbs (`jaxview.transition`)."""
+    to one climbs at least to ``climb_height`` (m) when it climbs (`jaxview.transition`).
+    Each global search re-optimises the ``warm_starts`` best stored alternates against the
+    current arm (warm starts in its optimised batch; 0, the default: the paper's bank, which only
+    re-scores them; 5 shortened task 1's moves but left more of the gripper hidden: README, Performance)."""
 
     merge_radius: float = 0.2
     keep: int = 5
     expire_s: float = 5.0
     climb_height: float = 1.0
+    warm_starts: int = 0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -536,6 +542,7 @@ BOUNDS: dict[str, dict[str, Any]] = {
     "bank.keep": _count(1, 100),
     "bank.expire_s": _positive(3600.0),
     "bank.climb_height": {"lo": 0.0, "hi": MAX_COORD},
+    "bank.warm_starts": _count(0, 100),
     "rates.local_hz": _RATE,
     "rates.global_hz": _RATE,
     "rates.control_hz": _RATE,

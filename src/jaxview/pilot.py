@@ -161,8 +161,17 @@ class Pilot:
         with jax.default_device(self.search_device):
             return fn(*args, **kwargs)
 
-    def _search(self, key, pose, q) -> Alternates:
-        return self._on_search_device(self.planner.search, key, pose, q)
+    def _search(self, key, pose, q, seeds=None) -> Alternates:
+        return self._on_search_device(self.planner.search, key, pose, q, seeds=seeds)
+
+    def warm_starts(self) -> np.ndarray | None:
+        """The poses (S, 4) the next search re-optimises: the ``bank.warm_starts`` best stored
+        alternates (None when that is 0: the paper's search, random starts only)."""
+        n = self.config.bank.warm_starts
+        if n == 0:
+            return None
+        with self.lock:
+            return self.bank.poses[:n].copy()
 
     def refresh(self, pose, q) -> Alternates:
         """Global search from ``pose`` with the arm at ``q``; merge the results into
@@ -172,12 +181,19 @@ class Pilot:
         self.merge(alts, q)
         return alts
 
-    def search_from(self, pose, q) -> Alternates:
-        """The global search alone (pure: the bank is untouched), with the next key of the
+    def search_from(self, pose, q, seeds: np.ndarray | str | None = "bank") -> Alternates:
+        """The global search alone (the bank is read, not changed), with the next key of the
         pilot's PRNG sequence, so that a search started on another thread and merged later
-        (`merge`) gives the same alternates as `refresh` would."""
+        (`merge`) gives the same alternates as `refresh` would. ``seeds``: its warm starts
+        (S, 4); by default the bank's (`warm_starts`) as of this call. A caller that runs the
+        search on another thread takes `warm_starts` when it starts the search, so the result
+        does not depend on when the thread gets to read the bank."""
+        if isinstance(seeds, str):
+            if seeds != "bank":
+                raise ValueError(f"seeds must be poses (S, 4), None or 'bank', got {seeds!r}")
+            seeds = self.warm_starts()
         self.key, sub = jax.random.split(self.key)
-        return self._search(sub, pose, q)
+        return self._search(sub, pose, q, seeds)
 
     def merge(self, alts: Alternates, q) -> None:
         """Merge a search's alternates into the bank and re-score every stored alternate

@@ -119,6 +119,7 @@ def global_candidates(
     arm: ArmFn,
     n: int,
     mesh=None,
+    seeds=None,
 ):
     """``n`` random starts over the workspace, screened, then optimised in one vmapped batch
     (terms c1..c7, fov and c9).
@@ -126,7 +127,11 @@ def global_candidates(
     Each start faces the EE (yaw is otherwise a free guess that c3 punishes); the
     cheapest n // global_screen of them are optimised for ``global_iters``
     iterations, at most ``global_optimised`` of them (screening is a forward pass only,
-    so it costs a fraction of an iteration). ``mesh`` (`restart_mesh`): split the restarts
+    so it costs a fraction of an iteration). ``seeds`` (S, 4) poses (m, rad), rows of NaN
+    for none: warm starts (the alternates already in the bank) that take the first of
+    those m slots, so a stored alternate is re-optimised against the arm as it is now
+    instead of being left to a random start to find again (a departure from the paper,
+    whose bank only re-scores). ``mesh`` (`restart_mesh`): split the restarts
     over its devices. Returns (poses (m, 4), view+collision costs (m,) without c9),
     m = `optimised_count` (n)."""
     ctx = arm_context(arm, arm_state, planes, drone)
@@ -146,14 +151,30 @@ def global_candidates(
         return ob.total_cost(center + scale * z, ctx, cost, ob.GLOBAL_TERMS)
 
     m = optimised_count(n, search)
-    if m < n:
-        _, best = jax.lax.top_k(-jax.vmap(fun)(z0), m)
+    screened = jax.vmap(fun)(z0)
+    if seeds is not None:
+        z_seed, seeded = seed_starts(seeds, center, scale)
+        z0 = jnp.concatenate([z0, z_seed])
+        # a warm start always wins its slot; an empty one never does
+        screened = jnp.concatenate([screened, jnp.where(seeded, -jnp.inf, jnp.inf)])
+    if m < z0.shape[0]:
+        _, best = jax.lax.top_k(-screened, m)
         z0 = shard_batch(z0[best], mesh)
     z, _ = jax.vmap(lambda z: minimize_box(fun, z, lo, hi, search.global_iters, first_step=0.05))(z0)
     x = center + scale * z
     x = x.at[:, 3].set(wrap_angle(x[:, 3]))
     view_cost = jax.vmap(lambda x: ob.total_cost(x, ctx, cost, ob.VIEW_COLLISION_TERMS))(x)
     return x, view_cost
+
+
+def seed_starts(seeds, center, scale):
+    """Warm-start poses (S, 4) (m, rad; NaN rows: none) in the search's box units, clipped
+    to the workspace, and which rows hold a pose (S,)."""
+    seeds = jnp.asarray(seeds, center.dtype)
+    seeded = jnp.all(jnp.isfinite(seeds), axis=1)
+    z = (jnp.where(seeded[:, None], seeds, center) - center) / scale
+    z = z.at[:, 3].set(wrap_angle(z[:, 3] * jnp.pi) / jnp.pi)
+    return jnp.clip(z, -1.0, 1.0), seeded
 
 
 CLEARANCE_MIN_BATCH = 256  # poses: `clearance` pads every call to at least this many (a power of two)
@@ -406,20 +427,34 @@ class ViewpointPlanner:
     def last_info(self) -> SolveInfo | None:
         return None if self.last_result is None else self.last_result.info
 
-    def search(self, key, drone, q=None, n: int | None = None, k: int | None = None, *, keypoints=None) -> Alternates:
+    def search(
+        self, key, drone, q=None, n: int | None = None, k: int | None = None, *, keypoints=None, seeds=None
+    ) -> Alternates:
         """Global search: ``n`` restarts (default config.search.global_restarts), the
-        ``k`` best distinct viewpoints (default config.bank.keep)."""
+        ``k`` best distinct viewpoints (default config.bank.keep). ``seeds``: warm starts
+        (S, 4) (m, rad), e.g. the bank's alternates (`global_candidates`)."""
         k = self.config.bank.keep if k is None else _positive_int(k, "k")
-        poses, costs = self.search_candidates(key, drone, q, n, keypoints=keypoints)
+        poses, costs = self.search_candidates(key, drone, q, n, keypoints=keypoints, seeds=seeds)
         return self._distinct(poses, costs, k, self.config.bank.merge_radius)
 
-    def search_candidates(self, key, drone, q=None, n: int | None = None, *, keypoints=None):
-        """All optimised restarts: poses (m, 4) and view + collision costs (m,)."""
+    def search_candidates(self, key, drone, q=None, n: int | None = None, *, keypoints=None, seeds=None):
+        """All optimised restarts: poses (m, 4) and view + collision costs (m,). ``seeds``
+        (S, 4) warm starts take the first of the m slots; rows that are not finite are
+        ignored, and S is padded to ``config.bank.keep`` rows (NaN) so that a search with
+        any number of seeds, or none, runs one compiled kernel."""
         n = self.config.search.global_restarts if n is None else _positive_int(n, "n", MAX_RESTARTS)
         drone_a, arm = self._pose(drone, "drone"), self.arm_state(q, keypoints)
         if not self._finite(drone_a, arm):
             raise ValueError("search needs a finite drone pose and arm state")
-        return self._search(key, drone_a, arm, self.planes, *self._params(), n=n)
+        seeds = self._seed_rows(np.empty((0, 4)) if seeds is None else seeds)
+        return self._search(key, drone_a, arm, self.planes, *self._params(), n=n, seeds=seeds)
+
+    def _seed_rows(self, seeds) -> np.ndarray:
+        """Warm starts as (max(keep, S), 4), padded with NaN rows (no start)."""
+        seeds = np.asarray(seeds, float).reshape(-1, 4)
+        rows = np.full((max(self.config.bank.keep, len(seeds)), 4), np.nan)
+        rows[: len(seeds)] = seeds
+        return rows.astype(self.dtype)
 
     def cost(self, drone, q=None, current=None, *, keypoints=None) -> tuple[float, dict[str, float]]:
         """View + collision cost (c1..c7, fov) of a pose; with ``current`` also c8 and c9."""

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxview.config import SIM_OPTIMISED, SIM_RESTARTS, Config, CostParams
+from jaxview.config import SIM_ITERS, SIM_OPTIMISED, SIM_RESTARTS, Config, CostParams
 from jaxview.sim.judge import OCCLUDED_BELOW
 from jaxview.sim.loop import run_sim
 from jaxview.sim.tasks import load_task
@@ -35,6 +35,7 @@ def evaluate(
     progress: bool = True,
     ablation_seeds: int | None = None,
     optimised: int = SIM_OPTIMISED,
+    iters: int = SIM_ITERS,
 ) -> dict:
     """Each task x (our objectives, the paper's) x (with, without Delta-p) x seeds.
 
@@ -60,6 +61,7 @@ def evaluate(
                         uncertainty=uncertainty,
                         restarts=restarts,
                         optimised=optimised,
+                        iters=iters,
                         progress=progress,
                         record=(seed == 0),
                         config=objectives_config(objectives),

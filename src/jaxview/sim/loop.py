@@ -32,7 +32,7 @@ import jax
 import numpy as np
 
 from jaxview import viz
-from jaxview.config import SIM_OPTIMISED, SIM_RESTARTS, Config
+from jaxview.config import SIM_ITERS, SIM_OPTIMISED, SIM_RESTARTS, Config
 from jaxview.ik import IK
 from jaxview.pilot import Pilot
 from jaxview.planner import optimised_count, shared_arm
@@ -104,11 +104,13 @@ def run_sim(
     log_rates: viz.LogRates | None = None,
     sinks: dict | None = None,
     optimised: int = SIM_OPTIMISED,
+    iters: int = SIM_ITERS,
 ) -> dict:
     """Run a task; writes trajectory.npz, metrics.json and run.rrd to ``out``. Returns the metrics.
 
     Each 5 Hz global search screens ``restarts`` random starts and optimises the cheapest
-    ``optimised`` of them (at most restarts / ``global_screen``); both override ``config``.
+    ``optimised`` of them (at most restarts / ``global_screen``) for ``iters`` iterations; all three
+    override ``config``.
 
     ``uncertainty=False`` sets Delta-p = 0 in the optimizer only (the simulated
     drone still wobbles by Delta-p): the paper's ablation. ``judge_hz``: how often
@@ -119,7 +121,9 @@ def run_sim(
     Each global search runs on a worker thread while the loop ticks on; its alternates are
     merged one search period (200 ms) later."""
     scene = task.scene
-    cfg = Config.for_scene(scene, base=config).replace(global_restarts=restarts, global_optimised=optimised)
+    cfg = Config.for_scene(scene, base=config).replace(
+        global_restarts=restarts, global_optimised=optimised, global_iters=iters
+    )
     policy = policy or OperatorPolicy()
     arm = shared_arm(scene.arm_model)
     q = np.asarray(scene.q0, float)
@@ -186,9 +190,9 @@ def run_sim(
             ticks = track(ticks, description=f"{task.name} seed {seed}", total=n_ticks)
         pending = None  # the search under way: a future of (alternates, seconds)
 
-        def timed_search(pose, arm_q):
+        def timed_search(pose, arm_q, seeds):
             s0 = time.perf_counter()
-            alts = pilot.search_from(pose, arm_q)
+            alts = pilot.search_from(pose, arm_q, seeds)
             jax.block_until_ready(alts)
             return alts, time.perf_counter() - s0
 
@@ -214,7 +218,7 @@ def run_sim(
                         alts, seconds = pending.result()
                         pilot.merge(alts, q)
                         search_s.append(seconds)
-                    pending = searcher.submit(timed_search, measured.copy(), q.copy())
+                    pending = searcher.submit(timed_search, measured.copy(), q.copy(), pilot.warm_starts())
                 n_ctrl = int((i + 1) * ctrl_per_tick) - ctrl_done
                 for _ in range(n_ctrl):
                     drone.tick(command, moving=pilot.moving)
@@ -294,6 +298,8 @@ def run_sim(
                 "objectives": cfg.cost.objectives,
                 "global_restarts": restarts,
                 "global_optimised": optimised_count(restarts, cfg.search),
+                "global_iters": cfg.search.global_iters,
+                "warm_starts": cfg.bank.warm_starts,
                 "compile_s": compile_s,
             }
         )
