@@ -123,8 +123,8 @@ def test_screening_optimises_at_most_global_optimised(panel_scene):
 
 def test_warm_starts_are_optimised_and_empty_ones_change_nothing(planner, panel_scene):
     """A seeded search re-optimises each seed (its result is never costlier than the
-    seed itself); NaN rows are no start (a search without seeds runs the same kernel with
-    every row NaN), and the other slots hold the unseeded search's cheapest starts."""
+    seed itself); NaN rows, however many, are no start (a search without seeds runs the same
+    kernel with every row NaN), and the other slots hold results of the search without seeds."""
     q = np.asarray(panel_scene.q0)
     key, drone = jax.random.PRNGKey(7), panel_scene.drone_start
     plain_p, plain_c = planner.search_candidates(key, drone, q, n=128)
