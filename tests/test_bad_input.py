@@ -201,6 +201,7 @@ CONFIGS = [
     ("camera-integer-key", "cost: {camera: {1: 2, zoom: 3}}\n", "camera key"),
     ("repeated-key", "cost: {w1: 60}\ncost: {w2: 70}\n", "appears twice"),
     ("search-faster-than-local-step", "rates: {global_hz: 500}\n", "must not exceed rates.local_hz"),
+    ("more-warm-starts-than-kept", "bank: {keep: 3, warm_starts: 4}\n", "must not exceed bank.keep"),
 ]
 
 

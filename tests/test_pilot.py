@@ -144,9 +144,14 @@ def test_each_search_reoptimises_the_banks_alternates(pilot, panel_scene):
         p.refresh(pose, q)
     stored = a.warm_starts()
     assert stored.shape == (min(len(a.bank), a.config.bank.warm_starts), 4) and len(stored)
+    c = jv.Pilot(panel_scene, cfg, clock=FakeClock(), seed=11)
+    c.planner = pilot.planner
+    c.refresh(pose, q)
     by_default = a.search_from(pose, q)  # the bank as of the call
     explicit = b.search_from(pose, q, stored)
+    unseeded = c.search_from(pose, q, None)  # the same key, no warm starts
     np.testing.assert_array_equal(np.asarray(by_default.poses), np.asarray(explicit.poses))
+    assert not np.array_equal(np.asarray(unseeded.poses), np.asarray(explicit.poses))
     best = a.bank.entries[0]
     again = np.asarray(by_default.poses)
     i = int(np.argmin(np.linalg.norm(again[:, :3] - best.pose[:3], axis=1)))

@@ -131,6 +131,11 @@ def test_warm_starts_are_optimised_and_empty_ones_change_nothing(planner, panel_
     nan_p, nan_c = planner.search_candidates(key, drone, q, n=128, seeds=np.full((3, 4), np.nan))
     np.testing.assert_array_equal(np.asarray(nan_p), np.asarray(plain_p))
     np.testing.assert_array_equal(np.asarray(nan_c), np.asarray(plain_c))
+    # the kernel without a seed block at all (the paper's search, the code before warm starts)
+    arm = planner.arm_state(q)
+    old_p, old_c = planner._search(key, jnp.asarray(drone, jnp.float32), arm, planner.planes, *planner._params(), n=128)
+    np.testing.assert_array_equal(np.asarray(old_p), np.asarray(plain_p))
+    np.testing.assert_array_equal(np.asarray(old_c), np.asarray(plain_c))
     # seeds: three optima of another search (key 1) that this one's random starts miss
     other_p, other_c = (np.asarray(a) for a in planner.search_candidates(jax.random.PRNGKey(1), drone, q, n=128))
     missed = [
@@ -149,6 +154,16 @@ def test_warm_starts_are_optimised_and_empty_ones_change_nothing(planner, panel_
     # the other slots hold results of the unseeded search (its best-screened starts)
     rest = np.delete(seeded_c, slots)
     assert np.isin(np.round(rest, 4), np.round(np.asarray(plain_c), 4)).all()
+
+
+@pytest.mark.parametrize(
+    "seeds",
+    [np.zeros((2, 3)), np.zeros(8), np.array([[0.0, 0.0, 1.0, np.inf]]), np.array([[0.0, np.nan, 1.0, 0.0]])],
+    ids=["3 columns", "flat", "inf", "partly NaN"],
+)
+def test_malformed_seeds_are_refused(planner, panel_scene, seeds):
+    with pytest.raises(ValueError, match="seeds"):
+        planner.search_candidates(jax.random.PRNGKey(0), panel_scene.drone_start, panel_scene.q0, n=128, seeds=seeds)
 
 
 def test_distinct_best_keeps_cheapest_and_spreads():

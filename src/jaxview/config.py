@@ -178,7 +178,7 @@ class SearchParams:
 # cheapest 24 are optimised (`SearchParams.global_optimised`, 64 elsewhere) for 20 iterations
 # (`global_iters`, 30 elsewhere). The search is the loop's critical path, since each search must end
 # before the tick its alternates are merged at: 32 starts of 30 iterations ran task 1 at 4.6x real time,
-# 24 of 20 at 5.6x with the same occluded share over 20 seeds (+0.06 +- 0.06 points; README, Performance)
+# 24 of 20 at 5.6x with the same occluded share over 20 seeds (+0.05 +- 0.05 points; README, Performance)
 SIM_RESTARTS = 128
 SIM_OPTIMISED = 24
 SIM_ITERS = 20
@@ -578,6 +578,11 @@ def _validate(cfg: Config) -> None:
         raise ValueError(
             f"config: rates.global_hz ({r.global_hz}) must not exceed rates.local_hz ({r.local_hz}): "
             f"the search runs every few local steps"
+        )
+    if cfg.bank.warm_starts > cfg.bank.keep:
+        raise ValueError(
+            f"config: bank.warm_starts ({cfg.bank.warm_starts}) must not exceed bank.keep ({cfg.bank.keep}): "
+            f"the warm starts are the bank's alternates"
         )
     if cfg.search.global_screen > cfg.search.global_restarts:
         raise ValueError(

@@ -166,12 +166,16 @@ class Pilot:
 
     def warm_starts(self) -> np.ndarray | None:
         """The poses (S, 4) the next search re-optimises: the ``bank.warm_starts`` best stored
-        alternates (None when that is 0: the paper's search, random starts only)."""
+        alternates not yet expired (None when that is 0: the paper's search, random starts only).
+        A re-optimised alternate is merged back with a new time stamp, so it stays while it is
+        among the best."""
         n = self.config.bank.warm_starts
         if n == 0:
             return None
         with self.lock:
-            return self.bank.poses[:n].copy()
+            now, expire_s = self.bank.clock(), self.bank.params.expire_s
+            live = [e.pose for e in self.bank.entries if now - e.stamp <= expire_s]
+        return np.array(live[:n]).reshape(-1, 4)
 
     def refresh(self, pose, q) -> Alternates:
         """Global search from ``pose`` with the arm at ``q``; merge the results into

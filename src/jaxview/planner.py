@@ -127,9 +127,9 @@ def global_candidates(
     Each start faces the EE (yaw is otherwise a free guess that c3 punishes); the
     cheapest n // global_screen of them are optimised for ``global_iters``
     iterations, at most ``global_optimised`` of them (screening is a forward pass only,
-    so it costs a fraction of an iteration). ``seeds`` (S, 4) poses (m, rad), rows of NaN
-    for none: warm starts (the alternates already in the bank) that take the first of
-    those m slots, so a stored alternate is re-optimised against the arm as it is now
+    so it costs a fraction of an iteration). ``seeds`` (S, 4) poses (metres, rad), rows of
+    NaN for none: warm starts (the alternates already in the bank) that take S of the
+    optimised slots, so a stored alternate is re-optimised against the arm as it is now
     instead of being left to a random start to find again (a departure from the paper,
     whose bank only re-scores). ``mesh`` (`restart_mesh`): split the restarts
     over its devices. Returns (poses (m, 4), view+collision costs (m,) without c9),
@@ -450,8 +450,16 @@ class ViewpointPlanner:
         return self._search(key, drone_a, arm, self.planes, *self._params(), n=n, seeds=seeds)
 
     def _seed_rows(self, seeds) -> np.ndarray:
-        """Warm starts as (max(keep, S), 4), padded with NaN rows (no start)."""
-        seeds = np.asarray(seeds, float).reshape(-1, 4)
+        """Warm starts (S, 4) as (max(keep, S), 4), padded with NaN rows (no start). A row is
+        a pose or all NaN; anything else (another shape, inf, a partly NaN row) is an error."""
+        seeds = np.asarray(seeds, float)
+        if seeds.size == 0:
+            seeds = seeds.reshape(0, 4)
+        if seeds.ndim != 2 or seeds.shape[1] != 4:
+            raise ValueError(f"seeds must be poses (S, 4) (x, y, z m, yaw rad), got shape {seeds.shape}")
+        empty = np.isnan(seeds).all(axis=1)
+        if not (np.isfinite(seeds[~empty]).all()):
+            raise ValueError("seeds: every row must be a finite pose or all NaN (no start)")
         rows = np.full((max(self.config.bank.keep, len(seeds)), 4), np.nan)
         rows[: len(seeds)] = seeds
         return rows.astype(self.dtype)
