@@ -142,9 +142,17 @@ class AlternateBank:
                 return
         self.entries.append(new)
 
+    def _fresh(self, entry: Entry, now: float) -> bool:
+        return now - entry.stamp <= self.params.expire_s
+
+    def best_poses(self, n: int) -> np.ndarray:
+        """The poses (S <= n, 4) of the ``n`` best entries not yet expired, best first."""
+        now = self.clock()
+        return np.array([e.pose for e in self.entries if self._fresh(e, now)][:n]).reshape(-1, 4)
+
     def _expire_and_rank(self, now: float) -> None:
         highlighted = self.highlighted
-        self.entries = [e for e in self.entries if now - e.stamp <= self.params.expire_s]
+        self.entries = [e for e in self.entries if self._fresh(e, now)]
         self.entries.sort(key=lambda e: e.cost)
         del self.entries[self.params.keep :]
         self.cursor = self._index_of(highlighted)

@@ -389,8 +389,10 @@ with tempfile.TemporaryDirectory() as tmp:
     c0, w0 = os.times(), time.perf_counter()
     m = run_sim(task, Path(tmp), progress=False, record=False, max_seconds=seconds)
     c1, w1 = os.times(), time.perf_counter()
-keys = ("realtime_factor", "duration_s", "global_restarts", "global_optimised", "global_iters", "global_search_hz")
-keys += ("compile_s",)
+keys = (
+    "realtime_factor", "duration_s", "global_restarts", "global_optimised", "global_iters", "global_search_hz",
+    "compile_s",
+)
 out = {k: m[k] for k in keys}
 out["process_cpu_s"] = (c1.user + c1.system) - (c0.user + c0.system)
 out["threads"] = {k: os.environ.get(k) for k in xla_flags.FLIGHT_THREADS}

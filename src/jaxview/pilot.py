@@ -173,9 +173,7 @@ class Pilot:
         if n == 0:
             return None
         with self.lock:
-            now, expire_s = self.bank.clock(), self.bank.params.expire_s
-            live = [e.pose for e in self.bank.entries if now - e.stamp <= expire_s]
-        return np.array(live[:n]).reshape(-1, 4)
+            return self.bank.best_poses(n)
 
     def refresh(self, pose, q) -> Alternates:
         """Global search from ``pose`` with the arm at ``q``; merge the results into

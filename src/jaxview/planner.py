@@ -439,9 +439,9 @@ class ViewpointPlanner:
 
     def search_candidates(self, key, drone, q=None, n: int | None = None, *, keypoints=None, seeds=None):
         """All optimised restarts: poses (m, 4) and view + collision costs (m,). ``seeds``
-        (S, 4) warm starts take the first of the m slots; rows that are not finite are
-        ignored, and S is padded to ``config.bank.keep`` rows (NaN) so that a search with
-        any number of seeds, or none, runs one compiled kernel."""
+        (S, 4) warm starts take S of the m slots; all-NaN rows are no start, and S is padded
+        to ``config.bank.keep`` rows (NaN) so that a search with any number of seeds, or none,
+        runs one compiled kernel."""
         n = self.config.search.global_restarts if n is None else _positive_int(n, "n", MAX_RESTARTS)
         drone_a, arm = self._pose(drone, "drone"), self.arm_state(q, keypoints)
         if not self._finite(drone_a, arm):
