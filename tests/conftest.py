@@ -14,6 +14,9 @@ os.environ.setdefault("MUJOCO_GL", "osmesa")
 _OWN_CACHE = None if "JAX_COMPILATION_CACHE_DIR" in os.environ else tempfile.mkdtemp(prefix="jaxview-tests-jax-")
 if _OWN_CACHE is not None:
     os.environ["JAX_COMPILATION_CACHE_DIR"] = _OWN_CACHE
+# Cache every kernel, not only those that took over a second to compile (JAX's default): the
+# suite's subprocesses (CLI runs, notebook kernels, killed runs) compile the same small kernels.
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 
 from jaxview import xla_flags  # noqa: E402
 
@@ -23,6 +26,8 @@ import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+_MIN_COMPILE_S = float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"])
+jax.config.update("jax_persistent_cache_min_compile_time_secs", _MIN_COMPILE_S)
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
@@ -54,3 +59,22 @@ def rng() -> np.random.Generator:
 def pytest_unconfigure(config):
     if _OWN_CACHE is not None:
         shutil.rmtree(_OWN_CACHE, ignore_errors=True)
+
+
+# The modules that take longest (>= 40 s each on 2 cores, heaviest first) start first, so that
+# the workers, which take a module at a time in this order, finish together.
+HEAVY_FIRST = ("test_failsafe", "test_hw", "test_hw_run", "test_planner", "test_outputs", "test_install",
+               "test_notebooks", "test_viz", "test_cli", "test_geometry", "test_batched", "test_objectives",
+               "test_bench", "test_float32", "test_pilot", "test_sharding")  # fmt: skip
+
+
+def pytest_collection_modifyitems(config, items):
+    """Under pytest-xdist (``--dist loadgroup``, the default here), a module's tests run on one
+    worker, so its module-scoped fixtures (compiled planners, simulated runs) are built once;
+    a module that names an ``xdist_group`` shares its worker with the group's other modules
+    (the Tello flights, whose djitellopy client binds fixed UDP ports). `HEAVY_FIRST` go first."""
+    for item in items:
+        if item.get_closest_marker("xdist_group") is None:
+            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
+    rank = {name: i for i, name in enumerate(HEAVY_FIRST)}
+    items.sort(key=lambda item: rank.get(item.module.__name__, len(rank)))  # stable: the rest keep their order

@@ -12,11 +12,14 @@ from helpers import ROOT
 from jaxview.cli import main
 from jaxview.config import SIM_ITERS
 
+# one worker runs both modules' in-process `jaxview sim` (the same arguments): compiled once
+pytestmark = pytest.mark.xdist_group("sim-in-process")
+
 
 @pytest.fixture(scope="module")
 def sim_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("sim")
-    assert main(["sim", "--max-seconds", "3", "--out", str(out), "--restarts", "32", "--quiet"]) == 0
+    assert main(["sim", "--max-seconds", "3", "--out", str(out), "--restarts", "16", "--quiet"]) == 0
     return out
 
 
@@ -24,8 +27,8 @@ def test_sim_outputs_exist_parse_and_agree(sim_run):
     # strict JSON: a NaN or Infinity (e.g. a rate of no samples) fails here
     metrics = json.loads((sim_run / "metrics.json").read_text(), parse_constant=lambda c: pytest.fail(f"{c} in JSON"))
     assert metrics["global_search_hz"] > 0
-    # 32 starts screened to a quarter: 8 optimised, under the simulator's cap of 24
-    assert metrics["global_restarts"] == 32 and metrics["global_optimised"] == 8
+    # 16 starts screened to a quarter: 4 optimised, under the simulator's cap of 24
+    assert metrics["global_restarts"] == 16 and metrics["global_optimised"] == 4
     assert metrics["warm_starts"] == jv.Config().bank.warm_starts == 0
     assert metrics["global_iters"] == SIM_ITERS
     a = np.load(sim_run / "trajectory.npz")
@@ -72,7 +75,7 @@ def test_a_seeded_run_is_reproducible_with_the_search_on_its_worker(sim_run, tmp
     """The global search runs on a worker thread and is merged at a fixed tick, so the same seed
     gives the same run, tick for tick, whatever the threads' timing."""
     again = tmp_path / "again"
-    assert main(["sim", "--max-seconds", "3", "--out", str(again), "--restarts", "32", "--quiet"]) == 0
+    assert main(["sim", "--max-seconds", "3", "--out", str(again), "--restarts", "16", "--quiet"]) == 0
     a, b = np.load(sim_run / "trajectory.npz"), np.load(again / "trajectory.npz")
     assert set(a.files) == set(b.files)
     for k in a.files:

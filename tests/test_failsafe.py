@@ -29,6 +29,9 @@ from jaxview.hw.flight import HardwareRun, PreflightError
 from jaxview.hw.safety import SafetyLimits
 from jaxview.hw.twin import simulated_twins
 
+# one worker flies every Tello test: djitellopy binds the fixed UDP ports 8890 and 11111
+pytestmark = pytest.mark.xdist_group("tello")
+
 LIMITS = SafetyLimits(land_attempts=2, land_timeout_s=1.0)
 HOVER_S, LAND_S = 0.2, 1.5  # the bounds, from the fault to the stand-in receiving it
 

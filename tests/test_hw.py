@@ -19,6 +19,9 @@ from jaxview.hw.franka import FrankaBridge
 from jaxview.hw.mocap import UdpPoseReceiver, parse_pose
 from jaxview.hw.safety import Action, Health, SafetyLimits, Supervisor
 
+# one worker flies every Tello test: djitellopy binds the fixed UDP ports 8890 and 11111
+pytestmark = pytest.mark.xdist_group("tello")
+
 
 def test_supervisor_fails_safe():
     lim = SafetyLimits()

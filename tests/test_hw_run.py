@@ -13,6 +13,9 @@ from jaxview.config import PDGains
 from jaxview.hw.config import HardwareConfig, HardwareConfigError, load_hardware_config
 from jaxview.sim.characterize import fit_rc_scale, rc_step_log
 
+# one worker flies every Tello test: djitellopy binds the fixed UDP ports 8890 and 11111
+pytestmark = pytest.mark.xdist_group("tello")
+
 
 def test_sim_run_flies_every_twin_and_exits_0_after_landing(tmp_path, capsys, caplog):
     """``python -m jaxview.hw.run --sim`` (in-process: djitellopy's UDP ports are process-wide)."""

@@ -12,6 +12,9 @@ import pytest
 
 from helpers import ROOT
 
+# one worker runs both modules' `jaxview sim` subprocesses (the same kernels): compiled once
+pytestmark = pytest.mark.xdist_group("sim-subprocess")
+
 IGNORE = shutil.ignore_patterns(
     ".git",
     "out",

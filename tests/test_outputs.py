@@ -14,6 +14,9 @@ import pytest
 from jaxview.cli import main
 from jaxview.outputs import OutputError, atomic_dir, atomic_file
 
+# one worker runs both modules' `jaxview sim` subprocesses (the same kernels): compiled once
+pytestmark = pytest.mark.xdist_group("sim-subprocess")
+
 
 def _cli(argv, capsys):
     try:
@@ -121,39 +124,40 @@ def _partial_dirs(parent, name):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("command", ["sim", "evaluate"])
-def test_killed_midway_leaves_no_result(tmp_path, command):
+@pytest.mark.parametrize(("command", "force"), [("sim", False), ("evaluate", True)])
+def test_killed_midway_leaves_no_result(tmp_path, command, force):
     """SIGKILL while the run is writing: the target is absent (a fresh run) or holds the
-    previous complete results (a --force run); the hidden partial directory is swept by the next run."""
+    previous complete results (a --force run); the hidden partial directory is swept by the next run.
+    Each command is killed once, one in each mode (a run costs its start-up and compile; both
+    commands write through the same `atomic_dir`, whose modes the in-process tests above cover)."""
     extra = ["--max-seconds", "60"] if command == "sim" else ["--seeds", "1"]
     env = {**os.environ, "RERUN_ANALYTICS": "false"}
-    for force in (False, True):
-        out = tmp_path / "out"
-        if force:
-            out.mkdir()
-            (out / "metrics.json").write_text(json.dumps({"complete": True}))
-        argv = [
-            sys.executable,
-            "-m",
-            "jaxview.cli",
-            command,
-            "--out",
-            str(out),
-            "--restarts",
-            "16",
-            "--quiet",
-            *extra,
-            *(["--force"] if force else []),
-        ]
-        proc = subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        # wait until the run has started writing into its partial directory
-        _kill_when(proc, lambda: any(any(d.iterdir()) for d in _partial_dirs(tmp_path, "out")))
-        if force:
-            assert json.loads((out / "metrics.json").read_text()) == {"complete": True}
-            assert sorted(p.name for p in out.iterdir()) == ["metrics.json"]
-        else:
-            assert not out.exists()
-        assert _partial_dirs(tmp_path, "out")  # what the kill left is hidden, beside the target
+    out = tmp_path / "out"
+    if force:
+        out.mkdir()
+        (out / "metrics.json").write_text(json.dumps({"complete": True}))
+    argv = [
+        sys.executable,
+        "-m",
+        "jaxview.cli",
+        command,
+        "--out",
+        str(out),
+        "--restarts",
+        "16",
+        "--quiet",
+        *extra,
+        *(["--force"] if force else []),
+    ]
+    proc = subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    # wait until the run has started writing into its partial directory
+    _kill_when(proc, lambda: any(any(d.iterdir()) for d in _partial_dirs(tmp_path, "out")))
+    if force:
+        assert json.loads((out / "metrics.json").read_text()) == {"complete": True}
+        assert sorted(p.name for p in out.iterdir()) == ["metrics.json"]
+    else:
+        assert not out.exists()
+    assert _partial_dirs(tmp_path, "out")  # what the kill left is hidden, beside the target
     # the next successful run sweeps it: every command writes through `atomic_dir`, which sweeps on
     # entry (called here in-process rather than paying a third run's start-up and compile)
     with atomic_dir(out, force=True) as tmp:

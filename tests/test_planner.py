@@ -90,35 +90,39 @@ def test_search_candidates_match_their_costs(planner, panel_scene):
     assert np.all(np.asarray(poses[:, 2]) >= planner.config.search.workspace_min[2] - 1e-6)
 
 
-def test_screening_keeps_the_cheapest_starts(panel_scene):
-    """With screening off every start is optimised; with it, the best of them survive."""
+@pytest.fixture(scope="module")
+def one_iteration_searches(panel_scene):
+    """Candidates of two one-iteration searches from the same 64 starts (key 5): every start
+    optimised (screening off) and the 4 that a quarter-screen capped at 4 keeps."""
     q = np.asarray(panel_scene.q0)
     full = ViewpointPlanner(panel_scene, jv.Config(global_screen=1, global_iters=1))
-    screened = ViewpointPlanner(panel_scene, jv.Config(global_screen=4, global_iters=1))
-    _, c_full = full.search_candidates(jax.random.PRNGKey(5), panel_scene.drone_start, q, n=64)
-    _, c_scr = screened.search_candidates(jax.random.PRNGKey(5), panel_scene.drone_start, q, n=64)
-    assert c_full.shape == (64,) and c_scr.shape == (16,)
-    # one iteration barely moves the starts: the screened set's costs are the low end of the full set's
-    assert np.median(np.asarray(c_scr)) < np.median(np.asarray(c_full))
-
-
-def test_screening_optimises_at_most_global_optimised(panel_scene):
-    """The cap on optimised starts: n // global_screen unless above global_optimised; the
-    survivors of the capped screen are among the uncapped one's (the cheapest by the screen).
-    The uncapped planner has the previous test's config, so its kernel is compiled already."""
-    q = np.asarray(panel_scene.q0)
     capped = ViewpointPlanner(panel_scene, jv.Config(global_screen=4, global_optimised=4, global_iters=1))
-    wide = ViewpointPlanner(panel_scene, jv.Config(global_screen=4, global_iters=1))
-    assert optimised_count(64, capped.config.search) == 4
-    assert optimised_count(64, wide.config.search) == 16
-    assert optimised_count(4096, wide.config.search) == 64  # the default cap
-    assert optimised_count(2, capped.config.search) == 1  # at least one start
+    _, c_full = full.search_candidates(jax.random.PRNGKey(5), panel_scene.drone_start, q, n=64)
     _, c_cap = capped.search_candidates(jax.random.PRNGKey(5), panel_scene.drone_start, q, n=64)
-    _, c_wide = wide.search_candidates(jax.random.PRNGKey(5), panel_scene.drone_start, q, n=64)
-    assert c_cap.shape == (4,) and c_wide.shape == (16,)
-    # the same starts, each optimised alone: every capped result is one of the wide set's
-    gaps = np.abs(np.asarray(c_cap)[:, None] - np.asarray(c_wide)[None, :]).min(axis=1)
-    np.testing.assert_array_less(gaps, 1e-4 * np.maximum(1.0, np.abs(np.asarray(c_cap))))
+    return full, capped, np.asarray(c_full), np.asarray(c_cap)
+
+
+def test_screening_keeps_the_cheapest_starts(one_iteration_searches):
+    """With screening off every start is optimised; with it, the best of them survive."""
+    _, _, c_full, c_cap = one_iteration_searches
+    assert c_full.shape == (64,) and c_cap.shape == (4,)
+    # one iteration barely moves the starts: the screened set's costs are the low end of the full set's
+    assert np.median(c_cap) < np.median(c_full)
+
+
+def test_screening_optimises_at_most_global_optimised(one_iteration_searches):
+    """The cap on optimised starts: n // global_screen unless above global_optimised; the
+    survivors of the capped screen are among the results of optimising every start."""
+    full, capped, c_full, c_cap = one_iteration_searches
+    wide = jv.Config(global_screen=4, global_iters=1).search
+    assert optimised_count(64, capped.config.search) == 4
+    assert optimised_count(64, wide) == 16
+    assert optimised_count(64, full.config.search) == 64  # screening off
+    assert optimised_count(4096, wide) == 64  # the default cap
+    assert optimised_count(2, capped.config.search) == 1  # at least one start
+    # the same starts, each optimised alone: every capped result is one of the full set's
+    gaps = np.abs(c_cap[:, None] - c_full[None, :]).min(axis=1)
+    np.testing.assert_array_less(gaps, 1e-4 * np.maximum(1.0, np.abs(c_cap)))
 
 
 def test_warm_starts_are_optimised_and_empty_ones_change_nothing(planner, panel_scene):

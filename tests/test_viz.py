@@ -5,6 +5,7 @@ and the geometry, renders and figures behind them."""
 import contextlib
 import json
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -22,6 +23,9 @@ from jaxview.cli import main
 from jaxview.hw.video import CAMERA_ENTITY
 from jaxview.viz import paths as P
 from jaxview.viz import replay, shapes
+
+# one worker runs both modules' in-process `jaxview sim` (the same arguments): compiled once
+pytestmark = pytest.mark.xdist_group("sim-in-process")
 
 SIM_S = 2.0  # simulated seconds of the recorded run
 RATES = viz.LogRates()
@@ -71,6 +75,7 @@ def viewer_stand_in(path):
         env=ENV,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
+        start_new_session=True,  # `python -m rerun` runs the rerun binary as its child: stop them together
     )
     try:
         deadline = time.monotonic() + 30
@@ -83,7 +88,7 @@ def viewer_stand_in(path):
         yield port
     finally:
         time.sleep(0.5)  # let the last messages arrive
-        proc.terminate()
+        os.killpg(proc.pid, signal.SIGTERM)
         proc.wait(timeout=30)
 
 
