@@ -61,11 +61,14 @@ def pytest_unconfigure(config):
         shutil.rmtree(_OWN_CACHE, ignore_errors=True)
 
 
-# The modules that take longest (>= 40 s each on 2 cores, heaviest first) start first, so that
-# the workers, which take a module at a time in this order, finish together.
-HEAVY_FIRST = ("test_failsafe", "test_hw", "test_hw_run", "test_planner", "test_outputs", "test_install",
-               "test_notebooks", "test_viz", "test_cli", "test_geometry", "test_batched", "test_objectives",
-               "test_bench", "test_float32", "test_pilot", "test_sharding")  # fmt: skip
+# The modules (or groups of them) that take longest, heaviest first (>= 30 s each on 2 cores), start
+# first: a worker takes the next group when it is nearly done with its last, in this order (addopts:
+# --no-loadscope-reorder), so the groups left for last are short and the workers finish together.
+HEAVY_FIRST = (
+    *("test_failsafe", "test_hw", "test_hw_run", "test_outputs", "test_install", "test_planner", "test_viz"),
+    *("test_cli", "test_geometry", "test_batched", "test_notebooks", "test_objectives", "test_bench"),
+    *("test_float32", "test_pilot", "test_ik_sequences", "test_arm_ik", "test_sharding"),
+)
 
 
 def pytest_collection_modifyitems(config, items):

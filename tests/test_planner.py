@@ -74,7 +74,7 @@ def test_global_search_finds_both_sides_of_a_panel():
     arm = np.array(
         [[0, 0, 0], [0, 0, 0.333], [0, 0, 0.333], [0.1, 0, 0.7], [0.5, 0, 0.95], [0.75, 0, 1.0], [1.05, 0.0, 0.9]]
     )  # the EE just past the panel's free edge
-    planner = ViewpointPlanner(scene, jv.Config(global_restarts=512))
+    planner = ViewpointPlanner(scene, jv.Config(global_restarts=128))  # the hardware script's count
     alts = planner.search(jax.random.PRNGKey(0), [1.6, 0.6, 0.9, -2.0], arm)
     good = np.asarray(alts.poses)[np.asarray(alts.costs) < 2.0]
     assert (good[:, 1] > 0.1).any() and (good[:, 1] < -0.1).any(), np.asarray(alts.poses)
