@@ -14,9 +14,10 @@ os.environ.setdefault("MUJOCO_GL", "osmesa")
 _OWN_CACHE = None if "JAX_COMPILATION_CACHE_DIR" in os.environ else tempfile.mkdtemp(prefix="jaxview-tests-jax-")
 if _OWN_CACHE is not None:
     os.environ["JAX_COMPILATION_CACHE_DIR"] = _OWN_CACHE
-# Cache every kernel, not only those that took over a second to compile (JAX's default): the
-# suite's subprocesses (CLI runs, notebook kernels, killed runs) compile the same small kernels.
-os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+    # Cache every kernel, not only those that took over a second to compile (JAX's default): the
+    # suite's processes (workers, CLI runs, notebook kernels, killed runs) compile the same small
+    # kernels. Not in a cache the caller chose: it would fill with the tests' kernels.
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 
 from jaxview import xla_flags  # noqa: E402
 
@@ -26,8 +27,9 @@ import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
-_MIN_COMPILE_S = float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"])
-jax.config.update("jax_persistent_cache_min_compile_time_secs", _MIN_COMPILE_S)
+if "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS" in os.environ:  # read by JAX at import; stated for clarity
+    _MIN_COMPILE_S = float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"])
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", _MIN_COMPILE_S)
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
@@ -71,6 +73,7 @@ HEAVY_FIRST = (
 )
 
 
+@pytest.hookimpl(tryfirst=True)  # before xdist reads the groups (pytest-xdist#1253)
 def pytest_collection_modifyitems(config, items):
     """Under pytest-xdist (``--dist loadgroup``, the default here), a module's tests run on one
     worker, so its module-scoped fixtures (compiled planners, simulated runs) are built once;
@@ -78,6 +81,6 @@ def pytest_collection_modifyitems(config, items):
     (the Tello flights, whose djitellopy client binds fixed UDP ports). `HEAVY_FIRST` go first."""
     for item in items:
         if item.get_closest_marker("xdist_group") is None:
-            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
+            item.add_marker(pytest.mark.xdist_group(item.path.stem))
     rank = {name: i for i, name in enumerate(HEAVY_FIRST)}
-    items.sort(key=lambda item: rank.get(item.module.__name__, len(rank)))  # stable: the rest keep their order
+    items.sort(key=lambda item: rank.get(item.path.stem, len(rank)))  # stable: the rest keep their order

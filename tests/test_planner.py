@@ -120,9 +120,9 @@ def test_screening_optimises_at_most_global_optimised(one_iteration_searches):
     assert optimised_count(64, full.config.search) == 64  # screening off
     assert optimised_count(4096, wide) == 64  # the default cap
     assert optimised_count(2, capped.config.search) == 1  # at least one start
-    # the same starts, each optimised alone: every capped result is one of the full set's
-    gaps = np.abs(c_cap[:, None] - c_full[None, :]).min(axis=1)
-    np.testing.assert_array_less(gaps, 1e-4 * np.maximum(1.0, np.abs(c_cap)))
+    # the same starts, each optimised alone: the capped results are the full set's first 4, the
+    # starts the screen ranks cheapest (both come back in the screen's order)
+    np.testing.assert_allclose(c_cap, c_full[:4], rtol=1e-4, atol=1e-4)
 
 
 def test_warm_starts_are_optimised_and_empty_ones_change_nothing(planner, panel_scene):

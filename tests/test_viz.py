@@ -88,7 +88,8 @@ def viewer_stand_in(path):
         yield port
     finally:
         time.sleep(0.5)  # let the last messages arrive
-        os.killpg(proc.pid, signal.SIGTERM)
+        with contextlib.suppress(ProcessLookupError):  # it may have died at start (the assert above says so)
+            os.killpg(proc.pid, signal.SIGTERM)
         proc.wait(timeout=30)
 
 
