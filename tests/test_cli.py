@@ -16,10 +16,14 @@ from jaxview.config import SIM_ITERS
 pytestmark = pytest.mark.xdist_group("sim-in-process")
 
 
+# test_viz runs the same search (16 restarts), so the two modules' runs share their kernels
+SIM_ARGV = ["sim", "--max-seconds", "3", "--restarts", "16", "--quiet"]
+
+
 @pytest.fixture(scope="module")
 def sim_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("sim")
-    assert main(["sim", "--max-seconds", "3", "--out", str(out), "--restarts", "16", "--quiet"]) == 0
+    assert main([*SIM_ARGV, "--out", str(out)]) == 0
     return out
 
 
@@ -75,7 +79,7 @@ def test_a_seeded_run_is_reproducible_with_the_search_on_its_worker(sim_run, tmp
     """The global search runs on a worker thread and is merged at a fixed tick, so the same seed
     gives the same run, tick for tick, whatever the threads' timing."""
     again = tmp_path / "again"
-    assert main(["sim", "--max-seconds", "3", "--out", str(again), "--restarts", "16", "--quiet"]) == 0
+    assert main([*SIM_ARGV, "--out", str(again)]) == 0
     a, b = np.load(sim_run / "trajectory.npz"), np.load(again / "trajectory.npz")
     assert set(a.files) == set(b.files)
     for k in a.files:

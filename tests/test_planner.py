@@ -112,7 +112,7 @@ def test_screening_keeps_the_cheapest_starts(one_iteration_searches):
 
 def test_screening_optimises_at_most_global_optimised(one_iteration_searches):
     """The cap on optimised starts: n // global_screen unless above global_optimised; the
-    survivors of the capped screen are among the results of optimising every start."""
+    survivors of the capped screen are the screen's 4 cheapest starts, optimised as when every start is."""
     full, capped, c_full, c_cap = one_iteration_searches
     wide = jv.Config(global_screen=4, global_iters=1).search
     assert optimised_count(64, capped.config.search) == 4
