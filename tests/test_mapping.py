@@ -183,3 +183,76 @@ def test_an_ascii_ply_with_long_lines_of_short_numbers_loads(tmp_path):
     path.write_text("\n".join([*header, *extra, "end_header", *rows]) + "\n")
     assert min(len(r) for r in rows) > 1000
     np.testing.assert_allclose(load_cloud(path), [[0, 0, 0], [1, 0, 0], [0, 1, 2]])
+
+
+CLOUD_FORMATS = [(".ply", True), (".ply", False), (".pcd", True), (".pcd", False), (".pcd", "compressed")]
+
+
+@pytest.mark.parametrize(("suffix", "ascii"), CLOUD_FORMATS)
+def test_clouds_open3d_writes_load_whole_and_truncated_copies_are_refused(tmp_path, suffix, ascii):
+    """open3d's own files load point for point; the same file cut short is a CloudError, not
+    the claimed count of points with the missing ones as zeros (what open3d returns)."""
+    import open3d as o3d
+
+    pts = np.random.default_rng(0).uniform(-1, 1, (500, 3))
+    path = tmp_path / f"cloud{suffix}"
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+    assert o3d.io.write_point_cloud(
+        str(path), cloud, write_ascii=ascii is True, compressed=ascii == "compressed", print_progress=False
+    )
+    np.testing.assert_allclose(load_cloud(path), pts, atol=1e-4 if ascii is True else 1e-6)
+    data = path.read_bytes()
+    cut = tmp_path / f"cut{suffix}"
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    assert len(o3d.io.read_point_cloud(str(cut)).points) in (0, 500)  # what open3d alone makes of it
+    with pytest.raises(CloudError, match="truncated"):
+        load_cloud(cut)
+
+
+@pytest.mark.parametrize(
+    ("name", "content", "match"),
+    [
+        ("huge.pcd", b"FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nPOINTS 2000000000\nDATA ascii\n0 0 0\n", "cap"),
+        ("neg.pcd", b"FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nPOINTS -5\nDATA ascii\n0 0 0\n", "POINTS"),
+        ("nodata.pcd", b"FIELDS x y z\nSIZE 4 4 4\nPOINTS 1\n0 0 0\n", "no DATA line"),
+        ("neg.ply", b"ply\nformat ascii 1.0\nelement vertex -5\nproperty float x\nend_header\n", "negative"),
+        ("type.ply", b"ply\nformat ascii 1.0\nelement vertex 1\nproperty quad x\nend_header\n0\n", "property type"),
+    ],
+)
+def test_cloud_headers_that_claim_the_impossible_are_refused_before_reading(tmp_path, name, content, match):
+    path = tmp_path / name
+    path.write_bytes(content)
+    with pytest.raises(CloudError, match=match):
+        load_cloud(path)
+
+
+def test_an_npz_bomb_is_refused_from_its_header(tmp_path):
+    """An .npz whose member claims 60 M points is refused from the member's header, before it
+    is decompressed: here the archive holds only the first 2 % of that array (so reading it
+    would fail as unreadable, not as too large), as a 1.4 MB file of zeros holds all of it."""
+    import zipfile
+
+    path = tmp_path / "bomb.npz"
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as zf, zf.open("points.npy", "w", force_zip64=True) as fh:
+        np.lib.format.write_array_header_1_0(fh, {"descr": "<f8", "fortran_order": False, "shape": (60_000_000, 3)})
+        block = bytes(1 << 20)
+        for _ in range(60_000_000 * 3 * 8 // len(block) // 50):
+            fh.write(block)
+    with pytest.raises(CloudError, match="60000000 points, more than"):
+        load_cloud(path)
+
+
+def test_a_coarse_voxel_widens_the_neighbourhoods(tmp_path, panel_scene):
+    """At a 0.05 m voxel the default 0.05 m neighbourhoods leave each down-sampled point
+    without neighbours: the error says so and names the fix; `MappingParams.for_voxel` (what
+    `jaxview planes --voxel` uses) finds planes. (Fewer than at 0.01 m: the two largest here.)"""
+    pts, _ = synthetic_scan(list(panel_scene.planes), ORIGINS, density=600, noise=0.005, seed=2)
+    with pytest.raises(CloudError, match="for_voxel"):
+        extract_planes(pts, MappingParams(voxel=0.05))
+    params = MappingParams.for_voxel(0.05)
+    assert params.cluster_eps == params.normal_radius == pytest.approx(0.1)
+    assert MappingParams.for_voxel(0.01) == MappingParams()  # the default voxel keeps the defaults
+    assert len(extract_planes(pts, params)) >= 2
+    np.save(tmp_path / "scan.npy", pts)
+    assert main(["planes", str(tmp_path / "scan.npy"), "-o", str(tmp_path / "s.yaml"), "--voxel", "0.05"]) == 0
+    assert len(jv.load_scene(tmp_path / "s.yaml").planes) >= 2

@@ -226,7 +226,7 @@ def cmd_planes(args) -> int:
     if args.rrd:
         check_new(args.rrd, args.force)
     viewer = bool(args.rrd or args.spawn or args.connect)
-    params = MappingParams(voxel=args.voxel, distance_threshold=args.threshold)
+    params = MappingParams.for_voxel(args.voxel, distance_threshold=args.threshold)
     points = load_cloud(args.cloud)
     with Progress(transient=True) as bar:
         job = bar.add_task("extracting planes", total=1.0)

@@ -33,6 +33,9 @@ class CloudError(ValueError):
     """The point cloud cannot be used; the message says why."""
 
 
+NEIGHBOURHOOD_VOXELS = 2.0  # `MappingParams.for_voxel`: neighbourhoods of at least this many voxels
+
+
 @dataclasses.dataclass(frozen=True)
 class MappingParams:
     voxel: float = 0.01  # m, down-sampling
@@ -63,6 +66,17 @@ class MappingParams:
             else:
                 number(value, "mapping", f.name, CloudError, lo=0.0, lo_open=True, hi=100.0)
 
+    @staticmethod
+    def for_voxel(voxel: float, **overrides) -> MappingParams:
+        """Parameters for down-sampling at ``voxel`` (m): the DBSCAN and normal neighbourhoods
+        (``cluster_eps``, ``normal_radius``) at least `NEIGHBOURHOOD_VOXELS` voxels, the spacing of
+        the down-sampled points (at the defaults' 0.05 m a 0.05 m voxel leaves each point without
+        neighbours and finds no plane); ``overrides`` win."""
+        reach = NEIGHBOURHOOD_VOXELS * voxel
+        defaults = MappingParams()
+        kw = {"cluster_eps": max(defaults.cluster_eps, reach), "normal_radius": max(defaults.normal_radius, reach)}
+        return MappingParams(voxel=voxel, **{**kw, **overrides})
+
 
 # --------------------------------------------------------------------------- input
 def load_cloud(path: str | Path) -> np.ndarray:
@@ -85,6 +99,8 @@ def load_cloud(path: str | Path) -> np.ndarray:
 
         if suffix == ".ply":
             _check_ply_header(path, size)
+        elif suffix == ".pcd":
+            _check_pcd_header(path, size)
         pcd = o3d.io.read_point_cloud(str(path))
         points = np.asarray(pcd.points, float)
     return validate_points(points, str(path))
@@ -99,6 +115,7 @@ def _load_numpy_cloud(path: Path, suffix: str) -> np.ndarray:
                 key = "points" if "points" in data.files else (data.files[0] if data.files else None)
                 if key is None:
                     raise CloudError(f"{path}: no arrays in the file")
+                _check_npz_member_size(path, data.zip, f"{key}.npy")
                 data = data[key]
         if data.size > 3 * MAX_CLOUD_POINTS:
             raise CloudError(f"{path}: {data.size // 3} points, more than the {MAX_CLOUD_POINTS} a cloud may have")
@@ -107,6 +124,18 @@ def _load_numpy_cloud(path: Path, suffix: str) -> np.ndarray:
         raise
     except Exception as exc:  # numpy and zipfile raise several types for a corrupt file
         raise CloudError(f"{path}: unreadable: {type(exc).__name__}: {exc}") from exc
+
+
+def _check_npz_member_size(path: Path, archive, member: str) -> None:
+    """Refuse an .npz array of more than `MAX_CLOUD_POINTS` points from its header, before
+    it is decompressed (a file of a few MB can hold an array of GBs)."""
+    with archive.open(member) as fh:
+        version = np.lib.format.read_magic(fh)
+        read_header = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+        shape, _, _ = read_header(fh)
+    n = int(np.prod(shape, dtype=object)) if shape else 1
+    if n > 3 * MAX_CLOUD_POINTS:
+        raise CloudError(f"{path}: {n // 3} points, more than the {MAX_CLOUD_POINTS} a cloud may have")
 
 
 PLY_MAX_LINE = 1000  # bytes: open3d's PLY reader (RPly) aborts the process on a header line of ~1 KiB
@@ -142,19 +171,142 @@ def _check_ply_header(path: Path, size: int) -> None:
         raise CloudError(f"{path}: a PLY header line of {PLY_MAX_LINE} bytes or more (open3d's reader aborts on it)")
     if any(line.split()[:2] == [b"format", b"ascii"] for line in lines) and _has_long_word(path, PLY_MAX_WORD):
         raise CloudError(f"{path}: an ASCII PLY number of {PLY_MAX_WORD} bytes or more (open3d's reader reads it as 0)")
+    ascii = any(line.split()[:2] == [b"format", b"ascii"] for line in lines)
+    elements = _ply_elements(path, lines, ascii)
+    claimed = next((count for name, count, _ in elements if name == b"vertex"), 0)
+    if claimed > MAX_CLOUD_POINTS:
+        raise CloudError(f"{path}: PLY header claims {claimed} vertices, more than the {MAX_CLOUD_POINTS}-point cap")
+    data_start = end + len(b"end_header") + 1
+    if ascii:  # one line per element item
+        lines_held = _count_lines(path, data_start)
+        needed = sum(count for _, count, _ in elements)
+        if lines_held < needed:
+            raise CloudError(
+                f"{path}: truncated PLY: its header claims {needed} lines of data "
+                f"({claimed} vertices), the file holds {lines_held}"
+            )
+    else:
+        needed = sum(count * least for _, count, least in elements)
+        if needed > size - data_start:
+            raise CloudError(
+                f"{path}: truncated PLY: its header claims {claimed} vertices ({needed} bytes of data "
+                f"at least), the file holds {size - data_start}"
+            )
+
+
+PLY_TYPE_BYTES = {
+    **dict.fromkeys((b"char", b"uchar", b"int8", b"uint8"), 1),
+    **dict.fromkeys((b"short", b"ushort", b"int16", b"uint16"), 2),
+    **dict.fromkeys((b"int", b"uint", b"int32", b"uint32", b"float", b"float32"), 4),
+    **dict.fromkeys((b"double", b"float64"), 8),
+}
+
+
+def _ply_elements(path: Path, lines: list[bytes], ascii: bool) -> list[tuple[bytes, int, int]]:
+    """The header's elements as (name, count, least bytes per item): the sum of its
+    properties' sizes (a list counts its length field only), or in ASCII 2 bytes per
+    property (a digit and a separator)."""
+    elements: list[list] = []
     for line in lines:
         parts = line.split()
-        if len(parts) == 3 and parts[:2] == [b"element", b"vertex"]:
+        if parts[:1] == [b"element"]:
+            if len(parts) != 3:
+                raise CloudError(f"{path}: PLY header has a bad element line {line[:80]!r}")
             try:
-                claimed = int(parts[2])
+                count = int(parts[2])
             except ValueError:
-                raise CloudError(f"{path}: PLY header has a bad vertex count {parts[2]!r}") from None
-            if claimed > MAX_CLOUD_POINTS or claimed * 3 > size:  # >= 3 bytes per vertex in any PLY encoding
                 raise CloudError(
-                    f"{path}: PLY header claims {claimed} vertices, more than the file "
-                    f"({size} bytes) or the {MAX_CLOUD_POINTS}-point cap allow"
-                )
-            return
+                    f"{path}: PLY header has a bad {parts[1].decode(errors='replace')} count {parts[2]!r}"
+                ) from None
+            if count < 0:
+                raise CloudError(f"{path}: PLY header has a negative element count {count}")
+            elements.append([parts[1], count, 0])
+        elif parts[:1] == [b"property"] and elements:
+            kind = parts[2] if parts[1:2] == [b"list"] and len(parts) > 2 else parts[1] if len(parts) > 1 else b""
+            if kind not in PLY_TYPE_BYTES:
+                raise CloudError(f"{path}: PLY header has an unknown property type {kind!r}")
+            elements[-1][2] += 2 if ascii else PLY_TYPE_BYTES[kind]
+    return [(name, count, least) for name, count, least in elements]
+
+
+def _count_lines(path: Path, start: int, chunk: int = 1 << 24) -> int:
+    """Lines (with anything but whitespace on them) from byte ``start`` on, read in chunks."""
+    count, tail = 0, b""
+    with open(path, "rb") as fh:
+        fh.seek(start)
+        while block := fh.read(chunk):
+            *whole, tail = (tail + block).split(b"\n")
+            count += sum(1 for line in whole if line.strip())
+    return count + (1 if tail.strip() else 0)
+
+
+PCD_MAX_HEADER = 4096  # bytes
+
+
+def _check_pcd_header(path: Path, size: int) -> None:
+    """Refuse a PCD whose header claims more points than the cap or the file holds (open3d
+    allocates the claimed count first, then fills what it reads and leaves the rest as
+    zeros): ``POINTS`` against the ASCII data lines, the binary data's bytes (``SIZE`` x
+    ``COUNT`` per point), or a compressed block's sizes."""
+    with open(path, "rb") as fh:
+        head = fh.read(PCD_MAX_HEADER)
+    fields: dict[bytes, list[bytes]] = {}
+    offset = 0
+    for line in head.split(b"\n"):
+        offset += len(line) + 1
+        parts = line.split()
+        if not parts or parts[0].startswith(b"#"):
+            continue
+        fields[parts[0].upper()] = parts[1:]
+        if parts[0].upper() == b"DATA":
+            break
+    else:
+        raise CloudError(f"{path}: not a PCD file open3d can read: no DATA line in its first {PCD_MAX_HEADER} bytes")
+
+    def ints(key: bytes) -> list[int]:
+        try:
+            values = [int(v) for v in fields.get(key, [])]
+        except ValueError:
+            raise CloudError(f"{path}: PCD header has a bad {key.decode()} line {fields[key]!r}") from None
+        if not values or min(values) < 0:
+            raise CloudError(f"{path}: PCD header has no valid {key.decode()} line")
+        return values
+
+    points = ints(b"POINTS")[0] if b"POINTS" in fields else ints(b"WIDTH")[0] * ints(b"HEIGHT")[0]
+    if points > MAX_CLOUD_POINTS:
+        raise CloudError(f"{path}: PCD header claims {points} points, more than the {MAX_CLOUD_POINTS}-point cap")
+    data = (fields[b"DATA"] or [b""])[0].lower()
+    held = size - offset
+    if data == b"ascii":
+        lines_held = _count_lines(path, offset)
+        if lines_held < points:
+            raise CloudError(
+                f"{path}: truncated PCD: its header claims {points} points, the file holds {lines_held} lines"
+            )
+        return
+    sizes = ints(b"SIZE")
+    counts = ints(b"COUNT") if b"COUNT" in fields else [1] * len(sizes)
+    stride = sum(a * b for a, b in zip(sizes, counts, strict=False))
+    if data == b"binary":
+        if points * stride > held:
+            raise CloudError(
+                f"{path}: truncated PCD: its header claims {points} points ({points * stride} bytes), "
+                f"the file holds {held}"
+            )
+    elif data == b"binary_compressed":
+        with open(path, "rb") as fh:
+            fh.seek(offset)
+            block = fh.read(8)
+        if len(block) < 8:
+            raise CloudError(f"{path}: truncated PCD: no compressed block after its header")
+        compressed, raw = np.frombuffer(block, "<u4").tolist()
+        if raw != points * stride or compressed > held - 8:
+            raise CloudError(
+                f"{path}: truncated or inconsistent PCD: its header claims {points} points ({points * stride} "
+                f"bytes), the compressed block {raw} bytes in {compressed}, the file holds {held - 8}"
+            )
+    else:
+        raise CloudError(f"{path}: PCD DATA must be ascii, binary or binary_compressed, got {data!r}")
 
 
 def validate_points(points: np.ndarray, where: str = "cloud") -> np.ndarray:
@@ -333,7 +485,14 @@ def extract_planes(
         if progress:
             progress(1.0 - len(remaining.points) / total)
     if not planes:
-        raise CloudError("cloud: no plane found (the points do not lie on planar surfaces)")
+        narrow = min(params.cluster_eps, params.normal_radius) < NEIGHBOURHOOD_VOXELS * params.voxel
+        hint = (
+            f"; cluster_eps {params.cluster_eps:g} m and normal_radius {params.normal_radius:g} m should be at least "
+            f"{NEIGHBOURHOOD_VOXELS:g} voxels ({NEIGHBOURHOOD_VOXELS * params.voxel:g} m): MappingParams.for_voxel"
+            if narrow
+            else ""
+        )
+        raise CloudError(f"cloud: no plane found (the points do not lie on planar surfaces{hint})")
     planes = [dataclasses.replace(p, name=f"plane-{i}") for i, p in enumerate(planes)]
     return planes, counts
 
