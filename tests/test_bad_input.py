@@ -89,6 +89,7 @@ SCENES = [
     ("duplicate-target", scene_with(**{"targets.1.name": BASE_SCENE["targets"][0]["name"]}), "duplicate"),
     ("binary-garbage", "\x00\x01\x02\xff", "not valid YAML"),
     ("integer-and-null-keys", PANEL_SCENE.read_text() + "1: a\nnull: b\n", "unknown field"),
+    ("set-as-key", PANEL_SCENE.read_text() + "? !!set {a: null}\n: 1\n", "unhashable key"),
 ]
 
 
@@ -202,6 +203,7 @@ CONFIGS = [
     ("repeated-key", "cost: {w1: 60}\ncost: {w2: 70}\n", "appears twice"),
     ("search-faster-than-local-step", "rates: {global_hz: 500}\n", "must not exceed rates.local_hz"),
     ("more-warm-starts-than-kept", "bank: {keep: 3, warm_starts: 4}\n", "must not exceed bank.keep"),
+    ("set-as-key", "? !!set {a: null}\n: 1\n", "unhashable key"),
 ]
 
 
@@ -325,7 +327,42 @@ PLANNER = [
     ("cost-volume-resolution-2000", lambda p: p.cost_volume(Q0, resolution=2000), "at most 256"),
     ("search-n-1e9", lambda p: p.search(KEY, X0, Q0, n=10**9), "at most 65536"),
     ("set-planes-capacity", lambda p: p.set_planes(jv.Planes.empty(p.planes.capacity * 2)), "capacity"),
+    ("set-planes-nan-centre", lambda p: p.set_planes(planes_with(p, center=(0, np.nan))), "row 0: center"),
+    ("set-planes-zero-normal", lambda p: p.set_planes(planes_with(p, normal=(0, 0.0))), "row 0: normal"),
+    ("set-planes-no-size", lambda p: p.set_planes(planes_with(p, half_size=(0, 0.0))), "half sizes"),
 ]
+
+
+def planes_with(planner, **rows):
+    """The planner's padded planes with one entry of one field replaced: name=(row, value)."""
+    ((name, (row, value)),) = rows.items()
+    return dataclasses.replace(planner.planes, **{name: getattr(planner.planes, name).at[row].set(value)})
+
+
+PLANES_IN_CODE = [  # a Plane built or replaced in user code is checked as a scene file's is
+    ("centre-nan", {"center": (np.nan, 0.0, 0.5)}, "'center'"),
+    ("size-inf", {"size": (np.inf, 1.0)}, "'size'"),
+    ("thickness-nan", {"thickness": np.nan}, "'thickness'"),
+    ("normal-zero", {"normal": (0.0, 0.0, 0.0)}, "'normal'"),
+    ("size-negative", {"size": (-1.0, -1.0)}, "'size'"),
+    ("u-along-normal", {"u": (0.0, 0.0, 1.0)}, "'u'"),
+    ("centre-two-numbers", {"center": (0.0, 1.0)}, "'center'"),
+]
+
+
+@pytest.mark.parametrize("change,fragment", [c[1:] for c in PLANES_IN_CODE], ids=[c[0] for c in PLANES_IN_CODE])
+def test_planes_made_in_code_are_checked(panel_scene, change, fragment):
+    table = next(p for p in panel_scene.planes if abs(p.normal[2]) > 0.99)
+    with pytest.raises(jv.SceneError, match=fragment):
+        dataclasses.replace(table, **change)
+
+
+def test_link_radii_must_match_the_arms_links(panel_scene):
+    """Five radii for the Panda's six links used to fall back to robot_width for every link,
+    silently; six give the configured hull."""
+    five = jv.Config.for_scene(panel_scene, jv.Config(occlusion_model="cone", link_radii=(0.3,) * 5))
+    with pytest.raises(ValueError, match="5 radii; this arm's polyline has 6 links"):
+        jv.ViewpointPlanner(panel_scene, five).cost(X0, Q0)
 
 
 @pytest.mark.parametrize("call,fragment", [c[1:] for c in PLANNER], ids=[c[0] for c in PLANNER])

@@ -66,6 +66,30 @@ def test_bad_hardware_yaml_is_refused_with_the_field(tmp_path):
             load_hardware_config(path)
     with pytest.raises(HardwareConfigError, match="not found"):
         load_hardware_config(tmp_path / "missing.yaml")
+    # a file named after a section is read as a whole config, not as that section
+    (tmp_path / "franka").write_text("restarts: 64\n")
+    assert load_hardware_config(tmp_path / "franka").restarts == 64
+
+
+@pytest.mark.parametrize(
+    ("argv", "field"),
+    [
+        (["--duration", "nan"], "duration_s"),
+        (["--duration", "inf"], "duration_s"),
+        (["--duration", "-5"], "duration_s"),
+        (["--restarts", "0"], "restarts"),
+        (["--mocap-port", "70000"], "port"),
+        (["--franka", "10.0.0.2:0"], "port"),
+    ],
+)
+def test_command_line_overrides_are_checked_like_the_yaml(argv, field):
+    """The script's flags override the YAML through the same checks: a NaN duration would
+    never end the flight, 0 restarts or port 70000 would fail mid-start-up with a traceback."""
+    from jaxview.hw.run import config_from_args, main, parse_args
+
+    with pytest.raises(HardwareConfigError, match=field):
+        config_from_args(parse_args(argv))
+    assert main(["--sim", *argv]) == 2  # refused before any driver starts
 
 
 def test_bundled_lab_yaml_loads_with_its_calibration():

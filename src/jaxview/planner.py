@@ -343,6 +343,7 @@ class ViewpointPlanner:
     def set_planes(self, planes: Planes | Scene) -> None:
         """Replace the planes without recompiling (same capacity and dtype)."""
         new = planes.to_planes(capacity=self.planes.capacity, dtype=self.dtype) if isinstance(planes, Scene) else planes
+        new.check()
         if new.capacity != self.planes.capacity:
             raise ValueError(f"plane capacity {new.capacity} differs from the planner's {self.planes.capacity}")
         self.planes = new
@@ -378,6 +379,17 @@ class ViewpointPlanner:
             raise ValueError(f"keypoints must be a (K, 3) polyline with K >= 2, got shape {arr.shape}")
         return ArmState(keypoints=arr)
 
+    def _check_link_radii(self, radii) -> None:
+        """One ``cost.link_radii`` entry per capsule of this arm's polyline (keypoints - 1): the
+        objectives give every link ``robot_width`` when the count differs (an arm given as
+        keypoints of another length), which for a known arm would silently drop the radii."""
+        sites = getattr(self.arm, "site_ids", None)
+        if sites is not None and len(radii) != len(sites) - 1:
+            raise ValueError(
+                f"cost.link_radii has {len(radii)} radii; this arm's polyline has {len(sites) - 1} links "
+                f"(base .. joint 7 .. flange), one radius (m) each"
+            )
+
     @staticmethod
     def _finite(*arrays) -> bool:
         return all(np.isfinite(np.asarray(a)).all() for a in jax.tree.leaves(arrays))
@@ -386,6 +398,7 @@ class ViewpointPlanner:
         """The cost and search sections with their float leaves on the device, converted
         once per config (passing Python floats on every call costs more than the solve)."""
         if self._params_src is not self.config:
+            self._check_link_radii(self.config.cost.link_radii)
 
             def put(section):
                 return jax.tree.map(lambda v: jnp.asarray(v, self.dtype), section)

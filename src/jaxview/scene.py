@@ -40,6 +40,9 @@ class Plane:
     size: tuple[float, float]
     thickness: float = DEFAULT_THICKNESS
 
+    def __post_init__(self):
+        check_plane(self)
+
     @property
     def v(self) -> tuple[float, float, float]:
         return tuple(float(c) for c in np.cross(self.normal, self.u))
@@ -237,6 +240,38 @@ def _plane(p: Any, index: int, source: str) -> Plane:
     normal = tuple(c / n_norm for c in normal)
     u = tuple(c / u_norm for c in u)
     return Plane(pname, center, normal, u, (size[0], size[1]), thickness)
+
+
+def check_plane(plane: Plane) -> None:
+    """Refuse a plane the kernels would turn into NaN costs or silently ignore, however it was
+    made (a scene YAML, a fitted cloud, ``dataclasses.replace`` in user code): finite numbers
+    within `MAX_COORD`, unit ``normal`` and ``u`` (within 1e-3) that are orthogonal, a positive
+    ``size`` and ``thickness``. A SceneError names the plane and the field."""
+    where = f"plane {plane.name!r}"
+    fields = {"center": (plane.center, 3), "normal": (plane.normal, 3), "u": (plane.u, 3), "size": (plane.size, 2)}
+    vecs = {}
+    for field, (value, n) in {**fields, "thickness": ((plane.thickness,), 1)}.items():
+        try:
+            arr = np.asarray(value, dtype=float).reshape(-1)
+        except (TypeError, ValueError):
+            raise SceneError(f"{where}: field {field!r} must be {n} numbers, got {value!r}") from None
+        if arr.shape != (n,):
+            raise SceneError(f"{where}: field {field!r} must be {n} numbers, got {value!r}")
+        if not np.all(np.isfinite(arr)) or np.any(np.abs(arr) > MAX_COORD):
+            raise SceneError(
+                f"{where}: field {field!r} must be finite numbers within +-{MAX_COORD:g}, got {arr.tolist()}"
+            )
+        vecs[field] = arr
+    for field in ("normal", "u"):
+        norm = float(np.linalg.norm(vecs[field]))
+        if abs(norm - 1.0) > _UNIT_TOL:
+            raise SceneError(f"{where}: field {field!r} must be a unit vector (norm {norm:.4g})")
+    if abs(float(vecs["normal"] @ vecs["u"])) > _ORTHO_TOL:
+        raise SceneError(f"{where}: field 'u' must be orthogonal to 'normal'")
+    if np.any(vecs["size"] <= 0):
+        raise SceneError(f"{where}: field 'size' must be positive, got {vecs['size'].tolist()}")
+    if vecs["thickness"][0] <= 0:
+        raise SceneError(f"{where}: field 'thickness' must be positive, got {plane.thickness!r}")
 
 
 def _vec(value: Any, n: int | None, where: str, field: str, limit: float = MAX_COORD) -> tuple[float, ...]:

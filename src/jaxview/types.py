@@ -64,6 +64,27 @@ class Planes:
     def count(self) -> int:
         return int(np.asarray(self.mask).sum())
 
+    def check(self) -> Planes:
+        """``self`` if every row is finite and every real plane (``mask``) has unit ``normal``,
+        ``u`` and ``v`` (within 1e-3) and positive half sizes; else a SceneError naming the row
+        (such a row gives NaN costs, or a plane the kernels silently ignore)."""
+        arrays = {f.name: np.asarray(getattr(self, f.name)) for f in dataclasses.fields(self) if f.name != "mask"}
+        mask = np.asarray(self.mask, bool).reshape(-1)
+        for name, a in arrays.items():
+            if a.shape[:1] != mask.shape:
+                raise SceneError(f"planes: {name} has {a.shape[:1]} rows, the mask {mask.shape}")
+            bad = ~np.isfinite(a.reshape(len(mask), -1)).all(axis=1)
+            if bad.any():
+                raise SceneError(f"planes: row {int(np.argmax(bad))}: {name} is NaN or infinite")
+        for name in ("normal", "u", "v"):
+            off = mask & (np.abs(np.linalg.norm(arrays[name], axis=1) - 1.0) > 1e-3)
+            if off.any():
+                raise SceneError(f"planes: row {int(np.argmax(off))}: {name} is not a unit vector")
+        small = mask & ~((arrays["half_size"] > 0).all(axis=1) & (arrays["half_thickness"] > 0))
+        if small.any():
+            raise SceneError(f"planes: row {int(np.argmax(small))}: half sizes must be positive")
+        return self
+
     @staticmethod
     def from_list(planes, capacity: int | None = None, dtype: Any = None) -> Planes:
         """Pad a sequence of `jaxview.scene.Plane` to ``capacity`` (default: the

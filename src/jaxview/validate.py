@@ -14,6 +14,7 @@ number; an integer field takes only integral values), within ``[lo, hi]``
 
 from __future__ import annotations
 
+import collections.abc
 import math
 import numbers as _numbers
 from pathlib import Path
@@ -53,8 +54,8 @@ class _BoundedLoader(yaml.SafeLoader):
             seen = set()
             for key_node, _ in node.value:
                 key = self.construct_object(key_node, deep=True)
-                if isinstance(key, list | dict):
-                    continue  # unhashable: PyYAML's own error follows
+                if not isinstance(key, collections.abc.Hashable):  # a list, a mapping, a !!set
+                    continue  # PyYAML's own error ("found unhashable key") follows
                 if key in seen:
                     raise yaml.constructor.ConstructorError(
                         None, None, f"the key {key!r} appears twice in one mapping", key_node.start_mark

@@ -107,6 +107,12 @@ class HardwareConfig:
     def replace(self, **kw) -> HardwareConfig:
         return dataclasses.replace(self, **kw)
 
+    def checked(self, source: str = "hardware config") -> HardwareConfig:
+        """This config with every field checked as a YAML's would be (a `HardwareConfigError`
+        names the field): for configs built in code or with ``replace``, such as the hardware
+        script's command-line overrides."""
+        return HardwareConfig.from_dict(dataclasses.asdict(self), source)
+
 
 def load_hardware_config(path: str | Path) -> HardwareConfig:
     """Read a hardware YAML (clear `HardwareConfigError` on any problem)."""
@@ -151,7 +157,9 @@ def _value(kind, value, where: str, name: str):
     )
 
 
-def _build(cls, data: Any, where: str):
+def _build(cls, data: Any, where: str, section: str | None = None):
+    """``cls`` from the mapping ``data``, every field checked; ``section``: the field name it
+    sits under in `HardwareConfig` (which `KINDS` it may take), None for the top level."""
     if not isinstance(data, dict):
         raise HardwareConfigError(f"{where}: expected a mapping, got {type(data).__name__}")
     hints = typing.get_type_hints(cls)
@@ -163,10 +171,10 @@ def _build(cls, data: Any, where: str):
     for name, value in data.items():
         kind = hints[name]
         if dataclasses.is_dataclass(kind):
-            kw[name] = _build(kind, value, f"{where}: {name}")
+            kw[name] = _build(kind, value, f"{where}: {name}", section=name)
         else:
             kw[name] = _value(kind, value, where, name)
-    if name_kinds := KINDS.get(where.rsplit(": ", 1)[-1]):
+    if name_kinds := KINDS.get(section):
         if kw.get("kind", cls().kind) not in name_kinds:
             raise HardwareConfigError(f"{where}: kind must be one of {name_kinds}, got {kw.get('kind')!r}")
     try:

@@ -180,7 +180,7 @@ def config_from_args(args):
         hw = hw.replace(operator=dataclasses.replace(hw.operator, kind="udp", port=args.teleop_port))
     if args.sim:
         hw = hw.replace(franka=dataclasses.replace(hw.franka, kind="dry_run"))
-    return hw
+    return hw.checked("the command line")  # the overrides pass the YAML's checks too
 
 
 def main(argv=None) -> int:
