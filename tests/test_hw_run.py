@@ -11,7 +11,7 @@ import pytest
 from helpers import ROOT
 from jaxview.config import PDGains
 from jaxview.hw.config import HardwareConfig, HardwareConfigError, load_hardware_config
-from jaxview.sim.characterize import fit_rc_scale, rc_step_log
+from jaxview.sim.characterize import MAX_RC_LOG_ROWS, fit_rc_scale, rc_step_log
 
 # one worker flies every Tello test: djitellopy binds the fixed UDP ports 8890 and 11111
 pytestmark = pytest.mark.xdist_group("tello")
@@ -126,6 +126,9 @@ def test_rc_calibration_refuses_a_log_that_shows_nothing():
     log = rc_step_log(10.0, PDGains(), seed=0)
     with pytest.raises(ValueError, match="in seconds"):
         fit_rc_scale(log["t"] * 1e9, log["rc"], log["drone"])
+    rows = MAX_RC_LOG_ROWS + 1  # refused at once (was a Python loop over every row for each of 39 lags)
+    with pytest.raises(ValueError, match="more than the 360000"):
+        fit_rc_scale(np.arange(rows) / 120.0, np.zeros((rows, 4)), np.zeros((rows, 4)))
     from jaxview.hw.config import HardwareConfig, HardwareConfigError
 
     with pytest.raises(HardwareConfigError, match="per_mps_h"):

@@ -106,6 +106,9 @@ def first_order(u: np.ndarray, t: np.ndarray, lag_s: float) -> np.ndarray:
 
 
 LAGS_S = tuple(np.linspace(0.05, 1.0, 39))  # candidate response lags (s) of the rc fit
+# rows: 50 min of a 120 Hz flight log. The fit runs each lag's filter row by row in Python (about
+# 15 us a row and lag here: 3-4 minutes at the cap); a 10 M-row log would take hours, so it is refused.
+MAX_RC_LOG_ROWS = 360_000
 
 
 def fit_rc_scale(t, rc, pose, lags_s=LAGS_S, smooth_s: float = 0.1) -> dict[str, float]:
@@ -121,6 +124,11 @@ def fit_rc_scale(t, rc, pose, lags_s=LAGS_S, smooth_s: float = 0.1) -> dict[str,
     t, rc, pose = (np.asarray(a, float) for a in (t, rc, pose))
     if rc.shape != pose.shape or rc.ndim != 2 or rc.shape[1] != 4 or t.shape != (len(rc),):
         raise ValueError(f"need t (N,), rc (N, 4) and drone (N, 4); got {t.shape}, {rc.shape}, {pose.shape}")
+    if len(t) > MAX_RC_LOG_ROWS:
+        raise ValueError(
+            f"the log has {len(t)} rows, more than the {MAX_RC_LOG_ROWS} (50 min at 120 Hz) the rc fit takes: "
+            f"crop it to a stretch of varied rc commands"
+        )
     if len(t) < 100 or not (np.all(np.isfinite(rc)) and np.all(np.isfinite(pose)) and np.all(np.diff(t) > 0)):
         raise ValueError("the log needs >= 100 finite samples at increasing times")
     step = float(np.median(np.diff(t)))
