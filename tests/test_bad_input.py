@@ -425,3 +425,14 @@ def test_bad_files_through_the_cli_exit_2(tmp_path, monkeypatch, capsys):
     ):
         rc, err = _cli(argv, capsys)
         assert rc == 2 and fragment in err and "Traceback" not in err, (argv, err)
+
+
+def test_a_plane_within_the_unit_tolerance_also_passes_set_planes(panel_scene):
+    """normal and u may each be 1e-3 off unit length; v = normal x u is then up to 2e-3 off,
+    and `Planes.check` (set_planes) must take what `check_plane` (the planner) took."""
+    s = 1.0009
+    skew = jv.Plane("skew", (0.0, -1.0, 0.5), (0.0, s, 0.0), (s, 0.0, 0.0), (1.0, 1.0))
+    scene = dataclasses.replace(panel_scene, planes=(*panel_scene.planes, skew))
+    planner = jv.ViewpointPlanner(scene)
+    planner.set_planes(scene)
+    assert planner.planes.count == len(scene.planes)

@@ -256,3 +256,31 @@ def test_a_coarse_voxel_widens_the_neighbourhoods(tmp_path, panel_scene):
     np.save(tmp_path / "scan.npy", pts)
     assert main(["planes", str(tmp_path / "scan.npy"), "-o", str(tmp_path / "s.yaml"), "--voxel", "0.05"]) == 0
     assert len(jv.load_scene(tmp_path / "s.yaml").planes) >= 2
+
+
+def test_valid_cloud_layouts_the_header_checks_must_not_refuse(tmp_path):
+    """Found by a review of the header checks: open3d reads each of these, so they load."""
+    import io
+    import zipfile
+
+    xyz = np.arange(12.0).reshape(4, 3)
+    ply = ["ply", "format ascii 1.0", "element vertex 4", *(f"property float {c}" for c in "xyz"), "end_header"]
+    (tmp_path / "one_line.ply").write_text("\n".join([*ply, " ".join(map(str, xyz.ravel()))]) + "\n")  # numbers
+    np.testing.assert_allclose(load_cloud(tmp_path / "one_line.ply"), xyz)
+    props = [b"property float " + bytes([c]) for c in b"xyz"]
+    binary = [b"ply", b"format binary_little_endian 1.0", b"element vertex 4", *props]
+    body = b"\r\n".join([*binary, b"end_header"]) + b"\r\n" + xyz.astype("<f4").tobytes()
+    (tmp_path / "crlf.ply").write_bytes(body)
+    np.testing.assert_allclose(load_cloud(tmp_path / "crlf.ply"), xyz)
+    (tmp_path / "crlf_cut.ply").write_bytes(body[:-1])  # one byte short: the \r\n is not data
+    with pytest.raises(CloudError, match="truncated"):
+        load_cloud(tmp_path / "crlf_cut.ply")
+    comments = "".join(f"# comment line {i:03d} " + "x" * 80 + "\n" for i in range(60))  # a 6 KB header
+    pcd = "FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 4\nHEIGHT 1\nPOINTS 4\nDATA ascii\n"
+    (tmp_path / "comments.pcd").write_text(comments + pcd + "\n".join(" ".join(map(str, r)) for r in xyz) + "\n")
+    np.testing.assert_allclose(load_cloud(tmp_path / "comments.pcd"), xyz)
+    buf = io.BytesIO()
+    np.save(buf, xyz)
+    with zipfile.ZipFile(tmp_path / "bare.npz", "w") as zf:
+        zf.writestr("points", buf.getvalue())  # a member without the .npy suffix
+    np.testing.assert_allclose(load_cloud(tmp_path / "bare.npz"), xyz)

@@ -115,7 +115,7 @@ def _load_numpy_cloud(path: Path, suffix: str) -> np.ndarray:
                 key = "points" if "points" in data.files else (data.files[0] if data.files else None)
                 if key is None:
                     raise CloudError(f"{path}: no arrays in the file")
-                _check_npz_member_size(path, data.zip, f"{key}.npy")
+                _check_npz_member_size(path, data.zip, key if key in data.zip.namelist() else f"{key}.npy")
                 data = data[key]
         if data.size > 3 * MAX_CLOUD_POINTS:
             raise CloudError(f"{path}: {data.size // 3} points, more than the {MAX_CLOUD_POINTS} a cloud may have")
@@ -173,20 +173,21 @@ def _check_ply_header(path: Path, size: int) -> None:
         raise CloudError(f"{path}: an ASCII PLY number of {PLY_MAX_WORD} bytes or more (open3d's reader reads it as 0)")
     ascii = any(line.split()[:2] == [b"format", b"ascii"] for line in lines)
     elements = _ply_elements(path, lines, ascii)
-    claimed = next((count for name, count, _ in elements if name == b"vertex"), 0)
+    claimed = next((count for name, count, *_ in elements if name == b"vertex"), 0)
     if claimed > MAX_CLOUD_POINTS:
         raise CloudError(f"{path}: PLY header claims {claimed} vertices, more than the {MAX_CLOUD_POINTS}-point cap")
-    data_start = end + len(b"end_header") + 1
-    if ascii:  # one line per element item
-        lines_held = _count_lines(path, data_start)
-        needed = sum(count for _, count, _ in elements)
-        if lines_held < needed:
+    data_start = end + len(b"end_header")
+    data_start += 2 if head[data_start : data_start + 2] == b"\r\n" else 1  # the line's end: \n or \r\n
+    if ascii:  # RPly reads numbers, whatever the lines: at least one per property of every item
+        numbers_held = _count_words(path, data_start)
+        needed = sum(count * properties for _, count, _, properties in elements)
+        if numbers_held < needed:
             raise CloudError(
-                f"{path}: truncated PLY: its header claims {needed} lines of data "
-                f"({claimed} vertices), the file holds {lines_held}"
+                f"{path}: truncated PLY: its header claims {needed} numbers of data at least "
+                f"({claimed} vertices), the file holds {numbers_held}"
             )
     else:
-        needed = sum(count * least for _, count, least in elements)
+        needed = sum(count * least for _, count, least, _ in elements)
         if needed > size - data_start:
             raise CloudError(
                 f"{path}: truncated PLY: its header claims {claimed} vertices ({needed} bytes of data "
@@ -202,10 +203,10 @@ PLY_TYPE_BYTES = {
 }
 
 
-def _ply_elements(path: Path, lines: list[bytes], ascii: bool) -> list[tuple[bytes, int, int]]:
-    """The header's elements as (name, count, least bytes per item): the sum of its
-    properties' sizes (a list counts its length field only), or in ASCII 2 bytes per
-    property (a digit and a separator)."""
+def _ply_elements(path: Path, lines: list[bytes], ascii: bool) -> list[tuple[bytes, int, int, int]]:
+    """The header's elements as (name, count, least bytes per item, properties per item): the
+    bytes are the sum of its properties' sizes (a list counts its length field only), or in
+    ASCII 2 per property (a digit and a separator)."""
     elements: list[list] = []
     for line in lines:
         parts = line.split()
@@ -220,13 +221,27 @@ def _ply_elements(path: Path, lines: list[bytes], ascii: bool) -> list[tuple[byt
                 ) from None
             if count < 0:
                 raise CloudError(f"{path}: PLY header has a negative element count {count}")
-            elements.append([parts[1], count, 0])
+            elements.append([parts[1], count, 0, 0])
         elif parts[:1] == [b"property"] and elements:
             kind = parts[2] if parts[1:2] == [b"list"] and len(parts) > 2 else parts[1] if len(parts) > 1 else b""
             if kind not in PLY_TYPE_BYTES:
                 raise CloudError(f"{path}: PLY header has an unknown property type {kind!r}")
             elements[-1][2] += 2 if ascii else PLY_TYPE_BYTES[kind]
-    return [(name, count, least) for name, count, least in elements]
+            elements[-1][3] += 1
+    return [tuple(e) for e in elements]
+
+
+def _count_words(path: Path, start: int, chunk: int = 1 << 24) -> int:
+    """Runs of non-whitespace bytes from byte ``start`` on, read in chunks."""
+    count, carry = 0, b""
+    with open(path, "rb") as fh:
+        fh.seek(start)
+        while block := fh.read(chunk):
+            words = (carry + block).split()
+            ends_in_space = block[-1:].isspace()
+            count += len(words) if ends_in_space else max(len(words) - 1, 0)
+            carry = b"" if ends_in_space or not words else words[-1]
+    return count + (1 if carry else 0)
 
 
 def _count_lines(path: Path, start: int, chunk: int = 1 << 24) -> int:
@@ -240,7 +255,7 @@ def _count_lines(path: Path, start: int, chunk: int = 1 << 24) -> int:
     return count + (1 if tail.strip() else 0)
 
 
-PCD_MAX_HEADER = 4096  # bytes
+PCD_MAX_HEADER = 65536  # bytes (open3d takes any number of comment lines)
 
 
 def _check_pcd_header(path: Path, size: int) -> None:

@@ -65,8 +65,8 @@ class Planes:
         return int(np.asarray(self.mask).sum())
 
     def check(self) -> Planes:
-        """``self`` if every row is finite and every real plane (``mask``) has unit ``normal``,
-        ``u`` and ``v`` (within 1e-3) and positive half sizes; else a SceneError naming the row
+        """``self`` if every row is finite and every real plane (``mask``) has unit ``normal``
+        and ``u`` (within 1e-3; ``v`` within 3e-3) and positive half sizes; else a SceneError naming the row
         (such a row gives NaN costs, or a plane the kernels silently ignore)."""
         arrays = {f.name: np.asarray(getattr(self, f.name)) for f in dataclasses.fields(self) if f.name != "mask"}
         mask = np.asarray(self.mask, bool).reshape(-1)
@@ -76,8 +76,9 @@ class Planes:
             bad = ~np.isfinite(a.reshape(len(mask), -1)).all(axis=1)
             if bad.any():
                 raise SceneError(f"planes: row {int(np.argmax(bad))}: {name} is NaN or infinite")
-        for name in ("normal", "u", "v"):
-            off = mask & (np.abs(np.linalg.norm(arrays[name], axis=1) - 1.0) > 1e-3)
+        # normal and u within 1e-3 of unit length (a Plane's tolerance), so v = normal x u within 3e-3
+        for name, tol in (("normal", 1e-3), ("u", 1e-3), ("v", 3e-3)):
+            off = mask & (np.abs(np.linalg.norm(arrays[name], axis=1) - 1.0) > tol)
             if off.any():
                 raise SceneError(f"planes: row {int(np.argmax(off))}: {name} is not a unit vector")
         small = mask & ~((arrays["half_size"] > 0).all(axis=1) & (arrays["half_thickness"] > 0))
