@@ -190,6 +190,31 @@ def test_stalled_planner_hovers_then_lands(panel_scene, pilot):
     assert "planner" in f.summary["reason"]
 
 
+def test_a_slow_planner_hovers_then_lands_after_an_unbroken_hover(panel_scene, pilot):
+    """Fault: every plan tick takes 0.4 s (a planner that answers, too late: each command is
+    stamped with its pose's capture time, so it arrives 0.4 s old). It never goes stale enough
+    to land (1 s), so the drone hovered until the duration ended; now it lands once it has
+    hovered without a break for safety.hover_land_s (3 s)."""
+    tick = pilot.tick
+
+    def slow(run, twins):
+        def slow_tick(*a, **k):
+            run.mark_fault()
+            time.sleep(0.4)
+            return tick(*a, **k)
+
+        run.pilot.tick = slow_tick
+
+    try:
+        f = fly(panel_scene, pilot, duration=8.0, inject=slow)
+    finally:
+        pilot.tick = tick
+    hover_land_s = LIMITS.hover_land_s
+    assert_fail_safe(f, land_s=hover_land_s + 0.6)
+    assert f.first("land", f.t_fault) - f.t_fault >= hover_land_s  # not sooner: the hover came first
+    assert "hovering for" in f.summary["reason"] and "planner command" in f.summary["reason"]
+
+
 def test_land_request_is_obeyed_during_a_planner_stall(panel_scene, pilot):
     """Fault: land requested while the planner stalls."""
     tick = pilot.tick

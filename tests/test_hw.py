@@ -55,6 +55,13 @@ def test_supervisor_fails_safe():
     for why, change in cases.items():
         s = Supervisor(lim, geofence=((-1, -1, 0), (1, 1, 2)))
         assert s.decide(Health(**{**fresh, **change})) is Action.LAND and why in s.reason, why
+    # a hover without a break lands after hover_land_s; a tick of tracking starts the count again
+    s = Supervisor(lim)
+    slow = Health(**{**fresh, "command_age": 0.5})  # between the hover (0.1 s) and land (1 s) limits
+    assert [s.decide(slow, now=t) for t in (10.0, 11.0, 12.0, 13.0)] == [Action.HOVER] * 4
+    assert s.decide(Health(**fresh), now=13.5) is Action.TRACK
+    assert [s.decide(slow, now=t) for t in (14.0, 16.0, 17.0)] == [Action.HOVER] * 3
+    assert s.decide(slow, now=17.1) is Action.LAND and "hovering for 3.1 s" in s.reason
     inside_margin = Supervisor(lim, geofence=((-1, -1, 0), (1, 1, 2)))
     assert inside_margin.decide(Health(**{**fresh, "pose": np.array([1.2, 0, 1, 0])})) is Action.TRACK
     with pytest.raises(ValueError, match="below its land"):

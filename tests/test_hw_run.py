@@ -149,3 +149,17 @@ def test_characterize_rc_cli(tmp_path):
     cfg = jv.Config.load_yaml(out)
     assert abs(cfg.pd.rc_per_mps_h - 90.0) < 4.5
     assert main(["characterize", str(tmp_path / "nothing.npz"), "--rc"]) == 2
+
+
+def test_a_flight_log_that_cannot_be_written_keeps_the_landings_outcome(capsys):
+    """Found by a review: the save ran in a `finally` after the landing, so a full disk
+    replaced the exit status (and the summary) with a traceback. Now it is an error line and
+    exit status 4 ("landed, log lost")."""
+    from jaxview.hw.run import save_flight_log
+
+    class FullDisk:
+        def save_flight_log(self, path, force):
+            raise OSError(28, "No space left on device")
+
+    assert save_flight_log(FullDisk(), "/media/full/flight.npz", False) is False
+    assert "flight log was not written to /media/full/flight.npz" in capsys.readouterr().err

@@ -381,3 +381,26 @@ def test_cost_map_figure_is_not_blank(panel_scene):
     plt.close("all")
     maps = figures.term_maps(planner, q, resolution=40)
     np.testing.assert_allclose(sum(maps.values()), grid, rtol=1e-3, atol=1e-3)
+
+
+def test_closing_a_logger_whose_sink_is_stuck_gives_up_after_its_timeout():
+    """After a flight's landing the hardware loop closes its rerun logger with a timeout: a
+    worker stuck in a sink (a dead viewer, a full disk) with its queue full used to hang the
+    process for good, with Ctrl-C ignored during the landing."""
+    import queue
+    import threading
+
+    stuck = threading.Event()
+    lg = viz.RunLogger.__new__(viz.RunLogger)  # only the worker's side: no planner to compile
+    lg._queue = queue.Queue(maxsize=1)
+    lg._queue.put("a sample the worker never takes")
+    lg._thread = threading.Thread(target=stuck.wait, daemon=True)
+    lg._thread.start()
+    t0 = time.monotonic()
+    with pytest.raises(queue.Full):
+        lg.close(timeout_s=0.2)
+    lg._queue.get()  # room in the queue, the worker still stuck
+    with pytest.raises(RuntimeError, match="did not finish within 0.2 s"):
+        lg.close(timeout_s=0.2)
+    assert time.monotonic() - t0 < 2.0
+    stuck.set()

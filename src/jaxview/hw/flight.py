@@ -54,6 +54,7 @@ class PreflightError(RuntimeError):
 
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)  # Ctrl-C, kill, a closed terminal
+LOGGER_CLOSE_S = 5.0  # s: after the landing, wait this long for the rerun logger to flush, then give up
 
 
 class ArmLinkLost(RuntimeError):
@@ -469,9 +470,9 @@ class HardwareRun:
             if self.video is not None:
                 with contextlib.suppress(Exception):
                     self.video.stop()
-            if self.logger is not None:
+            if self.logger is not None:  # after the landing: a stuck sink must not hang the exit
                 with contextlib.suppress(Exception):
-                    self.logger.close()
+                    self.logger.close(timeout_s=LOGGER_CLOSE_S)
             self.tello.close()
 
     def run(self, duration_s: float) -> dict:

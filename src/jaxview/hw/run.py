@@ -10,7 +10,9 @@ this module builds the drivers a hardware YAML names (`build_drivers`) or their
 simulated twins (`jaxview.hw.twin`), runs, and prints the run's summary as JSON.
 Any failure, Ctrl-C or the end of ``--duration``: hover, then land. Exit status:
 0 after an acknowledged landing, 1 when the landing was not acknowledged, 2 for
-a bad configuration, 3 when the preflight refused to take off.
+a bad configuration, 3 when the preflight refused to take off, 4 after an
+acknowledged landing whose ``--flight-log`` could not be written (a full disk:
+the summary is still printed).
 """
 
 from __future__ import annotations
@@ -230,6 +232,7 @@ def main(argv=None) -> int:
 
             logger = viz.RunLogger(rec, run.pilot.planner, timeline="time", drop_when_full=True)
             run.logger = logger
+        log_saved = True
         try:
             result = run.run(hw.duration_s)
         except PreflightError as exc:
@@ -237,11 +240,23 @@ def main(argv=None) -> int:
             return 3
         finally:
             if args.flight_log:
-                run.save_flight_log(args.flight_log, args.force)
+                log_saved = save_flight_log(run, args.flight_log, args.force)
     finally:
         drivers.close()
     print(json.dumps(result))
-    return 0 if result["landed"] else 1
+    return (0 if log_saved else 4) if result["landed"] else 1
+
+
+def save_flight_log(run, path, force: bool) -> bool:
+    """Write the run's flight log after the landing; on failure (a full disk, an existing
+    file) say so on stderr and return False instead of raising, so that neither the
+    landing's outcome nor the summary is lost."""
+    try:
+        run.save_flight_log(path, force)
+    except Exception as exc:  # OSError, OutputError: after the landing, nothing to fail safe
+        print(f"error: the flight log was not written to {path}: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return False
+    return True
 
 
 if __name__ == "__main__":

@@ -55,6 +55,7 @@ LIMIT_MAX = {
     "join_timeout_s": 10.0,
     "arm_silent_s": 5.0,
     "operator_lost_s": 10.0,
+    "hover_land_s": 30.0,
 }
 
 
@@ -75,6 +76,10 @@ class SafetyLimits:
     join_timeout_s: float = 0.5  # threads are joined after landing, this long each
     arm_silent_s: float = 0.5  # the arm's newest joint state older (with an arm configured): land
     operator_lost_s: float = 1.0  # the operator's input device reports disconnected this long: land
+    # hovering for a fault (a stale pose or command, an unusable command) without a break this long: land.
+    # A planner that answers every 0.1-1 s (hover, not land) or a command that stays unusable would
+    # otherwise hold the drone in the air until the duration or the battery ends the flight.
+    hover_land_s: float = 3.0
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
@@ -174,9 +179,10 @@ class Supervisor:
     action: Action | None = None
     events: collections.deque = dataclasses.field(default_factory=lambda: collections.deque(maxlen=1000))
     # (t s, action value, reason) of each change of action, the newest 1000
+    hover_since: float | None = None  # s (the ``now`` of `decide`): when the current unbroken hover began
 
     def decide(self, h: Health, now: float = 0.0) -> Action:
-        """The action for this tick (``now``, s, only stamps the events)."""
+        """The action for this tick (``now``, s: stamps the events and times an unbroken hover)."""
         if self.landed:
             return Action.LAND
         why = land_reason(h, self.limits, self.geofence)
@@ -184,7 +190,15 @@ class Supervisor:
             self.landed = True
             return self._record(Action.LAND, why, now)
         why = hover_reason(h, self.limits)
-        return self._record(Action.HOVER if why else Action.TRACK, why or "", now)
+        if why is None:
+            self.hover_since = None
+            return self._record(Action.TRACK, "", now)
+        if self.hover_since is None:
+            self.hover_since = now
+        elif now - self.hover_since > self.limits.hover_land_s:
+            self.landed = True
+            return self._record(Action.LAND, f"hovering for {now - self.hover_since:.1f} s without a break: {why}", now)
+        return self._record(Action.HOVER, why, now)
 
     def _record(self, action: Action, why: str, now: float) -> Action:
         if action is not self.action:  # log changes of action, not every tick

@@ -202,14 +202,17 @@ class RunLogger:
                         raise RuntimeError(f"rerun logging failed: {self._error!r}") from self._error
         self.main_s += time.perf_counter() - t0
 
-    def close(self, disconnect: bool = True) -> dict:
+    def close(self, disconnect: bool = True, timeout_s: float | None = None) -> dict:
         """Log what is queued, flush the recording to its sinks (and ``disconnect`` them: files are
         then complete) and return the logging statistics: counts per stream and milliseconds per
-        tick on the loop's thread and in the worker."""
+        tick on the loop's thread and in the worker. ``timeout_s``: wait at most this long for the
+        worker (a stuck sink: a dead viewer, a full disk), then raise instead of hanging."""
         t0 = time.perf_counter()
         if self._thread is not None:
-            self._queue.put(None)
-            self._thread.join()
+            self._queue.put(None, timeout=timeout_s)  # queue.Full when the worker takes nothing
+            self._thread.join(timeout_s)
+            if self._thread.is_alive():
+                raise RuntimeError(f"rerun logging did not finish within {timeout_s} s (a stuck sink?)")
         else:
             self._finish()
             self._close_renderer()
