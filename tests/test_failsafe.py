@@ -568,6 +568,46 @@ def test_an_operator_flood_is_read_in_bounded_polls_and_keeps_the_land():
         op.close()
 
 
+def test_a_udp_operator_that_falls_silent_lands_with_a_heartbeat_configured(panel_scene, pilot):
+    """Fault: the UDP operator's sender dies (found by a review: the link always reported itself
+    connected, so the drone flew on until the duration). With operator.heartbeat_s the silence
+    reads as a lost link: land after heartbeat_s + safety.operator_lost_s. Without it, as the
+    protocol has no rate, a silent sender is still a connected one."""
+    from jaxview.hw.teleop_udp import UdpOperator
+
+    quiet = UdpOperator(0, peer="127.0.0.1")
+    quiet.last_event_t = quiet.clock() - 60.0  # heard once, a minute ago
+    assert quiet.poll().connected
+    quiet.close()
+    op = UdpOperator(0, peer="127.0.0.1", heartbeat_s=0.3)
+    assert op.poll().connected  # before the first datagram: nothing heard, nothing lost
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    alive = threading.Event()
+    alive.set()
+
+    def sender():
+        while alive.is_set():
+            tx.sendto(b'{"heartbeat": true}', ("127.0.0.1", op.port))
+            time.sleep(0.05)
+
+    def die(run, twins):
+        alive.clear()
+        run.mark_fault()
+
+    threading.Thread(target=sender, daemon=True).start()
+    try:
+        f = fly(panel_scene, pilot, duration=6.0, inject=die, operator=op)
+    finally:
+        alive.clear()
+        tx.close()
+        op.close()
+    assert op.rejected == 0  # the heartbeats are valid datagrams
+    lost_s = 0.3 + LIMITS.operator_lost_s
+    assert_fail_safe(f, hover=False, land_s=lost_s + 0.6)
+    assert f.first("land", f.t_fault) - f.t_fault >= lost_s - 0.1
+    assert "operator's input device disconnected" in f.summary["reason"]
+
+
 def test_operator_datagrams_never_kill_the_input():
     """Fault: malformed, non-finite and foreign operator datagrams."""
     from jaxview.hw.teleop_udp import UdpOperator

@@ -58,6 +58,8 @@ def test_bad_hardware_yaml_is_refused_with_the_field(tmp_path):
         "rc: {per_mps_h: -3}": "per_mps_h",
         "- a list": "mapping",
         "restarts: 1e9": "restarts",
+        "operator: {heartbeat_s: 0}": "heartbeat_s",
+        "operator: {heartbeat_s: 60}": "heartbeat_s",
     }
     for text, field in cases.items():
         path = tmp_path / "hw.yaml"
@@ -66,6 +68,8 @@ def test_bad_hardware_yaml_is_refused_with_the_field(tmp_path):
             load_hardware_config(path)
     with pytest.raises(HardwareConfigError, match="not found"):
         load_hardware_config(tmp_path / "missing.yaml")
+    (tmp_path / "hb.yaml").write_text("operator: {kind: udp, heartbeat_s: 0.5}\n")
+    assert load_hardware_config(tmp_path / "hb.yaml").operator.heartbeat_s == 0.5
     # a file named after a section is read as a whole config, not as that section
     (tmp_path / "franka").write_text("restarts: 64\n")
     assert load_hardware_config(tmp_path / "franka").restarts == 64

@@ -69,6 +69,9 @@ class OperatorSection:
     kind: str = "udp"  # none | udp: JSON datagrams on ``port`` | gamepad (pygame)
     port: int = 5007
     mapping: dict | None = None  # gamepad axis and button mapping (see jaxview.hw.gamepad)
+    # udp: the sender counts as lost after this long without a datagram once heard (s; None: off, as the
+    # protocol has no rate). Set it when the sender streams (a twist or {"heartbeat": true} every <= this).
+    heartbeat_s: float | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -128,6 +131,7 @@ _RANGES = {
     "port": (1, 65535),
     "listen_port": (0, 65535),
     "restarts": (1, validate.MAX_RESTARTS),
+    "heartbeat_s": (0, 5.0),
     # the rc calibration: the config's own pd bounds (rc integers per m/s or rad/s)
     **{k: (0, 1000.0) for k in ("per_mps_h", "per_mps_v", "per_radps")},
 }

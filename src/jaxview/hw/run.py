@@ -96,7 +96,7 @@ def build_drivers(hw, scene) -> Drivers:
     if hw.operator.kind == "udp":
         from jaxview.hw.teleop_udp import UdpOperator
 
-        operator = UdpOperator(hw.operator.port)
+        operator = UdpOperator(hw.operator.port, heartbeat_s=hw.operator.heartbeat_s)
     elif hw.operator.kind == "gamepad":
         from jaxview.hw.gamepad import Gamepad, GamepadMapping
 

@@ -4,12 +4,20 @@ Messages (one per datagram; `jaxview.hw.gamepad.OperatorInput.to_teleop_messages
 writes the same ones): ``{"twist": [vx, vy, vz, wx, wy, wz], "frame": "drone"}``
 (m/s, rad/s; frames as in `jaxview.teleop`), ``{"toggle": 1}`` / ``{"toggle": -1}``,
 ``{"select": true}``, ``{"gripper": "toggle"}``, ``{"takeoff": true}``,
-``{"land": true}``. `UdpOperator.poll()` drains the socket without blocking and
-returns one `OperatorInput` (the newest twist, every action in order). A twist
-holds for ``hold_s`` (0.2 s) after its datagram, then is zero: a sender that
-dies stops the arm instead of driving it on. Malformed
-datagrams, non-finite twists, unknown frames and foreign senders are counted in
+``{"land": true}``, ``{"heartbeat": true}`` (nothing but "I am here").
+`UdpOperator.poll()` drains the socket without blocking and returns one
+`OperatorInput` (the newest twist, every action in order). A twist holds for
+``hold_s`` (0.2 s) after its datagram, then is zero: a sender that dies stops
+the arm instead of driving it on. Malformed datagrams, non-finite twists, unknown
+frames and foreign senders are counted in
 ``rejected`` and ignored, never raised.
+
+With ``heartbeat_s`` (the hardware YAML's ``operator.heartbeat_s``; off by default, as
+the protocol has no rate), the link counts as lost once a sender that was heard has
+sent no valid datagram for that long: ``poll()`` reports ``connected=False`` and the
+flight lands after ``safety.operator_lost_s`` more. Its sender must then send at least
+every ``heartbeat_s`` (a twist stream or ``{"heartbeat": true}``); without it, a dead
+sender leaves the drone flying on its own until the flight's duration ends.
 """
 
 from __future__ import annotations
@@ -61,7 +69,7 @@ def parse_message(data: bytes) -> tuple[np.ndarray | None, str | None, list[str]
             actions.append(action)
     if msg.get("gripper") == "toggle":
         actions.append("gripper")
-    if twist is None and not actions:
+    if twist is None and not actions and msg.get("heartbeat") is not True:
         return None
     return twist, frame, actions
 
@@ -70,7 +78,13 @@ class UdpOperator:
     """Operator datagrams on ``host:port``; ``peer`` (host) is the only sender accepted."""
 
     def __init__(
-        self, port: int, host: str = "127.0.0.1", peer: str | None = None, hold_s: float = 0.2, clock=time.monotonic
+        self,
+        port: int,
+        host: str = "127.0.0.1",
+        peer: str | None = None,
+        hold_s: float = 0.2,
+        clock=time.monotonic,
+        heartbeat_s: float | None = None,
     ):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         with contextlib.suppress(OSError):  # room for a burst, so a land behind it is not dropped by the kernel
@@ -88,6 +102,7 @@ class UdpOperator:
         self.hold_s, self.twist_t = hold_s, None
         self.rejected = 0
         self.last_event_t: float | None = None
+        self.heartbeat_s = heartbeat_s  # s: silent this long after being heard = disconnected (None: never)
 
     def poll(self) -> OperatorInput:
         """The newest twist and the actions of the datagrams waiting, at most `MAX_PER_POLL` of them
@@ -114,7 +129,14 @@ class UdpOperator:
         now = self.clock()
         if self.twist_t is None or now - self.twist_t > self.hold_s:
             self.twist = np.zeros(6)
-        return OperatorInput(self.twist, self.frame, tuple(actions), True, True, now)
+        return OperatorInput(self.twist, self.frame, tuple(actions), self.connected(now), True, now)
+
+    def connected(self, now: float) -> bool:
+        """False once a heard sender has been silent for over ``heartbeat_s`` (never without it,
+        nor before the first datagram: the flight lands only on a link it has seen)."""
+        if self.heartbeat_s is None or self.last_event_t is None:
+            return True
+        return now - self.last_event_t <= self.heartbeat_s
 
     def close(self) -> None:
         self.sock.close()

@@ -25,6 +25,7 @@ franka:
 
 operator:
   kind: gamepad                 # lab: pygame joystick (none | udp | gamepad)
+  # heartbeat_s: 0.5            # udp only: a heard sender silent this long is a lost link (land); off if absent
   mapping:                      # optional: changes to the default Xbox mapping (jaxview.hw.gamepad;
     deadzone: 0.15              # python -m jaxview.hw.gamepad --raw shows a pad's numbers)
 
