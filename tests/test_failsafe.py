@@ -170,18 +170,26 @@ def test_nominal_flight_tracks_and_lands(panel_scene, pilot):
 
 
 # --------------------------------------------------------------------------- the planner
-def test_stalled_planner_hovers_then_lands(panel_scene, pilot):
-    """Fault: planner stalls 6 s."""
+def slow_planner(pilot, seconds: float, mark: bool = True):
+    """An ``inject`` for `fly` that makes every plan tick of ``pilot`` sleep ``seconds`` first
+    (calling ``run.mark_fault`` when one does, with ``mark``), and the tick to restore after."""
     tick = pilot.tick
 
-    def stall(run, twins):
+    def inject(run, twins):
         def slow_tick(*a, **k):
-            run.mark_fault()
-            time.sleep(6.0)
+            if mark:
+                run.mark_fault()
+            time.sleep(seconds)
             return tick(*a, **k)
 
         run.pilot.tick = slow_tick
 
+    return inject, tick
+
+
+def test_stalled_planner_hovers_then_lands(panel_scene, pilot):
+    """Fault: planner stalls 6 s."""
+    stall, tick = slow_planner(pilot, 6.0)
     try:
         f = fly(panel_scene, pilot, duration=8.0, inject=stall)
     finally:
@@ -195,16 +203,7 @@ def test_a_slow_planner_hovers_then_lands_after_an_unbroken_hover(panel_scene, p
     stamped with its pose's capture time, so it arrives 0.4 s old). It never goes stale enough
     to land (1 s), so the drone hovered until the duration ended; now it lands once it has
     hovered without a break for safety.hover_land_s (3 s)."""
-    tick = pilot.tick
-
-    def slow(run, twins):
-        def slow_tick(*a, **k):
-            run.mark_fault()
-            time.sleep(0.4)
-            return tick(*a, **k)
-
-        run.pilot.tick = slow_tick
-
+    slow, tick = slow_planner(pilot, 0.4)
     try:
         f = fly(panel_scene, pilot, duration=8.0, inject=slow)
     finally:
@@ -217,15 +216,11 @@ def test_a_slow_planner_hovers_then_lands_after_an_unbroken_hover(panel_scene, p
 
 def test_land_request_is_obeyed_during_a_planner_stall(panel_scene, pilot):
     """Fault: land requested while the planner stalls."""
-    tick = pilot.tick
+    stall, tick = slow_planner(pilot, 6.0, mark=False)
     op = Operator()
 
     def stall_then_ask(run, twins):
-        def slow_tick(*a, **k):
-            time.sleep(6.0)
-            return tick(*a, **k)
-
-        run.pilot.tick = slow_tick
+        stall(run, twins)
         op.script.append((0.0, "land"))
 
     try:

@@ -169,16 +169,16 @@ def _check_ply_header(path: Path, size: int) -> None:
     lines = head[:end].split(b"\n")
     if max(len(line) for line in lines) >= PLY_MAX_LINE:
         raise CloudError(f"{path}: a PLY header line of {PLY_MAX_LINE} bytes or more (open3d's reader aborts on it)")
-    if any(line.split()[:2] == [b"format", b"ascii"] for line in lines) and _has_long_word(path, PLY_MAX_WORD):
+    text = any(line.split()[:2] == [b"format", b"ascii"] for line in lines)
+    if text and _has_long_word(path, PLY_MAX_WORD):
         raise CloudError(f"{path}: an ASCII PLY number of {PLY_MAX_WORD} bytes or more (open3d's reader reads it as 0)")
-    ascii = any(line.split()[:2] == [b"format", b"ascii"] for line in lines)
-    elements = _ply_elements(path, lines, ascii)
+    elements = _ply_elements(path, lines)
     claimed = next((count for name, count, *_ in elements if name == b"vertex"), 0)
     if claimed > MAX_CLOUD_POINTS:
         raise CloudError(f"{path}: PLY header claims {claimed} vertices, more than the {MAX_CLOUD_POINTS}-point cap")
     data_start = end + len(b"end_header")
     data_start += 2 if head[data_start : data_start + 2] == b"\r\n" else 1  # the line's end: \n or \r\n
-    if ascii:  # RPly reads numbers, whatever the lines: at least one per property of every item
+    if text:  # RPly reads numbers, whatever the lines: at least one per property of every item
         numbers_held = _count_words(path, data_start)
         needed = sum(count * properties for _, count, _, properties in elements)
         if numbers_held < needed:
@@ -203,10 +203,9 @@ PLY_TYPE_BYTES = {
 }
 
 
-def _ply_elements(path: Path, lines: list[bytes], ascii: bool) -> list[tuple[bytes, int, int, int]]:
-    """The header's elements as (name, count, least bytes per item, properties per item): the
-    bytes are the sum of its properties' sizes (a list counts its length field only), or in
-    ASCII 2 per property (a digit and a separator)."""
+def _ply_elements(path: Path, lines: list[bytes]) -> list[tuple[bytes, int, int, int]]:
+    """The header's elements as (name, count, least binary bytes per item, properties per
+    item): the bytes are the sum of its properties' sizes (a list counts its length field only)."""
     elements: list[list] = []
     for line in lines:
         parts = line.split()
@@ -223,10 +222,10 @@ def _ply_elements(path: Path, lines: list[bytes], ascii: bool) -> list[tuple[byt
                 raise CloudError(f"{path}: PLY header has a negative element count {count}")
             elements.append([parts[1], count, 0, 0])
         elif parts[:1] == [b"property"] and elements:
-            kind = parts[2] if parts[1:2] == [b"list"] and len(parts) > 2 else parts[1] if len(parts) > 1 else b""
-            if kind not in PLY_TYPE_BYTES:
-                raise CloudError(f"{path}: PLY header has an unknown property type {kind!r}")
-            elements[-1][2] += 2 if ascii else PLY_TYPE_BYTES[kind]
+            kind = (parts[2:3] if parts[1:2] == [b"list"] else parts[1:2]) or [b""]  # a list: its length's type
+            if kind[0] not in PLY_TYPE_BYTES:
+                raise CloudError(f"{path}: PLY header has an unknown property type {kind[0]!r}")
+            elements[-1][2] += PLY_TYPE_BYTES[kind[0]]
             elements[-1][3] += 1
     return [tuple(e) for e in elements]
 

@@ -224,22 +224,17 @@ def _plane(p: Any, index: int, source: str) -> Plane:
     u = _vec(_required(p, "u", where), 3, where, "u", limit=2.0)
     size = _vec(_required(p, "size", where), 2, where, "size")
     thickness = _vec([p.get("thickness", DEFAULT_THICKNESS)], 1, where, "thickness")[0]
-    n_norm = math.sqrt(sum(c * c for c in normal))
-    if abs(n_norm - 1.0) > _UNIT_TOL:
-        raise SceneError(f"{where}: field 'normal' must be a unit vector (norm {n_norm:.4g})")
-    u_norm = math.sqrt(sum(c * c for c in u))
-    if abs(u_norm - 1.0) > _UNIT_TOL:
-        raise SceneError(f"{where}: field 'u' must be a unit vector (norm {u_norm:.4g})")
-    if abs(sum(a * b for a, b in zip(normal, u, strict=False))) > _ORTHO_TOL:
-        raise SceneError(f"{where}: field 'u' must be orthogonal to 'normal'")
-    if any(s <= 0 for s in size):
-        raise SceneError(f"{where}: field 'size' must be positive, got {list(size)}")
-    if thickness <= 0:
-        raise SceneError(f"{where}: field 'thickness' must be positive, got {thickness}")
+    try:  # unit and orthogonal axes, positive sizes: `check_plane`, named with the file
+        plane = Plane(pname, center, normal, u, (size[0], size[1]), thickness)
+    except SceneError as exc:
+        raise SceneError(f"{source}: {exc}") from None
     # Renormalise within tolerance so the JAX side sees exact unit vectors.
-    normal = tuple(c / n_norm for c in normal)
-    u = tuple(c / u_norm for c in u)
-    return Plane(pname, center, normal, u, (size[0], size[1]), thickness)
+    return dataclasses.replace(plane, normal=_unit(normal), u=_unit(u))
+
+
+def _unit(v: tuple[float, ...]) -> tuple[float, ...]:
+    norm = math.sqrt(sum(c * c for c in v))
+    return tuple(c / norm for c in v)
 
 
 def check_plane(plane: Plane) -> None:
