@@ -317,7 +317,10 @@ def _safe_div(num: jax.Array, den: jax.Array, small: float) -> jax.Array:
 def segments_distance(p1, q1, p2, q2) -> jax.Array:
     """Euclidean distance between segments [p1, q1] and [p2, q2] (broadcasting
     over leading axes); exact, including parallel and zero-length segments
-    (closest-point clamping, Ericson 2005, sec. 5.1.9)."""
+    (closest-point clamping, Ericson 2005, sec. 5.1.9), except that segments
+    within ~3e-5 rad of parallel (sin^2 of the angle under 1e-9) are solved as
+    parallel, which may overstate the distance by up to max length x sin(angle)
+    (a V of 1 m segments at 6e-8 rad: 6e-8 m)."""
     return segments_closest(p1, q1, p2, q2)[2]
 
 
