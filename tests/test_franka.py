@@ -134,6 +134,61 @@ def test_bridge_with_gate_streams_and_refuses_spoofed_and_stale_states(gate):
         peer.close()
 
 
+def _send_stamped(sock, port, q, t):
+    sock.sendto(json.dumps({"t": t, "q": list(map(float, q))}).encode(), ("127.0.0.1", port))
+
+
+def test_bridge_state_ages_while_its_stamp_stands_still(gate):
+    """A bridge that keeps re-sending a cached state (the same ``t``) is as stale as a silent one."""
+    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    peer.bind(("127.0.0.1", 0))
+    clock = FakeClock()
+    bridge = FrankaBridge(peer.getsockname(), 0, clock=clock, gate=gate)
+    try:
+        _send_stamped(peer, bridge.port, Q0, 7.0)
+        _wait(lambda: bridge.state()[0] is not None)
+        assert bridge.state()[1] == 0.0 and bridge.command(Q0)
+        for _ in range(3):  # 0.3 s of fresh datagrams repeating the bridge's stamp 7.0
+            clock.t += 0.1
+            before = bridge.rx.accepted
+            _send_stamped(peer, bridge.port, Q0, 7.0)
+            _wait(lambda before=before: bridge.rx.accepted > before)
+        assert bridge.rx.latest()[1] == 0.0  # each datagram just arrived ...
+        assert bridge.state()[1] == pytest.approx(0.3)  # ... but the measurement is 0.3 s old
+        assert not bridge.command(Q0) and bridge.refusals[fr.STALE_STATE] == 1
+        before = bridge.rx.accepted
+        _send_stamped(peer, bridge.port, Q0, 7.3)  # the stamp advances again: fresh
+        _wait(lambda: bridge.rx.accepted > before)
+        assert bridge.state()[1] == 0.0 and bridge.command(Q0)
+        before = bridge.rx.accepted
+        peer.sendto(json.dumps({"t": "late", "q": Q0.tolist()}).encode(), ("127.0.0.1", bridge.port))
+        _wait(lambda: bridge.rejected == 1)  # a stamp that is not a number drops the datagram
+        assert bridge.rx.accepted == before
+    finally:
+        bridge.close()
+        peer.close()
+
+
+def test_bridge_without_stamps_counts_arrivals():
+    """``t`` is optional: then every datagram is a new measurement, aged from its arrival."""
+    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    peer.bind(("127.0.0.1", 0))
+    clock = FakeClock()
+    bridge = FrankaBridge(peer.getsockname(), 0, clock=clock)
+    try:
+        for _ in range(2):
+            before = bridge.rx.accepted
+            peer.sendto(json.dumps({"q": Q0.tolist()}).encode(), ("127.0.0.1", bridge.port))
+            _wait(lambda before=before: bridge.rx.accepted > before)
+            np.testing.assert_allclose(bridge.state()[0], Q0)
+            assert bridge.state()[1] == 0.0
+            clock.t += 0.5
+        assert bridge.state()[1] == pytest.approx(0.5)
+    finally:
+        bridge.close()
+        peer.close()
+
+
 def test_bridge_accepts_states_only_from_its_peer_when_asked():
     import inspect
 

@@ -8,7 +8,10 @@ every measured state through a plausibility check and every target through a
 
 * `FrankaBridge`: a UDP bridge on the robot's real-time PC (libfranka or
   franka_ros) sends ``{"t": s, "q": [7 rad]}`` and tracks ``{"q_cmd": [7 rad]}``
-  with its own joint impedance controller, holding position when targets stop;
+  with its own joint impedance controller, holding position when targets stop.
+  ``t`` is the measurement's time on the bridge's clock and must advance with every
+  new measurement: a bridge that keeps re-sending a cached state (the same ``t``)
+  ages like a silent one and its state goes stale; without ``t`` the arrival counts;
 * `FrankyArm`: the robot's FCI directly through franky (``franky-control``);
 * `DryRunArm`: no robot, the bundled Panda's MuJoCo model moved toward each
   accepted target at the joint velocity limits (``python -m jaxview.hw.run --sim``).
@@ -31,7 +34,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from jaxview.hw.udp import LatestDatagram, parse_floats
+from jaxview.hw.udp import LatestDatagram, Rejected, finite_number, float_list, json_object
 
 N_JOINTS = 7
 
@@ -227,10 +230,32 @@ class GatedArm:
         self.close()
 
 
+@dataclass
+class StampFreshness:
+    """When (on our clock) the robot's own state timestamp last advanced: a stalled stream ages."""
+
+    stamp: float | None = None
+    seen_at: float | None = None
+
+    def observe(self, stamp: float, now: float) -> float:
+        if stamp != self.stamp:
+            self.stamp, self.seen_at = stamp, now
+        return self.seen_at
+
+
 # --------------------------------------------------------------------------- the UDP bridge
-def parse_state(data: bytes) -> np.ndarray | None:
-    q = parse_floats(data, "q", N_JOINTS)
-    return None if q is None else np.array(q)
+def parse_stamped_state(data: bytes) -> tuple[np.ndarray, float | None] | None:
+    """(q (7,) rad, the bridge's ``t`` s or None when absent) of a bridge datagram, or None.
+
+    A ``t`` that is present but not a finite number drops the datagram.
+    """
+    try:
+        doc = json_object(data)
+        q = np.array(float_list(doc, "q", N_JOINTS))
+        t = finite_number(doc["t"], "t") if "t" in doc else None
+    except Rejected:
+        return None
+    return q, t
 
 
 class FrankaBridge(GatedArm):
@@ -260,9 +285,10 @@ class FrankaBridge(GatedArm):
             if "peer" not in inspect.signature(LatestDatagram).parameters:
                 raise TypeError("this jaxview's LatestDatagram cannot filter by peer")
             kw["peer"] = peer
-        self.rx = LatestDatagram(parse_state, listen_port, local, clock, **kw)
+        self.rx = LatestDatagram(parse_stamped_state, listen_port, local, clock, **kw)
         self.port = self.rx.port
-        self._seen: tuple[Any, float] | None = None  # (datagram value, its arrival time)
+        self._seen: tuple[Any, float] | None = None  # (datagram value, when its measurement was new)
+        self._fresh = StampFreshness()  # when the bridge's own ``t`` last advanced
 
     @property
     def rejected(self) -> int:
@@ -270,12 +296,14 @@ class FrankaBridge(GatedArm):
         return self.rx.rejected
 
     def _read(self):
-        q, age = self.rx.latest()
-        if q is None:
+        value, age = self.rx.latest()
+        if value is None:
             return None, None
-        if self._seen is None or self._seen[0] is not q:
-            self._seen = (q, self.clock() - age)
-        return q, self._seen[1]
+        if self._seen is None or self._seen[0] is not value:
+            q, stamp = value
+            arrived = self.clock() - age
+            self._seen = (value, arrived if stamp is None else self._fresh.observe(stamp, arrived))
+        return value[0], self._seen[1]
 
     def _send(self, q: np.ndarray) -> bool:
         try:
@@ -324,19 +352,6 @@ def call_with_timeout(fn: Callable[[], Any], timeout_s: float, what: str) -> Any
     if "error" in box:
         raise box["error"]
     return box["value"]
-
-
-@dataclass
-class StampFreshness:
-    """When (on our clock) the robot's own state timestamp last advanced: a stalled stream ages."""
-
-    stamp: float | None = None
-    seen_at: float | None = None
-
-    def observe(self, stamp: float, now: float) -> float:
-        if stamp != self.stamp:
-            self.stamp, self.seen_at = stamp, now
-        return self.seen_at
 
 
 def import_franky():
