@@ -395,6 +395,25 @@ def test_ctrl_c_lands_and_a_second_ctrl_c_does_not_skip_it(panel_scene, pilot):
     assert f.cmds.count("land") == LIMITS.land_attempts  # the second Ctrl-C did not cut the retries
 
 
+def test_a_stop_signal_as_the_landing_begins_does_not_skip_it(panel_scene, pilot, monkeypatch):
+    """Fault: the first Ctrl-C arrives in the instant between the flight's end and the
+    landing ignoring signals (injected there: its KeyboardInterrupt used to skip the land)."""
+    from jaxview.hw import flight
+
+    real, calls = flight.stop_signals_ignored, []
+
+    def signal_first(why):
+        calls.append(why)
+        if len(calls) == 1:
+            raise KeyboardInterrupt("signal 2")  # what the first stop signal's handler raises
+        return real(why)
+
+    monkeypatch.setattr(flight, "stop_signals_ignored", signal_first)
+    f = fly(panel_scene, pilot, duration=1.5)
+    assert calls == ["landing", "landing"] and f.error is None
+    assert f.summary["landed"] and f.cmds[-1] == "land" and "takeoff" in f.cmds
+
+
 def test_rc_is_never_non_finite():
     """Fault: a non-finite rc handed to the driver."""
     from jaxview.hw.tello import TelloDriver

@@ -172,6 +172,7 @@ class HardwareRun:
         self._arm_fresh_t = clock()  # the arm's last fresh joint state (the preflight waits for the first)
         self._operator_lost_t: float | None = None  # since when the operator's device reports disconnected
         self._operator_seen = False  # the device reported connected at least once
+        self._shut_down = False  # `shutdown` ran to its end (landed or gave up trying)
 
     # ------------------------------------------------------------------ faults
     def fault(self, what: str) -> None:
@@ -474,6 +475,19 @@ class HardwareRun:
                 with contextlib.suppress(Exception):
                     self.logger.close(timeout_s=LOGGER_CLOSE_S)
             self.tello.close()
+            self._shut_down = True
+
+    def shutdown_despite_signals(self) -> None:
+        """`shutdown`, started again when the first stop signal arrives in the instant
+        before it ignores signals (its KeyboardInterrupt would otherwise skip the landing)."""
+        while True:
+            try:
+                self.shutdown()
+                return
+            except KeyboardInterrupt:
+                if self._shut_down:  # after the landing: the caller sees the interrupt
+                    raise
+                log.warning("stop signal before the landing began: landing anyway")
 
     def run(self, duration_s: float) -> dict:
         """Preflight, take off (unless ``takeoff=False``), fly until the duration, a land
@@ -500,7 +514,7 @@ class HardwareRun:
             log.error("stopping: %r", exc)
             raise
         finally:
-            self.shutdown()
+            self.shutdown_despite_signals()
         return self.summary()
 
     def summary(self) -> dict:
