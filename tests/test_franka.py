@@ -2,6 +2,7 @@
 gate on loopback, the MuJoCo dry run against closed-form ramps, and what can honestly be
 tested of the franky backend without a robot (its import and failing connections)."""
 
+import itertools
 import json
 import socket
 import sys
@@ -93,8 +94,14 @@ def _wait(cond, timeout=2.0):
         time.sleep(0.01)
 
 
-def _send_state(sock, port, q):
-    sock.sendto(json.dumps({"t": 0.0, "q": list(map(float, q))}).encode(), ("127.0.0.1", port))
+_BRIDGE_T = itertools.count()
+
+
+def _send_state(sock, port, q, times=1):
+    """``times`` datagrams of ``q``, each with the next bridge stamp (a bridge's first stamp
+    is trusted only once it advances: a first state needs two)."""
+    for _ in range(times):
+        sock.sendto(json.dumps({"t": float(next(_BRIDGE_T)), "q": list(map(float, q))}).encode(), ("127.0.0.1", port))
 
 
 def test_bridge_with_gate_streams_and_refuses_spoofed_and_stale_states(gate):
@@ -106,7 +113,7 @@ def test_bridge_with_gate_streams_and_refuses_spoofed_and_stale_states(gate):
     try:
         assert isinstance(bridge, ArmBackend)
         assert not bridge.command(Q0) and bridge.refusals[fr.NO_STATE] == 1
-        _send_state(peer, bridge.port, Q0)
+        _send_state(peer, bridge.port, Q0, times=2)
         _wait(lambda: bridge.state()[0] is not None)
         q, age = bridge.state()
         np.testing.assert_allclose(q, Q0)
@@ -118,7 +125,7 @@ def test_bridge_with_gate_streams_and_refuses_spoofed_and_stale_states(gate):
         assert bridge.state()[1] == pytest.approx(0.5)
         assert not bridge.command(Q0) and bridge.refusals[fr.STALE_STATE] == 1
         spoofed = Q0.copy()
-        spoofed[0] += 1.18  # arrives 0 s after the last one on the bridge's clock
+        spoofed[0] += 1.18  # arrives 0 s after the last one on our clock
         clock.t -= 0.5
         _send_state(peer, bridge.port, spoofed)
         _wait(lambda: bridge.state()[0] is None)  # state() checks each new measurement
@@ -145,15 +152,21 @@ def test_bridge_state_ages_while_its_stamp_stands_still(gate):
     clock = FakeClock()
     bridge = FrankaBridge(peer.getsockname(), 0, clock=clock, gate=gate)
     try:
-        _send_stamped(peer, bridge.port, Q0, 7.0)
+        _send_stamped(peer, bridge.port, Q0, 7.0)  # a first stamp: perhaps repeated for an hour already
+        _wait(lambda: bridge.rx.accepted == 1)
+        assert bridge.state() == (None, None) and not bridge.command(Q0) and bridge.refusals[fr.NO_STATE] == 1
+        clock.t += 0.1
+        _send_stamped(peer, bridge.port, Q0, 6.9)  # it moved (a bridge restarted its clock): fresh
         _wait(lambda: bridge.state()[0] is not None)
         assert bridge.state()[1] == 0.0 and bridge.command(Q0)
+        _send_stamped(peer, bridge.port, Q0, 7.0)
+        _wait(lambda: bridge.rx.accepted == 3)
         for _ in range(3):  # 0.3 s of fresh datagrams repeating the bridge's stamp 7.0
             clock.t += 0.1
             before = bridge.rx.accepted
             _send_stamped(peer, bridge.port, Q0, 7.0)
             _wait(lambda before=before: bridge.rx.accepted > before)
-        assert bridge.rx.latest()[1] == 0.0  # each datagram just arrived ...
+        assert bridge.rx.accepted == 6  # datagrams keep arriving, each just now ...
         assert bridge.state()[1] == pytest.approx(0.3)  # ... but the measurement is 0.3 s old
         assert not bridge.command(Q0) and bridge.refusals[fr.STALE_STATE] == 1
         before = bridge.rx.accepted
@@ -203,7 +216,7 @@ def test_bridge_accepts_states_only_from_its_peer_when_asked():
     bridge = FrankaBridge(robot.getsockname(), 0, peer=robot.getsockname())
     try:
         _send_state(stranger, bridge.port, Q0 + 0.1)
-        _send_state(robot, bridge.port, Q0)
+        _send_state(robot, bridge.port, Q0, times=2)
         _wait(lambda: bridge.state()[0] is not None and bridge.rejected == 1)
         np.testing.assert_allclose(bridge.state()[0], Q0)
     finally:
@@ -281,9 +294,11 @@ def test_connect_helper_and_stamp_freshness():
     err.value.worker.join(2.0)
     assert not err.value.worker.is_alive()
     f = StampFreshness()
-    assert f.observe(1.0, 10.0) == 10.0
-    assert f.observe(1.0, 10.5) == 10.0  # the robot's stamp stalled: the state ages
-    assert f.observe(1.001, 10.6) == 10.6
+    assert f.observe(1.0, 10.0) is None  # a first stamp may have been repeated for an hour: not yet trusted
+    assert f.observe(1.0, 10.5) is None
+    assert f.observe(1.001, 10.6) == 10.6  # it advanced: fresh
+    assert f.observe(1.001, 11.0) == 10.6  # the robot's stamp stalled: the state ages
+    assert f.observe(1.002, 11.1) == 11.1
 
 
 def test_franky_backend_says_how_to_install_it(monkeypatch, gate):

@@ -9,9 +9,11 @@ every measured state through a plausibility check and every target through a
 * `FrankaBridge`: a UDP bridge on the robot's real-time PC (libfranka or
   franka_ros) sends ``{"t": s, "q": [7 rad]}`` and tracks ``{"q_cmd": [7 rad]}``
   with its own joint impedance controller, holding position when targets stop.
-  ``t`` is the measurement's time on the bridge's clock and must advance with every
-  new measurement: a bridge that keeps re-sending a cached state (the same ``t``)
-  ages like a silent one and its state goes stale; without ``t`` the arrival counts;
+  ``t`` is the measurement's time in s on the bridge's clock (a JSON number of at
+  most 15 digits: seconds, not integer nanoseconds) and must advance with every new
+  measurement: a bridge that keeps re-sending a cached state (the same ``t``) ages
+  like a silent one and its state goes stale, and no state is trusted before ``t``
+  has advanced once; without ``t`` each datagram's arrival counts;
 * `FrankyArm`: the robot's FCI directly through franky (``franky-control``);
 * `DryRunArm`: no robot, the bundled Panda's MuJoCo model moved toward each
   accepted target at the joint velocity limits (``python -m jaxview.hw.run --sim``).
@@ -232,14 +234,19 @@ class GatedArm:
 
 @dataclass
 class StampFreshness:
-    """When (on our clock) the robot's own state timestamp last advanced: a stalled stream ages."""
+    """When (on our clock) the robot's own state timestamp last advanced: a stalled stream ages.
+
+    The first stamp seen says nothing of its age (a bridge may have repeated it for an hour),
+    so `observe` returns None (no trusted state) until the stamp has advanced once.
+    """
 
     stamp: float | None = None
     seen_at: float | None = None
 
-    def observe(self, stamp: float, now: float) -> float:
-        if stamp != self.stamp:
-            self.stamp, self.seen_at = stamp, now
+    def observe(self, stamp: float, now: float) -> float | None:
+        if self.stamp is not None and stamp != self.stamp:
+            self.seen_at = now
+        self.stamp = stamp
         return self.seen_at
 
 
@@ -256,6 +263,26 @@ def parse_stamped_state(data: bytes) -> tuple[np.ndarray, float | None] | None:
     except Rejected:
         return None
     return q, t
+
+
+class BridgeStates(LatestDatagram):
+    """The bridge's newest joint state, time-stamped (on our clock) when its ``t`` last advanced.
+
+    Stamped here, on the receive thread, datagram by datagram: however rarely ``state()`` is
+    read, a stamp that stops advancing ages from the first datagram that carried it. The kept
+    value is (q, trusted): False until the bridge's first stamp has advanced once.
+    """
+
+    def __init__(self, *args, **kw):
+        super().__init__(parse_stamped_state, *args, **kw)
+        self.freshness = StampFreshness()
+
+    def admit(self, value, arrived: float):
+        q, t = value
+        if t is None:  # a bridge without stamps: each datagram is a new measurement
+            return (q, True), arrived
+        seen_at = self.freshness.observe(t, arrived)
+        return (q, seen_at is not None), arrived if seen_at is None else seen_at
 
 
 class FrankaBridge(GatedArm):
@@ -285,10 +312,8 @@ class FrankaBridge(GatedArm):
             if "peer" not in inspect.signature(LatestDatagram).parameters:
                 raise TypeError("this jaxview's LatestDatagram cannot filter by peer")
             kw["peer"] = peer
-        self.rx = LatestDatagram(parse_stamped_state, listen_port, local, clock, **kw)
+        self.rx = BridgeStates(listen_port, local, clock, **kw)
         self.port = self.rx.port
-        self._seen: tuple[Any, float] | None = None  # (datagram value, when its measurement was new)
-        self._fresh = StampFreshness()  # when the bridge's own ``t`` last advanced
 
     @property
     def rejected(self) -> int:
@@ -297,13 +322,9 @@ class FrankaBridge(GatedArm):
 
     def _read(self):
         value, age = self.rx.latest()
-        if value is None:
+        if value is None or not value[1]:  # nothing yet, or a first stamp that has not advanced
             return None, None
-        if self._seen is None or self._seen[0] is not value:
-            q, stamp = value
-            arrived = self.clock() - age
-            self._seen = (value, arrived if stamp is None else self._fresh.observe(stamp, arrived))
-        return value[0], self._seen[1]
+        return value[0], self.clock() - age
 
     def _send(self, q: np.ndarray) -> bool:
         try:
@@ -434,7 +455,10 @@ class FrankyArm(GatedArm):
             s = self.robot.state
         except self._franky.Exception:
             return None, None
-        return np.asarray(s.q, float).reshape(-1), self._fresh.observe(s.time.to_sec(), self.clock())
+        seen_at = self._fresh.observe(s.time.to_sec(), self.clock())
+        if seen_at is None:  # the first state read: fresh only once the robot's time advances
+            return None, None
+        return np.asarray(s.q, float).reshape(-1), seen_at
 
     def _send(self, q: np.ndarray) -> bool:
         f = self._franky
