@@ -11,6 +11,7 @@ non-finite or out-of-range rc ever).
 
 import dataclasses
 import json
+import logging
 import os
 import signal
 import socket
@@ -412,6 +413,47 @@ def test_a_stop_signal_as_the_landing_begins_does_not_skip_it(panel_scene, pilot
     f = fly(panel_scene, pilot, duration=1.5)
     assert calls == ["landing", "landing"] and f.error is None
     assert f.summary["landed"] and f.cmds[-1] == "land" and "takeoff" in f.cmds
+
+
+def test_once_the_landing_begins_a_first_stop_signal_cannot_raise():
+    """The other half of the window above: `_run` clears ``raising`` as its landing's first step."""
+    from jaxview.hw.flight import first_stop_signal_only
+
+    allowed = [False]
+    with first_stop_signal_only(lambda: allowed[0]):
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.05)  # the handler ran (at the sleep's call) and raised nothing
+        allowed[0] = True
+        with pytest.raises(KeyboardInterrupt):
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)
+
+
+def test_a_blocked_stderr_does_not_stall_the_landing(panel_scene, pilot):
+    """Fault: stderr stops being read mid-flight (a pipe nobody reads, once full, blocks every
+    write). Python's logging writes on the calling thread: the control and plan threads and
+    the landing (which logs before it sends ``land``) would wait in it; the run script logs
+    through `nonblocking_logging`, as this flight does."""
+    from helpers import BlockingStream
+    from jaxview.hw.logs import nonblocking_logging
+
+    stream, box = BlockingStream(), {}
+
+    def flight():
+        with nonblocking_logging(stream, logging.INFO) as handler:
+            box["handler"] = handler
+            box["flight"] = fly(panel_scene, pilot, duration=3.0, inject=lambda run, twins: stream.block())
+
+    worker = threading.Thread(target=flight, daemon=True)
+    worker.start()
+    worker.join(60.0)  # a 3 s flight (with a plain StreamHandler it never ends: measured, still flying at 40 s)
+    stream.release()
+    assert not worker.is_alive(), "the flight stalled behind the blocked stream"
+    f, handler = box["flight"], box["handler"]
+    assert f.error is None and f.summary["landed"] and f.cmds[-1] == "land"
+    assert f.summary["reason"] == "duration reached"
+    assert stream.waiting == 1  # the landing's "landing: duration reached" (at least) waited in the queue
+    assert handler.dropped == 0
 
 
 def test_rc_is_never_non_finite():

@@ -80,14 +80,15 @@ def stop_signals_ignored(why: str):
     return stop_signals_handled(lambda signum, frame: log.warning("signal %d ignored: %s", signum, why))
 
 
-def first_stop_signal_only():
+def first_stop_signal_only(raising: Callable[[], bool] = lambda: True):
     """The first Ctrl-C, SIGTERM or SIGHUP raises KeyboardInterrupt (so the flight lands);
     later ones are logged and ignored, so a second one before the landing cannot skip it.
-    Without it SIGTERM and SIGHUP would end the process without landing."""
+    Without it SIGTERM and SIGHUP would end the process without landing. Once ``raising()``
+    is False (the landing has begun) the first one is ignored too."""
     pressed = []
 
     def handler(signum, frame):
-        if pressed:
+        if pressed or not raising():
             log.warning("signal %d ignored: landing first", signum)
             return
         pressed.append(signum)
@@ -173,6 +174,7 @@ class HardwareRun:
         self._operator_lost_t: float | None = None  # since when the operator's device reports disconnected
         self._operator_seen = False  # the device reported connected at least once
         self._shut_down = False  # `shutdown` ran to its end (landed or gave up trying)
+        self._signals_raise = True  # a first stop signal raises KeyboardInterrupt (cleared as the landing begins)
 
     # ------------------------------------------------------------------ faults
     def fault(self, what: str) -> None:
@@ -478,8 +480,10 @@ class HardwareRun:
             self._shut_down = True
 
     def shutdown_despite_signals(self) -> None:
-        """`shutdown`, started again when the first stop signal arrives in the instant
-        before it ignores signals (its KeyboardInterrupt would otherwise skip the landing)."""
+        """`shutdown`, started again if the first stop signal's KeyboardInterrupt arrives
+        before it ignores signals (it would skip the landing). `_run` also stops signals from
+        raising as its first step of the landing; CPython runs a signal handler only at a
+        call, a function's entry or a backward jump, so none can run before that store."""
         while True:
             try:
                 self.shutdown()
@@ -493,7 +497,8 @@ class HardwareRun:
         """Preflight, take off (unless ``takeoff=False``), fly until the duration, a land
         request or a failsafe, then land. Returns the run's summary. The first Ctrl-C (or
         SIGTERM, SIGHUP) stops the flight; later ones are ignored until the landing is done."""
-        with first_stop_signal_only():
+        self._signals_raise = True
+        with first_stop_signal_only(lambda: self._signals_raise):
             return self._run(duration_s)
 
     def _run(self, duration_s: float) -> dict:
@@ -514,6 +519,7 @@ class HardwareRun:
             log.error("stopping: %r", exc)
             raise
         finally:
+            self._signals_raise = False  # first, before any call: a signal from here on cannot raise
             self.shutdown_despite_signals()
         return self.summary()
 
