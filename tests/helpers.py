@@ -38,3 +38,32 @@ def reset_pilot(pilot) -> None:
 
     pilot.command, pilot.transition, pilot.last_q = None, None, None
     pilot.bank = AlternateBank(pilot.config)
+
+
+class BlockingStream:
+    """A text stream that, once `block` is called, waits in every ``write`` until `release`,
+    as a stderr pipe that nobody reads does once it is full."""
+
+    def __init__(self):
+        import threading
+
+        self.lines: list[str] = []
+        self.waiting = 0  # writes stuck behind the block
+        self._open = threading.Event()
+        self._open.set()
+
+    def block(self) -> None:
+        self._open.clear()
+
+    def release(self) -> None:
+        self._open.set()
+
+    def write(self, text: str) -> int:
+        if not self._open.is_set():
+            self.waiting += 1
+            self._open.wait()
+        self.lines.append(text)
+        return len(text)
+
+    def flush(self) -> None:
+        pass

@@ -36,6 +36,7 @@ def test_sim_run_flies_every_twin_and_exits_0_after_landing(tmp_path, capsys, ca
     # the log says where it flew (the highlighted alternate, or the next one when that is the drone's view)
     assert [r.message for r in caplog.records if r.message.startswith("select:") and "flying to" in r.message]
     assert result["arm_refusals"] == {}  # the IK's targets all passed the dry-run arm's gate
+    assert result["log_records_dropped"] == 0  # every record went through the non-blocking queue
     with np.load(log) as npz:
         t, rc, drone, command = (npz[k] for k in ("t", "rc", "drone", "command"))
     assert len(t) > 400 and rc.shape == drone.shape == command.shape == (len(t), 4) and np.all(np.diff(t) > 0)

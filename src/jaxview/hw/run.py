@@ -25,6 +25,7 @@ import os
 import sys
 
 from jaxview.hw.flight import HardwareRun, PreflightError
+from jaxview.hw.logs import nonblocking_logging
 
 __all__ = ["HardwareRun", "build_drivers", "main"]
 log = logging.getLogger("jaxview.hw")
@@ -187,8 +188,13 @@ def config_from_args(args):
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    logging.getLogger("djitellopy").setLevel(logging.WARNING)  # it logs every rc command
+    # a stderr nobody reads must not stall the flight's threads or its landing
+    with nonblocking_logging(sys.stderr, logging.INFO) as log_queue:
+        logging.getLogger("djitellopy").setLevel(logging.WARNING)  # after its import: it logs every rc command
+        return _main(args, log_queue)
+
+
+def _main(args, log_queue) -> int:
     os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=2")
     from jaxview import xla_flags
 
@@ -243,6 +249,7 @@ def main(argv=None) -> int:
                 log_saved = save_flight_log(run, args.flight_log, args.force)
     finally:
         drivers.close()
+    result["log_records_dropped"] = log_queue.dropped  # lost to a stderr that was not read
     print(json.dumps(result))
     return (0 if log_saved else 4) if result["landed"] else 1
 
