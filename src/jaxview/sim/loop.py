@@ -21,6 +21,7 @@ moves, so its joint angles along the goals do not depend on the drone.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import numbers
@@ -43,6 +44,7 @@ from jaxview.sim.truth import UNSEEN, GroundTruthWorker
 from jaxview.sim.world import GroundTruthWorld
 
 JUDGE_HZ = 10.0  # Hz of simulated time: the camera-true judge's render rate
+LOGGER_CLOSE_S = 5.0  # s: a run that fails while compiling waits this long for its recording to close
 
 
 @dataclasses.dataclass(frozen=True)
@@ -138,6 +140,11 @@ def run_sim(
     )
     check_reachable(task, pilot.ik, q)
     world = GroundTruthWorld(scene, arm, cfg)
+    logger = None  # opened before the compile (a run killed while compiling has begun its recording)
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        if record:
+            logger = viz.sim_logger(out / "run.rrd", pilot.planner, world, log_rates, sinks)
     # the search and truth workers are joined (and the judge's renderers released on their
     # thread) however the loop ends
     with ThreadPoolExecutor(1, thread_name_prefix="search") as searcher:
@@ -154,19 +161,19 @@ def run_sim(
         # n_ticks of them, computed ahead in one scan
         follow = np.minimum(np.arange(n_ticks), len(goals_p) - 1)
         t0 = time.perf_counter()
-        pilot.ik.solve_goals(q, goals_p[:1], goals_R[:1])  # compiles the scan (every length shares it)
-        pilot.ik.reset()
-        pilot.warm_up(drone.pose, q, arm_ik=False)  # the arm follows arm_path: no per-tick IK to compile
+        try:
+            pilot.ik.solve_goals(q, goals_p[:1], goals_R[:1])  # compiles the scan (every length shares it)
+            pilot.ik.reset()
+            pilot.warm_up(drone.pose, q, arm_ik=False)  # the arm follows arm_path: no per-tick IK to compile
+        except BaseException:  # a failed or interrupted compile: release the recording opened before it
+            if logger is not None:
+                with contextlib.suppress(Exception):
+                    logger.close(timeout_s=LOGGER_CLOSE_S)
+            raise
         compile_s = time.perf_counter() - t0
         t0 = time.perf_counter()
         arm_path = pilot.ik.solve_goals(q, goals_p[follow], goals_R[follow])
         arm_path_s = time.perf_counter() - t0  # counted in the run's wall time: a real arm pays it per tick
-
-        logger = None
-        if out is not None:
-            out.mkdir(parents=True, exist_ok=True)
-            if record:
-                logger = viz.sim_logger(out / "run.rrd", pilot.planner, world, log_rates, sinks)
 
         def log_tick(truth, sample):  # on the truth worker: the recording's tick, with the truth filled in
             view = truth.view
