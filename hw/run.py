@@ -11,4 +11,4 @@ the options.
 from jaxview.hw.run import main
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(main(restore_logging=False))

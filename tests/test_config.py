@@ -138,3 +138,12 @@ def test_objectives_accept_a_whole_config(panel_scene):
     whole = jax.jit(lambda x: ob.total_cost(x, ctx, jv.Config()))  # jitted: eager dispatch of every op is slow
     section = jax.jit(lambda x: ob.total_cost(x, ctx, jv.Config().cost))
     assert float(whole(x)) == float(section(x))
+
+
+def test_list_values_for_tuple_fields_are_accepted_as_tuples():
+    """``Config(link_radii=[...])`` was refused ("must be a number"): a list is what a user types."""
+    cfg = jv.Config(link_radii=[0.05] * 6).replace(workspace_min=[-1.0, -1.0, 0.1])
+    assert cfg.cost.link_radii == (0.05,) * 6 and cfg.search.workspace_min == (-1.0, -1.0, 0.1)
+    assert hash(cfg) == hash(jv.Config(link_radii=(0.05,) * 6).replace(workspace_min=(-1.0, -1.0, 0.1)))
+    with pytest.raises(ValueError, match="link_radii"):
+        jv.Config(link_radii=[0.05, float("nan")] + [0.05] * 4)

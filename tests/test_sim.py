@@ -12,7 +12,7 @@ from jaxview.frames import wrap_angle
 from jaxview.ik import IK
 from jaxview.sim.characterize import characterize_log, deviations, hover_log
 from jaxview.sim.drone import SimulatedTello, TelloParams
-from jaxview.sim.loop import check_reachable, rising_edges
+from jaxview.sim.loop import check_reachable, closed_on_error, rising_edges
 from jaxview.sim.tasks import TaskError, load_task, plan_goals, pointing_into
 from jaxview.sim.world import GroundTruthWorld
 
@@ -317,3 +317,28 @@ def test_characterize_refuses_malformed_logs(tmp_path, arrays, fragment):
     with pytest.raises(ValueError, match=fragment) as err:
         characterize_log(path)
     assert str(path) in str(err.value)
+
+
+def test_a_failed_run_closes_its_recording_once():
+    """`closed_on_error`: the recording opens before the compile, so a run that fails (or is
+    interrupted) anywhere after that closes it; one already closed is left alone."""
+
+    class Logger:
+        def __init__(self):
+            self.closed, self.calls = False, []
+
+        def close(self, timeout_s=None):
+            self.closed = True
+            self.calls.append(timeout_s)
+
+    failed = Logger()
+    with pytest.raises(KeyboardInterrupt), closed_on_error(failed):
+        raise KeyboardInterrupt  # Ctrl-C during the compile
+    assert failed.calls == [5.0]
+    done = Logger()
+    with pytest.raises(RuntimeError), closed_on_error(done):
+        done.close()
+        raise RuntimeError("after the recording was complete")
+    assert done.calls == [None]  # not closed twice
+    with closed_on_error(None):  # no recording asked for
+        pass

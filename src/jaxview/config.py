@@ -312,6 +312,8 @@ class Config:
                     camera[_CAMERA_FLAT[key]] = value
                     continue
                 key = FLAT_ALIASES[key][1]
+            if isinstance(value, list):  # a list where a tuple field is meant (link_radii=[...]): frozen, hashable
+                value = tuple(value)
             by_section.setdefault(FIELD_SECTION[key], {})[key] = value
         if camera:
             cost_fields = by_section.setdefault("cost", {})

@@ -497,7 +497,7 @@ class HardwareRun:
         """Preflight, take off (unless ``takeoff=False``), fly until the duration, a land
         request or a failsafe, then land. Returns the run's summary. The first Ctrl-C (or
         SIGTERM, SIGHUP) stops the flight; later ones are ignored until the landing is done."""
-        self._signals_raise = True
+        self._signals_raise, self._shut_down = True, False
         with first_stop_signal_only(lambda: self._signals_raise):
             return self._run(duration_s)
 

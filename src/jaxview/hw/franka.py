@@ -321,10 +321,10 @@ class FrankaBridge(GatedArm):
         return self.rx.rejected
 
     def _read(self):
-        value, age = self.rx.latest()
+        value, stamp = self.rx.latest_stamped()
         if value is None or not value[1]:  # nothing yet, or a first stamp that has not advanced
             return None, None
-        return value[0], self.clock() - age
+        return value[0], stamp
 
     def _send(self, q: np.ndarray) -> bool:
         try:
@@ -449,6 +449,7 @@ class FrankyArm(GatedArm):
                 hint = " (a Panda needs franky built against libfranka 0.9.x; PyPI's wheels are for the FR3)"
             raise ArmConnectionError(f"Franka FCI at {host}: {exc}{hint}") from exc
         self._fresh = StampFreshness()
+        self._read()  # the first stamp, so that the preflight's first read can already be fresh
 
     def _read(self):
         try:

@@ -22,7 +22,9 @@ import io
 import logging
 import os
 import queue
+import select
 import threading
+import time
 import warnings
 from collections.abc import Iterator
 from typing import TextIO
@@ -74,21 +76,27 @@ def own_descriptor(stream: TextIO) -> io.FileIO | None:
     another handler, `logging.shutdown` at exit) would wait on that lock for good.
     """
     try:
-        fd = stream.fileno()
-    except (AttributeError, OSError, ValueError):  # io.UnsupportedOperation: a capture, a StringIO
+        return io.FileIO(os.dup(stream.fileno()), "w")
+    except (AttributeError, OSError, ValueError):  # io.UnsupportedOperation (a capture, a StringIO), EBADF
         return None
-    return io.FileIO(os.dup(fd), "w")
 
 
-def _write_all(f: io.FileIO, data: bytes) -> None:
+def write_all(f: io.FileIO, data: bytes) -> None:
+    """Write all of ``data`` to ``f``; on a non-blocking descriptor (a parent may have set
+    O_NONBLOCK on a shared stderr) wait until it is writable instead of spinning."""
     view = memoryview(data)
     while view:
-        view = view[f.write(view) :]
+        n = f.write(view)
+        if n is None:  # EAGAIN: the pipe is full
+            select.select([], [f], [], 0.1)
+            continue
+        view = view[n:]
 
 
 def _write_records(q: queue.Queue, stream: TextIO, formatter: logging.Formatter, stop: threading.Event) -> None:
     """Write queued records to ``stream`` until ``stop`` is set and the queue is empty."""
     own = own_descriptor(stream)
+    encoding = getattr(stream, "encoding", None) or "utf-8"
     try:
         while True:
             try:
@@ -103,7 +111,7 @@ def _write_records(q: queue.Queue, stream: TextIO, formatter: logging.Formatter,
                     stream.write(text)
                     stream.flush()
                 else:
-                    _write_all(own, text.encode("utf-8", "replace"))
+                    write_all(own, text.encode(encoding, "backslashreplace"))
             except Exception:  # a closed or broken stream: keep draining, write nothing
                 pass
     finally:
@@ -113,7 +121,7 @@ def _write_records(q: queue.Queue, stream: TextIO, formatter: logging.Formatter,
 
 @contextlib.contextmanager
 def nonblocking_logging(
-    stream: TextIO, level: int = logging.INFO, fmt: str = FORMAT, max_queued: int = MAX_QUEUED
+    stream: TextIO, level: int = logging.INFO, fmt: str = FORMAT, max_queued: int = MAX_QUEUED, restore: bool = True
 ) -> Iterator[DroppingQueueHandler]:
     """Inside the block, records at ``level`` and above reach ``stream`` through a writer thread.
 
@@ -121,6 +129,10 @@ def nonblocking_logging(
     `STOP_TIMEOUT_S` to write what is queued; a writer blocked on its stream is left behind
     (a daemon thread that writes the rest and ends if the stream unblocks), never waited
     for. The root logger's level, djitellopy's handler and the warnings capture are restored.
+    ``restore=False`` (a process that ends after the block) leaves the queue in place instead,
+    with its writer draining it until the exit: otherwise a late record from a daemon thread,
+    with no handler left on the root logger, would go to `logging.lastResort`, which writes
+    to stderr on the calling thread.
     """
     with contextlib.suppress(ImportError):
         import djitellopy  # noqa: F401  (its import adds the stderr handler detached here)
@@ -143,10 +155,19 @@ def nonblocking_logging(
     try:
         yield handler
     finally:
-        logging.captureWarnings(warnings_captured)
-        root.removeHandler(handler)
-        root.setLevel(old_level)
-        for h in detached:
-            tello.addHandler(h)
-        stop.set()
-        writer.join(STOP_TIMEOUT_S)
+        if restore:
+            _restore(root, handler, old_level, tello, detached, warnings_captured)
+            stop.set()
+            writer.join(STOP_TIMEOUT_S)
+        else:  # the writer keeps running: give it the same time to write what is queued
+            deadline = time.monotonic() + STOP_TIMEOUT_S
+            while not q.empty() and writer.is_alive() and time.monotonic() < deadline:
+                time.sleep(0.01)
+
+
+def _restore(root, handler, old_level, tello, detached, warnings_captured) -> None:
+    logging.captureWarnings(warnings_captured)
+    root.removeHandler(handler)
+    root.setLevel(old_level)
+    for h in detached:
+        tello.addHandler(h)

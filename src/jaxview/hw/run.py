@@ -186,10 +186,12 @@ def config_from_args(args):
     return hw.checked("the command line")  # the overrides pass the YAML's checks too
 
 
-def main(argv=None) -> int:
+def main(argv=None, restore_logging: bool = True) -> int:
+    """The script (``argv`` as on the command line). ``restore_logging=False`` (the script's own
+    entry point, a process that ends after it) leaves its non-blocking log queue in place."""
     args = parse_args(argv)
     # a stderr nobody reads must not stall the flight's threads or its landing
-    with nonblocking_logging(sys.stderr, logging.INFO) as log_queue:
+    with nonblocking_logging(sys.stderr, logging.INFO, restore=restore_logging) as log_queue:
         logging.getLogger("djitellopy").setLevel(logging.WARNING)  # after its import: it logs every rc command
         return _main(args, log_queue)
 
@@ -267,4 +269,4 @@ def save_flight_log(run, path, force: bool) -> bool:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(main(restore_logging=False))

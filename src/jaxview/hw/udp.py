@@ -142,6 +142,11 @@ class LatestValue:
                 return None, None
             return self._value, self.clock() - self._stamp
 
+    def latest_stamped(self) -> tuple[Any | None, float | None]:
+        """(value, its local time stamp in s on ``clock``) of the newest accepted value, or (None, None)."""
+        with self._lock:
+            return self._value, self._stamp
+
 
 class LatestDatagram(LatestValue):
     """Receives datagrams on ``host:port`` in a daemon thread; keeps the newest one ``parse`` accepts.

@@ -44,7 +44,7 @@ from jaxview.sim.truth import UNSEEN, GroundTruthWorker
 from jaxview.sim.world import GroundTruthWorld
 
 JUDGE_HZ = 10.0  # Hz of simulated time: the camera-true judge's render rate
-LOGGER_CLOSE_S = 5.0  # s: a run that fails while compiling waits this long for its recording to close
+LOGGER_CLOSE_S = 5.0  # s: a run that fails waits this long for its recording to close
 
 
 @dataclasses.dataclass(frozen=True)
@@ -89,6 +89,20 @@ def switch_wanted(policy: OperatorPolicy, occluded_for: float, high_for: float) 
     """Whether the scripted operator, occluded or looking at a high view cost for these
     durations (s), would switch to an alternate that is good enough (`OperatorPolicy`)."""
     return occluded_for >= policy.occluded_s or occluded_for >= policy.give_up_s or high_for >= policy.high_cost_s
+
+
+@contextlib.contextmanager
+def closed_on_error(logger):
+    """Close ``logger`` (a `RunLogger` or None; given `LOGGER_CLOSE_S`) if the block raises
+    before closing it, so a failed or interrupted run releases its recording, its thread and
+    its renderer; the error is re-raised."""
+    try:
+        yield
+    except BaseException:
+        if logger is not None and not logger.closed:
+            with contextlib.suppress(Exception):
+                logger.close(timeout_s=LOGGER_CLOSE_S)
+        raise
 
 
 def run_sim(
@@ -146,8 +160,8 @@ def run_sim(
         if record:
             logger = viz.sim_logger(out / "run.rrd", pilot.planner, world, log_rates, sinks)
     # the search and truth workers are joined (and the judge's renderers released on their
-    # thread) however the loop ends
-    with ThreadPoolExecutor(1, thread_name_prefix="search") as searcher:
+    # thread) however the loop ends, and the recording closed if it fails
+    with closed_on_error(logger), ThreadPoolExecutor(1, thread_name_prefix="search") as searcher:
         drone = SimulatedTello(scene.drone_start, TelloParams.from_config(cfg), seed=seed)
 
         p0, R0 = (np.asarray(a, float) for a in arm.ee_pose(np.asarray(q, np.float32)))
@@ -161,15 +175,9 @@ def run_sim(
         # n_ticks of them, computed ahead in one scan
         follow = np.minimum(np.arange(n_ticks), len(goals_p) - 1)
         t0 = time.perf_counter()
-        try:
-            pilot.ik.solve_goals(q, goals_p[:1], goals_R[:1])  # compiles the scan (every length shares it)
-            pilot.ik.reset()
-            pilot.warm_up(drone.pose, q, arm_ik=False)  # the arm follows arm_path: no per-tick IK to compile
-        except BaseException:  # a failed or interrupted compile: release the recording opened before it
-            if logger is not None:
-                with contextlib.suppress(Exception):
-                    logger.close(timeout_s=LOGGER_CLOSE_S)
-            raise
+        pilot.ik.solve_goals(q, goals_p[:1], goals_R[:1])  # compiles the scan (every length shares it)
+        pilot.ik.reset()
+        pilot.warm_up(drone.pose, q, arm_ik=False)  # the arm follows arm_path: no per-tick IK to compile
         compile_s = time.perf_counter() - t0
         t0 = time.perf_counter()
         arm_path = pilot.ik.solve_goals(q, goals_p[follow], goals_R[follow])

@@ -143,6 +143,7 @@ class RunLogger:
         self.drop_when_full = drop_when_full
         self.counts = {"ticks": 0, "poses": 0, "images": 0, "maps": 0, "dropped": 0}
         self.main_s = self.worker_cpu_s = self.close_s = 0.0
+        self.closed = False  # close() has been called
         self.cpu_s = dict.fromkeys(("poses", "images", "maps", "series"), 0.0)
         self.busy_s = dict.fromkeys(self.cpu_s, 0.0)
         self._every = {k: _Every(getattr(self.rates, f"{k}_hz")) for k in ("pose", "image", "map")}
@@ -208,6 +209,7 @@ class RunLogger:
         tick on the loop's thread and in the worker. ``timeout_s``: wait at most this long for the
         worker (a stuck sink: a dead viewer, a full disk), then raise instead of hanging."""
         t0 = time.perf_counter()
+        self.closed = True
         if self._thread is not None:
             self._queue.put(None, timeout=timeout_s)  # queue.Full when the worker takes nothing
             self._thread.join(timeout_s)
