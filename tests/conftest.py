@@ -33,6 +33,15 @@ if "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS" in os.environ:  # in case a plug
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
+from hypothesis import settings  # noqa: E402
+
+# Property tests draw the same examples on every run ("gate", the default), so that a CI verdict
+# does not depend on the draw; `--hypothesis-profile=explore` draws new ones on each run, to look
+# for what the fixed draw misses (a random draw found the near-parallel segments of
+# test_geometry's pinned example).
+settings.register_profile("gate", derandomize=True)
+settings.register_profile("explore", derandomize=False)
+settings.load_profile("gate")
 
 import jaxview as jv  # noqa: E402
 from helpers import PANEL_SCENE  # noqa: E402
