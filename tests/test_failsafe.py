@@ -537,6 +537,26 @@ def test_replayed_frozen_pose_is_stale(panel_scene, pilot):
     assert f.summary["mocap_rejections"].get("replay", 0) > 50
 
 
+def test_a_frozen_pose_with_fresh_stamps_lands(panel_scene, pilot):
+    """Fault: the mocap bridge keeps re-sending its last pose with fresh time stamps (found by a
+    review: it passed every age, replay and jump check, and the drone flew blind on it)."""
+
+    def freeze(run, twins):
+        twins.stand_in.mocap_to, target = None, twins.stand_in.mocap_to
+        pose = list(twins.stand_in.pose())
+        while not run.stop.is_set():
+            twins.stand_in.out.sendto(json.dumps({"t": time.monotonic(), "pose": pose}).encode(), target)
+            time.sleep(0.01)
+
+    # at 0.3 s after take-off the drone is still flying out to its first view, so the rc is large
+    f = fly(panel_scene, pilot, duration=8.0, fault_at=0.3, inject=freeze)
+    assert_fail_safe(f, hover=False, land_s=LIMITS.pose_frozen_s + 0.6)
+    assert "has not changed" in " ".join(f.summary["faults"]) and "mocap" in f.summary["reason"] + " ".join(
+        f.summary["faults"]
+    )
+    assert not f.summary["mocap_rejections"].get("replay")  # fresh stamps: no other check caught it
+
+
 def test_poses_alternating_0_3_m_apart_are_refused(panel_scene, pilot):
     """Fault: poses alternating 0.3 m apart at 200 Hz."""
 

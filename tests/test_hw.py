@@ -17,10 +17,25 @@ import pytest
 from helpers import reset_pilot
 from jaxview.hw.franka import FrankaBridge
 from jaxview.hw.mocap import UdpPoseReceiver, parse_pose
-from jaxview.hw.safety import Action, Health, SafetyLimits, Supervisor
+from jaxview.hw.safety import FROZEN_POSE_RC, Action, FrozenPose, Health, SafetyLimits, Supervisor
 
 # one worker flies every Tello test: djitellopy binds the fixed UDP ports 8890 and 11111
 pytestmark = pytest.mark.xdist_group("tello")
+
+
+def test_frozen_pose_counts_only_while_the_rc_flies_the_drone():
+    frozen = FrozenPose(limit_s=1.0)
+    pose, fly, hover = [1.0, 2.0, 1.0, 0.5], [0, FROZEN_POSE_RC, 0, 0], [0, FROZEN_POSE_RC - 1, 0, 0]
+    assert not any(frozen.observe(pose, hover, t) for t in np.arange(0, 5, 0.01))  # hovering: a still pose is fine
+    assert not any(frozen.observe(pose, fly, t) for t in np.arange(5, 5.99, 0.01))  # flown, still for < 1 s
+    assert frozen.observe(pose, fly, 6.0)  # 1 s bitwise still under a flying rc
+    assert not frozen.observe(np.add(pose, [1e-7, 0, 0, 0]), fly, 6.01)  # a live pose moves (noise alone)
+    assert not frozen.observe(np.add(pose, [1e-7, 0, 0, 0]), hover, 6.5)  # the count restarts after a hover
+    assert not frozen.observe(np.add(pose, [1e-7, 0, 0, 0]), [0, 0, 0, -FROZEN_POSE_RC], 7.0)
+    assert frozen.observe(np.add(pose, [1e-7, 0, 0, 0]), [0, 0, 0, -FROZEN_POSE_RC], 8.0)
+    assert not frozen.observe(None, fly, 9.0)  # no pose: the age checks' business
+    with pytest.raises(ValueError, match="pose_frozen_s"):
+        SafetyLimits(pose_frozen_s=60.0)  # at most 5 s: a huge limit would switch the check off
 
 
 def test_supervisor_fails_safe():

@@ -35,7 +35,7 @@ from collections.abc import Callable
 import numpy as np
 
 from jaxview.control import TelloPD, safe_rc
-from jaxview.hw.safety import Action, Health, SafetyLimits, Supervisor, outside_geofence
+from jaxview.hw.safety import Action, FrozenPose, Health, SafetyLimits, Supervisor, outside_geofence
 
 log = logging.getLogger("jaxview.hw")
 
@@ -151,6 +151,7 @@ class HardwareRun:
         self.pilot = pilot
         self.pd = TelloPD(self.cfg.pd)
         self.supervisor = Supervisor(self.limits, geofence=(scene.workspace_min, scene.workspace_max))
+        self.frozen_pose = FrozenPose(self.limits.pose_frozen_s)
         self.takeoff = takeoff
         self.q = np.asarray(scene.q0, float)
         p, R = (np.asarray(a, float) for a in self.pilot.arm.ee_pose(np.asarray(self.q, np.float32)))
@@ -236,6 +237,13 @@ class HardwareRun:
             if not safe_rc(rc)[1]:
                 self.tello.hover()
                 self.fault(f"the PD gave a non-finite rc {rc!r} (command {command!r}, pose {h.pose!r})")
+                return False
+            if self.frozen_pose.observe(h.pose, rc, self.clock()):
+                self.tello.hover()
+                self.fault(
+                    f"the mocap pose {h.pose!r} has not changed in {self.limits.pose_frozen_s:g} s "
+                    f"while the rc flew the drone (a bridge re-sending a stale pose?)"
+                )
                 return False
             self.tello.send(rc)
         if self.flight_log is not None and h.pose is not None:

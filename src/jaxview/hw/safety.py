@@ -56,7 +56,12 @@ LIMIT_MAX = {
     "arm_silent_s": 5.0,
     "operator_lost_s": 10.0,
     "hover_land_s": 30.0,
+    "pose_frozen_s": 5.0,
 }
+# |rc| (of 100) on some axis: the drone is being flown (10 is 0.1 m/s at the default rc_per_mps, half the
+# tracking's horizontal top speed), so a live pose must change; tracking clips the rc at 20 (horizontal)
+# and 30 (vertical), a move at 40
+FROZEN_POSE_RC = 10.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -80,6 +85,9 @@ class SafetyLimits:
     # A planner that answers every 0.1-1 s (hover, not land) or a command that stays unusable would
     # otherwise hold the drone in the air until the duration or the battery ends the flight.
     hover_land_s: float = 3.0
+    # the mocap pose bitwise unchanged this long while the rc flies the drone (|rc| >= FROZEN_POSE_RC):
+    # a bridge re-sending its last pose with fresh time stamps passes every age check; land
+    pose_frozen_s: float = 1.0
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
@@ -90,6 +98,34 @@ class SafetyLimits:
                 raise ValueError(f"safety: {f.name} must be at most {LIMIT_MAX[f.name]:g}, got {v!r}")
         if self.command_hover_s >= self.command_land_s or self.pose_hover_s >= self.pose_land_s:
             raise ValueError("safety: each hover threshold must be below its land threshold")
+
+
+@dataclasses.dataclass
+class FrozenPose:
+    """Whether the mocap pose has stood bitwise still for ``limit_s`` s while the rc flew the drone.
+
+    A live motion-capture stream never repeats a flown drone's pose exactly (its noise alone
+    changes every frame, and rc of ``rc_min`` or more moves a Tello by about 10 cm a second); a
+    bridge or a replay that re-sends its last pose with fresh time stamps does, and passes
+    every age and jump check. A hovering drone (rc under ``rc_min``) may keep its pose: it is
+    not counted.
+    """
+
+    limit_s: float
+    rc_min: float = FROZEN_POSE_RC
+    _pose: tuple | None = None
+    _since: float | None = None  # since when the pose has stood still under a flying rc
+
+    def observe(self, pose, rc, now: float) -> bool:
+        """Record this tick's pose (4,) and the rc (4,) sent with it; True once frozen."""
+        key = None if pose is None else tuple(np.asarray(pose, float).tolist())
+        flying = rc is not None and float(np.max(np.abs(np.asarray(rc, float)))) >= self.rc_min
+        if key is None or key != self._pose or not flying:
+            self._pose, self._since = key, (now if flying else None)
+            return False
+        if self._since is None:
+            self._since = now
+        return now - self._since >= self.limit_s
 
 
 @dataclasses.dataclass(frozen=True)
