@@ -17,25 +17,31 @@ import pytest
 from helpers import reset_pilot
 from jaxview.hw.franka import FrankaBridge
 from jaxview.hw.mocap import UdpPoseReceiver, parse_pose
-from jaxview.hw.safety import FROZEN_POSE_RC, Action, FrozenPose, Health, SafetyLimits, Supervisor
+from jaxview.hw.safety import Action, FrozenPose, Health, SafetyLimits, Supervisor
 
 # one worker flies every Tello test: djitellopy binds the fixed UDP ports 8890 and 11111
 pytestmark = pytest.mark.xdist_group("tello")
 
 
-def test_frozen_pose_counts_only_while_the_rc_flies_the_drone():
-    frozen = FrozenPose(limit_s=1.0)
-    pose, fly, hover = [1.0, 2.0, 1.0, 0.5], [0, FROZEN_POSE_RC, 0, 0], [0, FROZEN_POSE_RC - 1, 0, 0]
-    assert not any(frozen.observe(pose, hover, t) for t in np.arange(0, 5, 0.01))  # hovering: a still pose is fine
-    assert not any(frozen.observe(pose, fly, t) for t in np.arange(5, 5.99, 0.01))  # flown, still for < 1 s
-    assert frozen.observe(pose, fly, 6.0)  # 1 s bitwise still under a flying rc
-    assert not frozen.observe(np.add(pose, [1e-7, 0, 0, 0]), fly, 6.01)  # a live pose moves (noise alone)
-    assert not frozen.observe(np.add(pose, [1e-7, 0, 0, 0]), hover, 6.5)  # the count restarts after a hover
-    assert not frozen.observe(np.add(pose, [1e-7, 0, 0, 0]), [0, 0, 0, -FROZEN_POSE_RC], 7.0)
-    assert frozen.observe(np.add(pose, [1e-7, 0, 0, 0]), [0, 0, 0, -FROZEN_POSE_RC], 8.0)
-    assert not frozen.observe(None, fly, 9.0)  # no pose: the age checks' business
-    with pytest.raises(ValueError, match="pose_frozen_s"):
-        SafetyLimits(pose_frozen_s=60.0)  # at most 5 s: a huge limit would switch the check off
+def test_frozen_pose_sums_the_travel_the_rc_commanded_while_the_pose_stood_still():
+    frozen = FrozenPose(limit_m=0.1, rc_per_mps=(100.0, 50.0))
+    pose, ticks = [1.0, 2.0, 1.0, 0.5], np.arange(0, 5, 0.01)
+    assert not any(frozen.observe(pose, [0, 0, 0, 40], t) for t in ticks)  # hovering (yaw only): no travel
+    assert frozen.travel_m == 0.0
+    settled = [3, 4, 0, 0]  # rc 5 in all: 0.05 m/s, so 0.1 m takes 2 s
+    trips = [t for t in np.arange(5, 8, 0.01) if frozen.observe(pose, settled, t)]
+    assert trips[0] == pytest.approx(7.0, abs=0.011)
+    assert not frozen.observe(np.add(pose, [1e-7, 0, 0, 0]), settled, 8.0)  # a live pose moves: the sum restarts
+    assert frozen.travel_m == 0.0
+    climb = [0, 0, 10, 0]  # 10 of 50 per m/s vertically: 0.2 m/s, 0.1 m in 0.5 s
+    trips = [t for t in np.arange(8.01, 9, 0.01) if frozen.observe(np.add(pose, [1e-7, 0, 0, 0]), climb, t)]
+    assert trips[0] == pytest.approx(8.5, abs=0.011)
+    stalled = FrozenPose(limit_m=0.1)
+    stalled.observe(pose, [0, 100, 0, 0], 0.0)
+    assert not stalled.observe(pose, [0, 100, 0, 0], 10.0)  # a stalled loop's gap counts one tick (0.05 s) only
+    assert not stalled.observe(None, [0, 100, 0, 0], 10.01)  # no pose: the age checks' business
+    with pytest.raises(ValueError, match="pose_frozen_m"):
+        SafetyLimits(pose_frozen_m=5.0)  # at most 1 m: a huge limit would switch the check off
 
 
 def test_supervisor_fails_safe():
@@ -247,11 +253,13 @@ def read_log(path):
 
 
 class MocapSender:
-    """Streams a pose at 100 Hz to a receiver until stopped."""
+    """Streams a pose at 100 Hz to a receiver until stopped, with a live system's jitter (0.2 mm,
+    0.2 mrad): a bitwise constant pose under a flying rc is the frozen-pose fault, and lands."""
 
     def __init__(self, port, pose, stop_after=None):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.port, self.pose, self.stop_after = port, pose, stop_after
+        self.rng = np.random.default_rng(0)
         self.done = threading.Event()
         self.thread = threading.Thread(target=self.run, daemon=True)
         self.thread.start()
@@ -260,9 +268,8 @@ class MocapSender:
         t0 = time.monotonic()
         while not self.done.is_set():
             if self.stop_after is None or time.monotonic() - t0 < self.stop_after:  # set to 0.0: silent
-                self.sock.sendto(
-                    json.dumps({"t": time.monotonic(), "pose": self.pose}).encode(), ("127.0.0.1", self.port)
-                )
+                pose = (np.asarray(self.pose, float) + self.rng.normal(0.0, 2e-4, 4)).tolist()
+                self.sock.sendto(json.dumps({"t": time.monotonic(), "pose": pose}).encode(), ("127.0.0.1", self.port))
             time.sleep(0.01)
 
     def close(self):

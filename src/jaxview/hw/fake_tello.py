@@ -17,7 +17,8 @@ Faults to inject: ``silent_after`` (s: stop answering and sending state, like
 a drone that drops out), ``ignore`` (commands never acknowledged, e.g.
 ``takeoff``), ``land_errors`` (that many ``land`` answered ``error``), ``battery``
 and ``drain_pct_per_s``, ``wind`` (m/s, pushes the flying drone), and
-``mocap_to = None`` (the mocap falls silent).
+``mocap_to = None`` (the mocap falls silent). ``flying=True`` starts it in the air
+(a run with ``--no-takeoff``, which sends no ``takeoff``).
 
 As a process, where the drone's address lives (a network namespace in the tests):
 
@@ -72,6 +73,7 @@ class StandInTello:
         wind=(0.0, 0.0, 0.0),
         land_errors: int = 0,
         lifetime: float | None = None,
+        flying: bool = False,
     ):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind((host, port))
@@ -97,6 +99,8 @@ class StandInTello:
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self._threads: list[threading.Thread] = []
+        if flying:  # already in the air, as for a run with --no-takeoff
+            self.answer("takeoff")
 
     # ------------------------------------------------------------------ state
     def elapsed(self) -> float:
@@ -189,11 +193,11 @@ class StandInTello:
                     self.dynamics.apply_rc(rc)
                     self.dynamics.nominal[:3] += self.wind * dt
                 pose = self.dynamics.pose.copy()
-            now = time.monotonic()
-            if self.mocap_to is not None and now >= next_mocap:
+            now, target = time.monotonic(), self.mocap_to  # a fault may clear mocap_to at any moment
+            if target is not None and now >= next_mocap:
                 msg = {"t": now, "pose": pose.tolist()}
                 try:
-                    self.out.sendto(json.dumps(msg).encode(), self.mocap_to)
+                    self.out.sendto(json.dumps(msg).encode(), target)
                 except OSError:
                     pass
                 next_mocap = now + 1.0 / self.mocap_hz

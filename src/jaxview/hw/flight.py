@@ -151,7 +151,7 @@ class HardwareRun:
         self.pilot = pilot
         self.pd = TelloPD(self.cfg.pd)
         self.supervisor = Supervisor(self.limits, geofence=(scene.workspace_min, scene.workspace_max))
-        self.frozen_pose = FrozenPose(self.limits.pose_frozen_s)
+        self.frozen_pose = FrozenPose(self.limits.pose_frozen_m, (self.cfg.pd.rc_per_mps_h, self.cfg.pd.rc_per_mps_v))
         self.takeoff = takeoff
         self.q = np.asarray(scene.q0, float)
         p, R = (np.asarray(a, float) for a in self.pilot.arm.ee_pose(np.asarray(self.q, np.float32)))
@@ -231,6 +231,7 @@ class HardwareRun:
         if action is Action.HOVER:
             self.pd.reset()
             self.tello.hover()
+            self.frozen_pose.observe(h.pose, rc, self.clock())  # a hover commands no travel
             self.ticks["hover"] += 1
         else:
             rc = self.pd.rc(command, h.pose, moving)
@@ -241,8 +242,8 @@ class HardwareRun:
             if self.frozen_pose.observe(h.pose, rc, self.clock()):
                 self.tello.hover()
                 self.fault(
-                    f"the mocap pose {h.pose!r} has not changed in {self.limits.pose_frozen_s:g} s "
-                    f"while the rc flew the drone (a bridge re-sending a stale pose?)"
+                    f"the mocap pose {h.pose!r} has not changed while the rc flew the drone "
+                    f"{self.frozen_pose.travel_m:.2f} m (a bridge re-sending a stale pose?)"
                 )
                 return False
             self.tello.send(rc)

@@ -56,12 +56,9 @@ LIMIT_MAX = {
     "arm_silent_s": 5.0,
     "operator_lost_s": 10.0,
     "hover_land_s": 30.0,
-    "pose_frozen_s": 5.0,
+    "pose_frozen_m": 1.0,
 }
-# |rc| (of 100) on some axis: the drone is being flown (10 is 0.1 m/s at the default rc_per_mps, half the
-# tracking's horizontal top speed), so a live pose must change; tracking clips the rc at 20 (horizontal)
-# and 30 (vertical), a move at 40
-FROZEN_POSE_RC = 10.0
+MAX_FROZEN_TICK_S = 0.05  # s: one control tick counts at most this long toward a frozen pose's travel
 
 
 @dataclasses.dataclass(frozen=True)
@@ -85,9 +82,9 @@ class SafetyLimits:
     # A planner that answers every 0.1-1 s (hover, not land) or a command that stays unusable would
     # otherwise hold the drone in the air until the duration or the battery ends the flight.
     hover_land_s: float = 3.0
-    # the mocap pose bitwise unchanged this long while the rc flies the drone (|rc| >= FROZEN_POSE_RC):
-    # a bridge re-sending its last pose with fresh time stamps passes every age check; land
-    pose_frozen_s: float = 1.0
+    # the rc has commanded this much travel (m) while the mocap pose stood bitwise still: land. A
+    # bridge re-sending its last pose with fresh time stamps passes every age check
+    pose_frozen_m: float = 0.1
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
@@ -102,30 +99,36 @@ class SafetyLimits:
 
 @dataclasses.dataclass
 class FrozenPose:
-    """Whether the mocap pose has stood bitwise still for ``limit_s`` s while the rc flew the drone.
+    """Whether the rc has commanded ``limit_m`` of travel while the mocap pose stood bitwise still.
 
     A live motion-capture stream never repeats a flown drone's pose exactly (its noise alone
-    changes every frame, and rc of ``rc_min`` or more moves a Tello by about 10 cm a second); a
-    bridge or a replay that re-sends its last pose with fresh time stamps does, and passes
-    every age and jump check. A hovering drone (rc under ``rc_min``) may keep its pose: it is
-    not counted.
+    changes every frame); a bridge or a replay that re-sends its last pose with fresh time
+    stamps does, and passes every age and jump check. The travel is the rc's velocity
+    (rc / ``rc_per_mps``: (horizontal, vertical) rc per m/s) summed over the ticks since the
+    pose last changed, each tick counting at most `MAX_FROZEN_TICK_S`: a drone flown at
+    0.2 m/s trips 0.1 m in 0.5 s, one settled on its view (rc ~5, 5 cm/s) in 2 s, and one
+    hovering (rc 0) never, so a drone at rest may hold a still pose. Call it every control
+    tick, with the rc sent (zeros while hovering).
     """
 
-    limit_s: float
-    rc_min: float = FROZEN_POSE_RC
+    limit_m: float
+    rc_per_mps: tuple[float, float] = (100.0, 100.0)
+    travel_m: float = 0.0  # commanded since the pose last changed
     _pose: tuple | None = None
-    _since: float | None = None  # since when the pose has stood still under a flying rc
+    _last_t: float | None = None
 
     def observe(self, pose, rc, now: float) -> bool:
         """Record this tick's pose (4,) and the rc (4,) sent with it; True once frozen."""
+        dt = 0.0 if self._last_t is None else min(max(now - self._last_t, 0.0), MAX_FROZEN_TICK_S)
+        self._last_t = now
         key = None if pose is None else tuple(np.asarray(pose, float).tolist())
-        flying = rc is not None and float(np.max(np.abs(np.asarray(rc, float)))) >= self.rc_min
-        if key is None or key != self._pose or not flying:
-            self._pose, self._since = key, (now if flying else None)
+        if key is None or key != self._pose:
+            self._pose, self.travel_m = key, 0.0
             return False
-        if self._since is None:
-            self._since = now
-        return now - self._since >= self.limit_s
+        h, v = self.rc_per_mps
+        vel = np.asarray(rc, float)[:3] / np.array([h, h, v])
+        self.travel_m += float(np.linalg.norm(vel)) * dt
+        return self.travel_m >= self.limit_m
 
 
 @dataclasses.dataclass(frozen=True)

@@ -45,7 +45,11 @@ def simulated_twins(scene, cfg, hw, seed: int = 0, stand_in_options: dict | None
     from jaxview.sim.drone import SimulatedTello, TelloParams
 
     drone = SimulatedTello(np.asarray(scene.drone_start, float), TelloParams.from_config(cfg), seed=seed)
-    options = {"video": _pattern_video(hw) if hw.tello.video else None, **(stand_in_options or {})}
+    options = {
+        "video": _pattern_video(hw) if hw.tello.video else None,
+        "flying": not hw.takeoff,  # --no-takeoff: the drone is already in the air
+        **(stand_in_options or {}),
+    }
     silent_mocap = "mocap_to" in options and options.pop("mocap_to") is None
     stand_in = StandInTello("127.0.0.1", 0, dynamics=drone, **options)
     # only the stand-in's own datagrams are poses: the receiver's configured peer
