@@ -19,6 +19,10 @@ an `Action` back:
 
 Each change of action is recorded in ``events`` with its reason and time (and
 logged), so a flight log says why the drone hovered or landed.
+
+`FrozenPose` is the control loop's own check (it needs the rc just computed): a
+pose that stands bitwise still while the rc commands ``pose_frozen_m`` of travel
+is a fault, so the run lands.
 """
 
 from __future__ import annotations
