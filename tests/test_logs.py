@@ -18,13 +18,11 @@ from jaxview.hw.logs import STOP_TIMEOUT_S, nonblocking_logging, write_all
 log = logging.getLogger("jaxview.test_logs")
 
 
-def wait_for(cond, timeout=5.0):
-    done = threading.Event()
-    deadline = threading.Timer(timeout, done.set)
-    deadline.start()
-    while not cond() and not done.is_set():
-        done.wait(0.01)
-    deadline.cancel()
+def wait_for(cond, timeout=5.0) -> bool:
+    """Whether ``cond()`` became true within ``timeout`` s."""
+    deadline = time.monotonic() + timeout
+    while not cond() and time.monotonic() < deadline:
+        time.sleep(0.01)
     return cond()
 
 

@@ -54,7 +54,6 @@ class PreflightError(RuntimeError):
 
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)  # Ctrl-C, kill, a closed terminal
-LOGGER_CLOSE_S = 5.0  # s: after the landing, wait this long for the rerun logger to flush, then give up
 
 
 class ArmLinkLost(RuntimeError):
@@ -483,8 +482,10 @@ class HardwareRun:
                 with contextlib.suppress(Exception):
                     self.video.stop()
             if self.logger is not None:  # after the landing: a stuck sink must not hang the exit
+                from jaxview.viz.logger import CLOSE_TIMEOUT_S  # imported already: the logger is one
+
                 with contextlib.suppress(Exception):
-                    self.logger.close(timeout_s=LOGGER_CLOSE_S)
+                    self.logger.close(timeout_s=CLOSE_TIMEOUT_S)
             self.tello.close()
             self._shut_down = True
 

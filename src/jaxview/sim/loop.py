@@ -42,9 +42,9 @@ from jaxview.sim.judge import OCCLUDED_BELOW
 from jaxview.sim.tasks import Task, TaskError, plan_goals
 from jaxview.sim.truth import UNSEEN, GroundTruthWorker
 from jaxview.sim.world import GroundTruthWorld
+from jaxview.viz.logger import CLOSE_TIMEOUT_S
 
 JUDGE_HZ = 10.0  # Hz of simulated time: the camera-true judge's render rate
-LOGGER_CLOSE_S = 5.0  # s: a run that fails waits this long for its recording to close
 
 
 @dataclasses.dataclass(frozen=True)
@@ -93,7 +93,7 @@ def switch_wanted(policy: OperatorPolicy, occluded_for: float, high_for: float) 
 
 @contextlib.contextmanager
 def closed_on_error(logger):
-    """Close ``logger`` (a `RunLogger` or None; given `LOGGER_CLOSE_S`) if the block raises
+    """Close ``logger`` (a `RunLogger` or None; given `CLOSE_TIMEOUT_S`) if the block raises
     before closing it, so a failed or interrupted run releases its recording, its thread and
     its renderer; the error is re-raised."""
     try:
@@ -101,7 +101,7 @@ def closed_on_error(logger):
     except BaseException:
         if logger is not None and not logger.closed:
             with contextlib.suppress(Exception):
-                logger.close(timeout_s=LOGGER_CLOSE_S)
+                logger.close(timeout_s=CLOSE_TIMEOUT_S)
         raise
 
 

@@ -35,6 +35,8 @@ from jaxview.viz import paths as P
 from jaxview.viz.blueprint import TIMELINE
 from jaxview.viz.stream import close, flush
 
+CLOSE_TIMEOUT_S = 5.0  # s: a close that must not hang (after a landing, a failed run) waits this long for the worker
+
 CHUNK = 64  # ticks per vmapped cost-term evaluation (the last chunk is padded: one compiled shape)
 LIVE_FLUSH_S = 0.2  # s: how stale the 3-D view and the plots may be in a live viewer
 
