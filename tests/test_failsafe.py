@@ -538,22 +538,36 @@ def test_replayed_frozen_pose_is_stale(panel_scene, pilot):
     assert f.summary["mocap_rejections"].get("replay", 0) > 50
 
 
+def freeze_mocap(run, twins):
+    """An ``inject``: the mocap bridge re-sends the drone's pose of now, with fresh time stamps."""
+    twins.stand_in.mocap_to, target = None, twins.stand_in.mocap_to
+    pose = list(twins.stand_in.pose())
+    while not run.stop.is_set():
+        twins.stand_in.out.sendto(json.dumps({"t": time.monotonic(), "pose": pose}).encode(), target)
+        time.sleep(0.01)
+
+
 def test_a_frozen_pose_with_fresh_stamps_lands(panel_scene, pilot):
     """Fault: the mocap bridge keeps re-sending its last pose with fresh time stamps (found by a
     review: it passed every age, replay and jump check, and the drone flew blind on it). Frozen
     2.5 s after take-off, when the drone has settled on its view: the rc is small there, but
     not zero, and its commanded travel adds up to `safety.pose_frozen_m`."""
 
-    def freeze(run, twins):
-        twins.stand_in.mocap_to, target = None, twins.stand_in.mocap_to
-        pose = list(twins.stand_in.pose())
-        while not run.stop.is_set():
-            twins.stand_in.out.sendto(json.dumps({"t": time.monotonic(), "pose": pose}).encode(), target)
-            time.sleep(0.01)
-
-    f = fly(panel_scene, pilot, duration=12.0, fault_at=2.5, inject=freeze)
+    f = fly(panel_scene, pilot, duration=12.0, fault_at=2.5, inject=freeze_mocap)
     assert_fail_safe(f, hover=False, land_s=6.0)  # measured: 0.87-0.94 s (the rc still ~0.1 m/s there)
-    assert "has not changed" in " ".join(f.summary["faults"])
+    assert "stood still" in " ".join(f.summary["faults"])
+
+
+def test_a_frozen_pose_at_rest_lands_on_still_time(panel_scene, pilot):
+    """Fault: the same freeze with a travel limit the rc would take many seconds to command
+    (`pose_frozen_m` 1 m), as for a drone holding its view at rc 0: the pose standing still
+    for `pose_frozen_s` (1 s) lands it."""
+
+    limits = dataclasses.replace(LIMITS, pose_frozen_m=1.0)
+    f = fly(panel_scene, pilot, duration=12.0, fault_at=2.5, inject=freeze_mocap, limits=limits)
+    assert_fail_safe(f, hover=False, land_s=2.0)
+    faults = " ".join(f.summary["faults"])
+    assert "stood still for 1.0" in faults, faults
 
 
 def test_poses_alternating_0_3_m_apart_are_refused(panel_scene, pilot):

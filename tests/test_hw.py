@@ -44,6 +44,23 @@ def test_frozen_pose_sums_the_travel_the_rc_commanded_while_the_pose_stood_still
         SafetyLimits(pose_frozen_m=5.0)  # at most 1 m: a huge limit would switch the check off
 
 
+def test_frozen_pose_trips_on_still_time_whatever_the_rc():
+    """A freeze while the drone holds its view at rc 0 commands no travel; ``limit_s`` catches it."""
+    frozen = FrozenPose(limit_m=0.1, limit_s=1.0)
+    pose, ticks = [1.0, 2.0, 1.0, 0.5], np.arange(0, 2, 0.01)
+    trip = next(t for t in ticks if frozen.observe(pose, [0, 0, 0, 0], t))
+    assert trip == pytest.approx(1.0, abs=0.011) and frozen.travel_m == 0.0
+    assert "stood still for 1.0" in frozen.describe()
+    live = FrozenPose(limit_m=0.1, limit_s=1.0)  # a live stream's noise restarts the count every frame
+    rng = np.random.default_rng(0)
+    assert not any(live.observe(np.add(pose, rng.normal(0, 2e-4, 4)), [0, 0, 0, 0], t) for t in ticks)
+    stalled = FrozenPose(limit_m=0.1, limit_s=1.0)
+    stalled.observe(pose, [0, 0, 0, 0], 0.0)
+    assert not stalled.observe(pose, [0, 0, 0, 0], 10.0)  # a stalled loop's gap counts one tick (0.05 s) only
+    with pytest.raises(ValueError, match="pose_frozen_s"):
+        SafetyLimits(pose_frozen_s=60.0)  # at most 5 s
+
+
 def test_supervisor_fails_safe():
     lim = SafetyLimits()
     fresh = dict(command_age=0.01, command_ok=True, pose=np.array([0, 0, 1.0, 0]), pose_age=0.01, drone_state_age=0.05)

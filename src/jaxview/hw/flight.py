@@ -150,7 +150,9 @@ class HardwareRun:
         self.pilot = pilot
         self.pd = TelloPD(self.cfg.pd)
         self.supervisor = Supervisor(self.limits, geofence=(scene.workspace_min, scene.workspace_max))
-        self.frozen_pose = FrozenPose(self.limits.pose_frozen_m, (self.cfg.pd.rc_per_mps_h, self.cfg.pd.rc_per_mps_v))
+        self.frozen_pose = FrozenPose(
+            self.limits.pose_frozen_m, (self.cfg.pd.rc_per_mps_h, self.cfg.pd.rc_per_mps_v), self.limits.pose_frozen_s
+        )
         self.takeoff = takeoff
         self.q = np.asarray(scene.q0, float)
         p, R = (np.asarray(a, float) for a in self.pilot.arm.ee_pose(np.asarray(self.q, np.float32)))
@@ -230,7 +232,8 @@ class HardwareRun:
         if action is Action.HOVER:
             self.pd.reset()
             self.tello.hover()
-            self.frozen_pose.observe(h.pose, rc, self.clock())  # a hover commands no travel
+            if self.frozen_pose.observe(h.pose, rc, self.clock()):  # a hover commands no travel, but ages
+                return self._frozen_pose_fault(h.pose)
             self.ticks["hover"] += 1
         else:
             rc = self.pd.rc(command, h.pose, moving)
@@ -239,17 +242,18 @@ class HardwareRun:
                 self.fault(f"the PD gave a non-finite rc {rc!r} (command {command!r}, pose {h.pose!r})")
                 return False
             if self.frozen_pose.observe(h.pose, rc, self.clock()):
-                self.tello.hover()
-                self.fault(
-                    f"the mocap pose {h.pose!r} has not changed while the rc flew the drone "
-                    f"{self.frozen_pose.travel_m:.2f} m (a bridge re-sending a stale pose?)"
-                )
-                return False
+                return self._frozen_pose_fault(h.pose)
             self.tello.send(rc)
         if self.flight_log is not None and h.pose is not None:
             self.flight_log.append((self.clock(), rc, h.pose, h.pose if command is None else command))
         self.ticks["control"] += 1
         return True
+
+    def _frozen_pose_fault(self, pose) -> bool:
+        """Hover and fault (the run lands): the mocap pose stood bitwise still too long."""
+        self.tello.hover()
+        self.fault(f"the mocap pose {pose!r} {self.frozen_pose.describe()} (a bridge re-sending a stale pose?)")
+        return False
 
     def save_flight_log(self, path, force: bool = False) -> None:
         """The control ticks as an npz: ``t`` (s), ``rc`` (sent, body frame), ``drone``

@@ -21,8 +21,8 @@ Each change of action is recorded in ``events`` with its reason and time (and
 logged), so a flight log says why the drone hovered or landed.
 
 `FrozenPose` is the control loop's own check (it needs the rc just computed): a
-pose that stands bitwise still while the rc commands ``pose_frozen_m`` of travel
-is a fault, so the run lands.
+pose that stands bitwise still while the rc commands ``pose_frozen_m`` of travel,
+or for ``pose_frozen_s`` whatever the rc, is a fault, so the run lands.
 """
 
 from __future__ import annotations
@@ -61,6 +61,7 @@ LIMIT_MAX = {
     "operator_lost_s": 10.0,
     "hover_land_s": 30.0,
     "pose_frozen_m": 1.0,
+    "pose_frozen_s": 5.0,
 }
 MAX_FROZEN_TICK_S = 0.05  # s: one control tick counts at most this long toward a frozen pose's travel
 
@@ -89,6 +90,9 @@ class SafetyLimits:
     # the rc has commanded this much travel (m) while the mocap pose stood bitwise still: land. A
     # bridge re-sending its last pose with fresh time stamps passes every age check
     pose_frozen_m: float = 0.1
+    # ... or for this long (s) whatever the rc: a flying drone's live pose is never bitwise still
+    # this long (mocap noise alone changes it every frame), so this catches a freeze at rc 0 too
+    pose_frozen_s: float = 1.0
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
@@ -103,21 +107,27 @@ class SafetyLimits:
 
 @dataclasses.dataclass
 class FrozenPose:
-    """Whether the rc has commanded ``limit_m`` of travel while the mocap pose stood bitwise still.
+    """Whether the mocap pose of a flying drone stood bitwise still for too long.
 
     A live motion-capture stream never repeats a flown drone's pose exactly (its noise alone
     changes every frame); a bridge or a replay that re-sends its last pose with fresh time
-    stamps does, and passes every age and jump check. The travel is the rc's velocity
-    (rc / ``rc_per_mps``: (horizontal, vertical) rc per m/s) summed over the ticks since the
-    pose last changed, each tick counting at most `MAX_FROZEN_TICK_S`: a drone flown at
-    0.2 m/s trips 0.1 m in 0.5 s, one settled on its view (rc ~5, 5 cm/s) in 2 s, and one
-    hovering (rc 0) never, so a drone at rest may hold a still pose. Call it every control
-    tick, with the rc sent (zeros while hovering).
+    stamps does, and passes every age and jump check. Two limits, whichever comes first:
+
+    * ``limit_m``: the travel the rc commanded while the pose stood still, the rc's velocity
+      (rc / ``rc_per_mps``: (horizontal, vertical) rc per m/s) summed over the ticks: a drone
+      flown at 0.2 m/s trips 0.1 m in 0.5 s, one settled on its view (rc ~5, 5 cm/s) in 2 s;
+    * ``limit_s``: the time the pose stood still whatever the rc, so a freeze while the drone
+      holds its view at rc 0 is caught too (a hovering Tello still sways by millimetres).
+
+    Each tick counts at most `MAX_FROZEN_TICK_S` toward both, so a stalled loop does not trip
+    them. Call it every control tick while flying, with the rc sent (zeros while hovering).
     """
 
     limit_m: float
     rc_per_mps: tuple[float, float] = (100.0, 100.0)
+    limit_s: float = math.inf
     travel_m: float = 0.0  # commanded since the pose last changed
+    still_s: float = 0.0  # counted since the pose last changed
     _pose: tuple | None = None
     _last_t: float | None = None
 
@@ -127,12 +137,17 @@ class FrozenPose:
         self._last_t = now
         key = None if pose is None else tuple(np.asarray(pose, float).tolist())
         if key is None or key != self._pose:
-            self._pose, self.travel_m = key, 0.0
+            self._pose, self.travel_m, self.still_s = key, 0.0, 0.0
             return False
         h, v = self.rc_per_mps
         vel = np.asarray(rc, float)[:3] / np.array([h, h, v])
         self.travel_m += float(np.linalg.norm(vel)) * dt
-        return self.travel_m >= self.limit_m
+        self.still_s += dt
+        return self.travel_m >= self.limit_m or self.still_s >= self.limit_s
+
+    def describe(self) -> str:
+        """Why it tripped, for the fault message."""
+        return f"stood still for {self.still_s:.2f} s while the rc flew the drone {self.travel_m:.2f} m"
 
 
 @dataclasses.dataclass(frozen=True)
