@@ -1,12 +1,17 @@
 """The library in a few lines: load the bundled scene, track for a second, search
 alternates, print the cost breakdown. Run: python examples/quickstart.py"""
 
-import jax
-import numpy as np
+from jaxview import xla_flags
 
-import jaxview as jv
+xla_flags.configure()  # before the first JAX computation: the CLI's XLA flags, computations inline
+
+import jax  # noqa: E402 (after the flags)
+import numpy as np  # noqa: E402
+
+import jaxview as jv  # noqa: E402
 
 scene = jv.load_scene("panel_workspace")  # bundled; or a path to your own scene YAML
+# a config that keeps the default workspace searches the scene's (Config.resolve_for_scene)
 planner = jv.ViewpointPlanner(scene, jv.Config(global_restarts=256))
 q = np.array(scene.q0)
 command = np.array(scene.drone_start)

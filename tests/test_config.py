@@ -54,6 +54,25 @@ def test_for_scene_takes_the_workspace(panel_scene):
     assert c.search.workspace_min == panel_scene.workspace_min and c.cost.w1 == 7.0
 
 
+def test_a_config_without_a_workspace_searches_the_scenes(panel_scene):
+    """A review found ``ViewpointPlanner(scene, Config(global_restarts=256))`` searching the
+    default +-2 m box of a +-1 m scene, whose workspace is also the hardware geofence."""
+    import dataclasses
+
+    small = dataclasses.replace(panel_scene, workspace_min=(-1.0, -1.0, 0.2), workspace_max=(1.0, 1.0, 1.5))
+    cfg = jv.Config.resolve_for_scene(small, jv.Config(global_restarts=256))
+    assert cfg.search.workspace_min == (-1.0, -1.0, 0.2) and cfg.search.workspace_max == (1.0, 1.0, 1.5)
+    assert cfg.search.global_restarts == 256
+    assert jv.Config.resolve_for_scene(small, None) == jv.Config.for_scene(small)
+    inside = jv.Config(workspace_min=(-0.5, -0.5, 0.3), workspace_max=(0.5, 0.5, 1.0))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert jv.Config.resolve_for_scene(small, inside) is inside  # set on purpose, inside: kept quietly
+    wide = jv.Config(workspace_min=(-1.5, -1.0, 0.2), workspace_max=(1.0, 1.0, 1.5))
+    with pytest.warns(UserWarning, match="outside the scene's"):
+        assert jv.Config.resolve_for_scene(small, wide) is wide
+
+
 def test_yaml_roundtrip_is_nested(tmp_path):
     c = jv.Config(w6=1234.0, dp=(0.0, 0.0, 0.0), global_restarts=64, camera=jv.Camera(fx=500.0))
     path = tmp_path / "cfg.yaml"

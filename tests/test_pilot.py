@@ -82,6 +82,30 @@ def test_refresh_select_and_transition(pilot, panel_scene):
     np.testing.assert_allclose(res.command[:3], best[:3], atol=transition.tolerance + 0.01)
 
 
+def test_select_refuses_a_move_with_no_clear_path(panel_scene, monkeypatch, caplog):
+    """An alternate that no path reaches with the drone's clearance is not flown to: it is
+    dropped, kept in ``refused``, and said in a warning (a review found the flagged nearest
+    path flown as if it were clear)."""
+    pilot = jv.Pilot(panel_scene, clock=FakeClock())  # the shared kernels: nothing compiles
+    q = np.asarray(panel_scene.q0)
+    pose = np.asarray(panel_scene.drone_start, float)
+    goal = pose + [0.0, 1.2, 0.0, 0.0]
+    pilot.bank.update(goal[None], [1.0])
+    # every sample of every path 1 mm from an obstacle: no path keeps the 2-sigma margin
+    monkeypatch.setattr(pilot.planner, "clearance", lambda poses, q: np.full(len(poses), 0.001))
+    with caplog.at_level("WARNING", logger="jaxview.pilot"):
+        assert pilot.select(pose, index=0) is None
+    assert not pilot.moving and pilot.transition is None
+    entry, path = pilot.refused
+    np.testing.assert_array_equal(entry.pose, goal)
+    np.testing.assert_allclose(path[-1], goal)
+    assert len(pilot.bank) == 0  # dropped: the next search may offer it again
+    assert "no clear path" in caplog.text
+    monkeypatch.undo()
+    pilot.bank.update(goal[None], [1.0])  # with the real clearance the same move is flown
+    assert pilot.select(pose, index=0) is not None and pilot.refused is None and pilot.transition.clear
+
+
 def test_refresh_may_run_on_another_thread(pilot, panel_scene):
     q = np.asarray(panel_scene.q0)
     pose = np.asarray(panel_scene.drone_start, float)

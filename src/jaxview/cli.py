@@ -55,6 +55,13 @@ def _metrics_table(title: str, metrics: dict):
     return table
 
 
+def _config(args):
+    """The `Config` of ``--config`` (None: the defaults), for the scene's workspace."""
+    from jaxview.config import Config
+
+    return Config.load_yaml(args.config) if args.config else None
+
+
 def _sim_config(args):
     """The `Config` of ``--config`` (default: the defaults), with ``--objectives`` applied."""
     import dataclasses
@@ -166,9 +173,13 @@ def cmd_cost(args) -> int:
     from jaxview.planner import ViewpointPlanner
 
     scene = _scene(args.scene)
-    planner = ViewpointPlanner(scene)
+    planner = ViewpointPlanner(scene, _config(args))
     drone = np.asarray(args.drone if args.drone else scene.drone_start, float)
-    total, terms = planner.cost(drone, np.asarray(scene.q0), current=drone)
+    q = np.asarray(args.q if args.q else scene.q0, float)
+    # c8 and c9 measure a pose against the drone's current one: only with --current (against
+    # itself c9 would add 1/(eps + 0) = 10 to every pose)
+    current = None if args.current is None else np.asarray(args.current, float)
+    total, terms = planner.cost(drone, q, current=current)
     table = Table(title=f"cost of drone {drone.tolist()} in {scene.name}")
     table.add_column("term")
     table.add_column("weighted", justify="right")
@@ -192,8 +203,8 @@ def cmd_costmap(args) -> int:
 
     check_new(args.out, args.force)
     scene = _scene(args.scene)
-    planner = ViewpointPlanner(scene)
-    q = np.asarray(scene.q0)
+    planner = ViewpointPlanner(scene, _config(args))
+    q = np.asarray(args.q if args.q else scene.q0, float)
     grid = planner.cost_map(q, resolution=args.resolution)
     lo, hi = planner.config.search.workspace_min, planner.config.search.workspace_max
     ext = [lo[0], hi[0], lo[1], hi[1]]
@@ -358,7 +369,38 @@ def _viewer_flags(p, save_help: str, rrd: bool = False) -> None:
     names = ("--save", "--rrd") if rrd else ("--save",)
     p.add_argument(*names, dest="rrd" if rrd else "save", metavar="FILE.rrd", help=save_help)
     p.add_argument("--spawn", action="store_true", help="stream live to a new rerun viewer")
-    p.add_argument("--connect", type=_address, metavar="ADDR", help="stream live to a running viewer (PORT, HOST:PORT)")
+    p.add_argument(
+        "--connect",
+        type=_address,
+        metavar="ADDR",
+        help="stream live to a running viewer (PORT, HOST:PORT or a rerun+http:// URL)",
+    )
+
+
+class DEFAULTS(argparse.HelpFormatter):
+    """--help shows each option's default, unless its help says it or there is none (None, False)."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        quiet = action.default is None or action.default is False or action.default == argparse.SUPPRESS
+        if "default" in text or quiet or not action.option_strings:
+            return text
+        return text + " (default: %(default)s)"
+
+
+def _scene_option(p) -> None:
+    p.add_argument("--scene", help=f"scene YAML or a bundled scene name (default: {DEFAULT_SCENE})")
+
+
+def _arm_options(p) -> None:
+    p.add_argument(
+        "--q",
+        type=_bounded(float, -10.0, 10.0),
+        nargs="+",
+        metavar="Q",
+        help="arm joint angles, rad (default: the scene's q0)",
+    )
+    p.add_argument("--config", help="config YAML (nested sections; default: the built-in constants)")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -369,11 +411,17 @@ def main(argv: list[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="command", required=True)
     restarts = _bounded(int, 1, MAX_RESTARTS)
     iterations = _bounded(int, 1, 1000)  # config: search.global_iters
-    p = sub.add_parser("sim", help="simulate a task (default: Task 1); writes run.rrd, trajectory.npz, metrics.json")
-    p.add_argument("--scene", help="scene YAML (default: the task's scene)")
+    p = sub.add_parser(
+        "sim",
+        help="simulate a task (default: Task 1); writes run.rrd, trajectory.npz, metrics.json",
+        formatter_class=DEFAULTS,
+    )
+    p.add_argument("--scene", help="scene YAML or a bundled scene name (default: the task's scene)")
     p.add_argument("--task", help=f"task YAML or bundled task name (default {DEFAULT_TASK})")
-    p.add_argument("--seed", type=_bounded(int, 0, 2**31 - 1), default=0)
-    p.add_argument("--out", default="out/sim")
+    p.add_argument(
+        "--seed", type=_bounded(int, 0, 2**31 - 1), default=0, help="seed of the drone's wobble and the search's starts"
+    )
+    p.add_argument("--out", default="out/sim", help="output directory")
     p.add_argument("--no-uncertainty", action="store_true", help="Delta-p = 0 in the optimizer (not the drone)")
     p.add_argument("--config", help="config YAML (nested sections; default: the built-in constants)")
     p.add_argument(
@@ -386,59 +434,85 @@ def main(argv: list[str] | None = None) -> int:
         "--optimised",
         type=restarts,
         default=SIM_OPTIMISED,
-        help=f"at most this many of them are optimised (default {SIM_OPTIMISED}, capped at restarts / "
-        "search.global_screen); like --restarts, it overrides the --config file's value",
+        help="at most this many of them are optimised (capped at restarts / search.global_screen); "
+        "like --restarts, it overrides the --config file's value",
     )
     p.add_argument(
         "--iters",
         type=iterations,
         default=SIM_ITERS,
-        help=f"solver iterations of each optimised start (default {SIM_ITERS}); overrides the --config file's value",
+        help="solver iterations of each optimised start; overrides the --config file's value",
     )
     p.add_argument(
         "--max-seconds", type=_bounded(float, 0.0, MAX_SIM_S, lo_open=True), help="stop after this much simulated time"
     )
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     _viewer_flags(p, "also write the recording (besides OUT/run.rrd) to this .rrd file")
     _force(p)
     p.set_defaults(fn=cmd_sim)
-    p = sub.add_parser("characterize", help="Delta-p from a log of commanded vs actual poses; --rc: the rc calibration")
+    p = sub.add_parser(
+        "characterize",
+        help="Delta-p from a log of commanded vs actual poses; --rc: the rc calibration",
+        formatter_class=DEFAULTS,
+    )
     p.add_argument("log", help="npz with t, command, drone (a sim trajectory.npz or a flight log); --rc: t, rc, drone")
     p.add_argument("-o", "--out", help="config YAML to write with the measured dp (or rc calibration)")
     p.add_argument("--rc", action="store_true", help="estimate rc per m/s and per rad/s from rc steps and mocap")
-    p.add_argument("--settle", type=_bounded(float, 0.0, MAX_SIM_S), default=2.0, help="seconds to skip at the start")
+    p.add_argument("--settle", type=_bounded(float, 0.0, MAX_SIM_S), default=2.0, help="s to skip at the start")
     _force(p)
     p.set_defaults(fn=cmd_characterize)
-    p = sub.add_parser("evaluate", help="three tasks x seeds, with and without uncertainty")
-    p.add_argument("--tasks")
-    p.add_argument("--seeds", type=_bounded(int, 1, 1000), default=10)
+    p = sub.add_parser("evaluate", help="three tasks x seeds, with and without uncertainty", formatter_class=DEFAULTS)
+    p.add_argument(
+        "--tasks",
+        help="a directory holding task1.yaml, task2.yaml and task3.yaml (default: the bundled tasks)",
+    )
+    p.add_argument("--seeds", type=_bounded(int, 1, 1000), default=10, help="seeds of our objectives with Delta-p")
     p.add_argument(
         "--ablation-seeds",
         type=_bounded(int, 0, 1000),
         default=None,
         help="seeds of the ablation arms: ours without Delta-p, the paper's with and without (default: --seeds)",
     )
-    p.add_argument("--restarts", type=restarts, default=SIM_RESTARTS)
+    p.add_argument("--restarts", type=restarts, default=SIM_RESTARTS, help="see jaxview sim --restarts")
     p.add_argument("--optimised", type=restarts, default=SIM_OPTIMISED, help="see jaxview sim --optimised")
     p.add_argument("--iters", type=iterations, default=SIM_ITERS, help="see jaxview sim --iters")
-    p.add_argument("--out", default="out/evaluate")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--out", default="out/evaluate", help="output directory")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     _force(p)
     p.set_defaults(fn=cmd_evaluate)
-    p = sub.add_parser("cost", help="cost breakdown of a drone pose")
-    p.add_argument("--scene")
-    p.add_argument("--drone", type=_bounded(float, -1000.0, 1000.0), nargs=4, metavar=("X", "Y", "Z", "YAW"))
+    pose = _bounded(float, -1000.0, 1000.0)
+    p = sub.add_parser("cost", help="cost breakdown of a drone pose", formatter_class=DEFAULTS)
+    _scene_option(p)
+    p.add_argument(
+        "--drone", type=pose, nargs=4, metavar=("X", "Y", "Z", "YAW"), help="m, m, m, rad (default: the scene's start)"
+    )
+    p.add_argument(
+        "--current",
+        type=pose,
+        nargs=4,
+        metavar=("X", "Y", "Z", "YAW"),
+        help="the drone's current pose (m, rad): adds c8 and c9 measured from it",
+    )
+    _arm_options(p)
     p.set_defaults(fn=cmd_cost)
-    p = sub.add_parser("costmap", help="plot the cost map at EE height to a PNG")
-    p.add_argument("--scene")
-    p.add_argument("--resolution", type=_bounded(int, 2, MAX_MAP_RESOLUTION), default=500)
-    p.add_argument("--out", default="costmap.png")
+    p = sub.add_parser("costmap", help="plot the cost map at EE height to a PNG", formatter_class=DEFAULTS)
+    _scene_option(p)
+    p.add_argument(
+        "--resolution", type=_bounded(int, 2, MAX_MAP_RESOLUTION), default=500, help="cells per side of the map"
+    )
+    p.add_argument("--out", default="costmap.png", help="PNG to write")
+    _arm_options(p)
     _force(p)
     p.set_defaults(fn=cmd_costmap)
-    p = sub.add_parser("planes", help="point cloud -> planes (scene YAML), open3d")
+    p = sub.add_parser("planes", help="point cloud -> planes (scene YAML), open3d", formatter_class=DEFAULTS)
     p.add_argument("cloud", help=".ply .pcd .xyz .pts .npz .npy")
     p.add_argument("-o", "--out", help="scene YAML to write (default: CLOUD.scene.yaml beside the cloud)")
-    p.add_argument("--voxel", type=_bounded(float, 0.0, 10.0, lo_open=True), default=0.01)
+    p.add_argument(
+        "--voxel",
+        type=_bounded(float, 0.0, 10.0, lo_open=True),
+        default=0.01,
+        help="voxel size of the downsampling (m)",
+    )
     p.add_argument(
         "--threshold", type=_bounded(float, 0.0, 10.0, lo_open=True), default=0.015, help="RANSAC inlier distance (m)"
     )
@@ -448,10 +522,10 @@ def main(argv: list[str] | None = None) -> int:
     _viewer_flags(p, "write a rerun recording of the cloud coloured by plane (--rrd: the same)", rrd=True)
     _force(p)
     p.set_defaults(fn=cmd_planes)
-    p = sub.add_parser("bench", help="benchmark kernels against scipy (JSON)")
-    p.add_argument("--scene")
-    p.add_argument("--out")
-    p.add_argument("--quick", action="store_true")
+    p = sub.add_parser("bench", help="benchmark kernels against scipy (JSON)", formatter_class=DEFAULTS)
+    _scene_option(p)
+    p.add_argument("--out", help="JSON file to write (default: stdout)")
+    p.add_argument("--quick", action="store_true", help="fewer samples, a shorter run")
     _force(p)
     p.set_defaults(fn=cmd_bench)
     p = sub.add_parser("replay", help="open a recording in rerun's viewer, in the layout it was saved with")

@@ -137,7 +137,9 @@ class CostParams:
     @classmethod
     def paper(cls, **changes: Any) -> CostParams:
         """The paper's formulation of c1, c2, c6, c7 and its Table I weights (w7 = 100,
-        occlusion hull ending at joint 7); ``changes`` override fields."""
+        occlusion hull ending at joint 7); ``changes`` override fields. Our ``fov`` term stays
+        on (the ablation's arms differ in those four terms only): ``paper(w_fov=0)`` is the
+        paper's objectives whole."""
         return dataclasses.replace(cls(), **{**PAPER_OVERRIDES, **changes})
 
     def weights(self) -> dict[str, float]:
@@ -266,7 +268,7 @@ SECTIONS: dict[str, type] = {
 class Config:
     """All of jaxview's constants, by section (see the module docstring).
 
-    >>> cfg = Config()                                  # the paper's values
+    >>> cfg = Config()                                  # the defaults (the paper's, except as documented)
     >>> cfg = Config(search=SearchParams(global_restarts=256))
     >>> cfg = Config(global_restarts=256, w7=200)       # a section's field names route to it
     >>> cfg = Config.for_scene(scene)                   # the scene's workspace
@@ -340,6 +342,33 @@ class Config:
         """``base`` (default `Config()`) with the scene's workspace bounds."""
         base = base or cls()
         return base.replace(workspace_min=tuple(scene.workspace_min), workspace_max=tuple(scene.workspace_max))
+
+    @classmethod
+    def resolve_for_scene(cls, scene, config: Config | None) -> Config:
+        """The config a planner for ``scene`` runs with: `for_scene` when ``config`` is None
+        or keeps the default workspace (so ``Config(global_restarts=256)`` searches the scene's
+        workspace, which is also the hardware geofence); a workspace set on purpose is kept,
+        with a warning when it reaches outside the scene's."""
+        if config is None:
+            return cls.for_scene(scene)
+        search = config.search
+        default = (search.workspace_min, search.workspace_max) == (
+            SearchParams.workspace_min,
+            SearchParams.workspace_max,
+        )
+        if default:
+            return cls.for_scene(scene, config)
+        outside = any(c < w for c, w in zip(search.workspace_min, scene.workspace_min, strict=True)) or any(
+            c > w for c, w in zip(search.workspace_max, scene.workspace_max, strict=True)
+        )
+        if outside:
+            warnings.warn(
+                f"the config's workspace {list(search.workspace_min)}..{list(search.workspace_max)} reaches "
+                f"outside the scene's {list(scene.workspace_min)}..{list(scene.workspace_max)} (the hardware "
+                "geofence): the search may offer views the geofence lands",
+                stacklevel=3,
+            )
+        return config
 
     def replace(self, **changes: Any) -> Config:
         """A copy with some fields changed (validated). Keys are section names
@@ -562,6 +591,17 @@ def _fields(obj: Any, prefix: str = ""):
             yield f"{prefix}{f.name}", value
 
 
+def _check_length(path: str, value: tuple) -> None:
+    """A vector field has its default's length (``link_radii``: any, at least one)."""
+    section, name = path.split(".", 1)
+    default = getattr(SECTIONS[section](), name)
+    if path == "cost.link_radii":
+        if not value:
+            raise ValueError(f"config: {path} must hold at least one radius (m)")
+    elif len(value) != len(default):
+        raise ValueError(f"config: {path} must have {len(default)} numbers, got {len(value)}: {value!r}")
+
+
 def _validate(cfg: Config) -> None:
     """Reject configurations that would silently produce garbage: every field finite,
     of its kind and within `BOUNDS`; the workspace non-empty; the screening within the restarts."""
@@ -570,6 +610,8 @@ def _validate(cfg: Config) -> None:
             if value not in CHOICES[path]:
                 raise ValueError(f"config: {path} must be one of {list(CHOICES[path])}, got {value!r}")
             continue
+        if isinstance(value, tuple):
+            _check_length(path, value)
         for v in value if isinstance(value, tuple) else (value,):
             number(v, "config", path, **BOUNDS[path])
     lo, hi = cfg.search.workspace_min, cfg.search.workspace_max

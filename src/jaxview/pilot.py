@@ -24,6 +24,7 @@ search thread while `tick`, `toggle` and `select` run on the control thread.
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from collections.abc import Callable
@@ -40,11 +41,14 @@ from jaxview.scene import Scene
 from jaxview.transition import grid_points, plan_move
 from jaxview.types import Alternates, StepResult
 
+log = logging.getLogger("jaxview.pilot")
+
 
 class Pilot:
     """The planner, IK, alternate bank and transition for one scene.
 
-    ``config``: defaults to `Config.for_scene(scene)`. ``planner_config``: what
+    ``config``: defaults to `Config.for_scene(scene)`; a config that keeps the default
+    workspace searches the scene's (`Config.resolve_for_scene`). ``planner_config``: what
     the optimizer uses, if different (e.g. Delta-p = 0 for an ablation while the
     bank and rates follow ``config``). ``seed``: the global search's PRNG seed.
     ``clock``: the bank's clock (s); the simulator passes simulated time.
@@ -63,7 +67,7 @@ class Pilot:
         search_device=None,
     ):
         self.scene = scene
-        self.config = config or Config.for_scene(scene)
+        self.config = Config.resolve_for_scene(scene, config)
         self.arm = arm or shared_arm(scene.arm_model)
         self.planner = ViewpointPlanner(scene, planner_config or self.config, arm=self.arm)
         self.ik = IK(self.arm, rate_hz=self.config.rates.local_hz, posture=scene.q0)  # null-space posture: q0
@@ -72,6 +76,7 @@ class Pilot:
         self.search_device = search_device
         self.command: np.ndarray | None = None
         self.transition: Transition | None = None
+        self.refused: tuple | None = None  # (entry, path) of the last select that found no clear path
         self.last_q = None  # the arm state of the last tick (what a move is planned around)
         self._move_progress = (-1, (np.inf, 0), (np.inf, 0))  # waypoint, (closest m, ticks since) of command, drone
         self.lock = threading.Lock()
@@ -227,7 +232,12 @@ class Pilot:
         ``q`` (default: the last one ticked), starts the transition and returns it, or
         None if the bank is empty or a transition is already under way. An alternate within
         the bank's ``merge_radius`` of ``pose`` is the view the drone already has: it is
-        skipped for the next one (a move there would end at once)."""
+        skipped for the next one (a move there would end at once).
+
+        When no clear path exists (`plan_move`'s flag), the drone does not fly: the
+        alternate is dropped from the bank, ``refused`` holds it and its nearest path (for the
+        caller's log or display), a warning is logged, and None is returned."""
+        self.refused = None
         if self.transition is not None:
             return None
         pose = np.asarray(pose, float)
@@ -250,6 +260,15 @@ class Pilot:
             margin=2.0 * self.config.cost.sigma,
             workspace=(self.config.search.workspace_min, self.config.search.workspace_max),
         )
+        if not clear:
+            self.refused = (entry, path)
+            log.warning(
+                "select: no clear path from %s to the alternate %s (the nearest passes too close to a "
+                "plane or the arm); not flying, the alternate is dropped",
+                np.round(pose, 2).tolist(),
+                np.round(entry.pose, 2).tolist(),
+            )
+            return None
         # arrived once within the drone's own wobble (Delta-p) of the alternate, not 5 cm: a
         # drone that wobbles +-5 cm may never be within 5 cm long enough; the local step refines
         tolerance = max(0.05, 1.5 * float(np.linalg.norm(self.config.cost.dp)))

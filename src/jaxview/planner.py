@@ -309,6 +309,9 @@ class ViewpointPlanner:
     The arm is given as joint angles ``q`` (n,) rad or, instead, as its keypoint
     polyline ``keypoints=`` (K, 3) m (base first, EE last). A (K, 3) array passed
     as ``q`` is still read as keypoints (the first release's call form).
+
+    ``config`` defaults to `Config.for_scene(scene)`; one that keeps the default workspace
+    searches the scene's workspace (`Config.resolve_for_scene`).
     """
 
     def __init__(
@@ -321,7 +324,7 @@ class ViewpointPlanner:
         search_devices=None,
     ):
         self.scene = scene
-        self.config = config or Config.for_scene(scene)
+        self.config = Config.resolve_for_scene(scene, config)
         self.arm = arm if arm is not None else shared_arm(scene.arm_model)
         if isinstance(self.arm, Arm):
             self.arm.check_joints(scene.q0, f"{scene.source}: arm")

@@ -137,7 +137,7 @@ class HardwareRun:
         import jaxview as jv
         from jaxview.teleop import TeleopState
 
-        self.cfg = (config or jv.Config.for_scene(scene)).replace(global_restarts=restarts)
+        self.cfg = jv.Config.resolve_for_scene(scene, config).replace(global_restarts=restarts)
         self.scene, self.tello, self.mocap, self.franka = scene, tello, mocap, franka
         self.operator, self.video, self.clock = operator, video, clock
         self.logger = logger  # a jaxview.viz.RunLogger (its errors are counted, never a fault)
@@ -335,8 +335,9 @@ class HardwareRun:
         highlighted = self.pilot.highlighted_pose()
         transition = self.pilot.select(pose)
         if transition is None:
-            log.info("select: no alternate to fly to (none stored, only the drone's own view, or a move under way)")
-            return
+            if self.pilot.refused is None:
+                log.info("select: no alternate to fly to (none stored, only the drone's own view, or a move under way)")
+            return  # else Pilot.select warned: no clear path, the drone stays
         goal = np.round(transition.waypoints[-1], 2).tolist()
         if highlighted is not None and not np.allclose(transition.waypoints[-1], highlighted):
             log.info("select: the highlighted alternate is the drone's own view; flying to the next one, %s", goal)
