@@ -204,6 +204,10 @@ CONFIGS = [
     ("search-faster-than-local-step", "rates: {global_hz: 500}\n", "must not exceed rates.local_hz"),
     ("more-warm-starts-than-kept", "bank: {keep: 3, warm_starts: 4}\n", "must not exceed bank.keep"),
     ("set-as-key", "? !!set {a: null}\n: 1\n", "unhashable key"),
+    # explicit tags PyYAML cannot construct raised KeyError / AttributeError / a bare ValueError
+    ("tag-bool-maybe", "cost: {w1: !!bool maybe}\n", "tagged value"),
+    ("tag-timestamp-x", "cost: {w1: !!timestamp x}\n", "tagged value"),
+    ("tag-int-abc", "cost: {w1: !!int abc}\n", "tagged value"),
 ]
 
 
@@ -330,6 +334,17 @@ PLANNER = [
     ("set-planes-nan-centre", lambda p: p.set_planes(planes_with(p, center=(0, np.nan))), "row 0: center"),
     ("set-planes-zero-normal", lambda p: p.set_planes(planes_with(p, normal=(0, 0.0))), "row 0: normal"),
     ("set-planes-no-size", lambda p: p.set_planes(planes_with(p, half_size=(0, 0.0))), "half sizes"),
+    # the analysis calls returned NaN maps, a scalar or a finite -1e6 for these (a fault hunt)
+    ("cost-at-nan-positions", lambda p: p.cost_at(Q0, np.full((2, 3), np.nan)), "finite positions"),
+    ("cost-at-positions-5", lambda p: p.cost_at(Q0, np.zeros(5)), r"\(\.\.\., 3\)"),
+    ("cost-at-q-nan", lambda p: p.cost_at(np.full(7, np.nan), np.zeros((2, 3))), "finite arm state"),
+    ("cost-map-z-nan", lambda p: p.cost_map(Q0, resolution=4, z=np.nan), "z must be finite"),
+    ("cost-slice-y-inf", lambda p: p.cost_slice(Q0, resolution=4, y=np.inf), "y must be finite"),
+    ("cost-map-q-nan", lambda p: p.cost_map(np.full(7, np.nan), resolution=4), "finite arm state"),
+    ("keypoints-q-nan", lambda p: p.keypoints(np.full(7, np.nan)), "finite arm state"),
+    ("clearance-q-nan", lambda p: p.clearance(X0[None], np.full(7, np.nan)), "finite arm state"),
+    ("clearance-poses-8", lambda p: p.clearance(np.arange(8.0), Q0), r"\(N, 4\)"),
+    ("clearance-poses-6", lambda p: p.clearance(np.arange(6.0), Q0), r"\(N, 4\)"),
 ]
 
 
@@ -417,11 +432,13 @@ def test_bad_files_through_the_cli_exit_2(tmp_path, monkeypatch, capsys):
     (tmp_path / "laughs.yaml").write_text(BILLION_LAUGHS)
     (tmp_path / "deep.yaml").write_text(DEEP)
     (tmp_path / "bad.npz").write_bytes(b"not a zip")
+    np.save(tmp_path / "one.npy", np.zeros((3, 4)))
     for argv, fragment in (
         (["sim", "--task", "laughs.yaml"], "aliases"),
         (["cost", "--scene", "deep.yaml"], "nesting"),
         (["planes", "bad.npz"], "unreadable"),
-        (["characterize", "bad.npz"], "npz log"),
+        (["characterize", "bad.npz"], "npz archive"),
+        (["characterize", "one.npy"], "not a single .npy array"),
     ):
         rc, err = _cli(argv, capsys)
         assert rc == 2 and fragment in err and "Traceback" not in err, (argv, err)
@@ -436,3 +453,70 @@ def test_a_plane_within_the_unit_tolerance_also_passes_set_planes(panel_scene):
     planner = jv.ViewpointPlanner(scene)
     planner.set_planes(scene)
     assert planner.planes.count == len(scene.planes)
+
+
+def test_ik_refuses_a_goal_that_is_not_a_rotation():
+    """Zeros, 2R, -R or a mirror gave finite joint commands toward a meaningless orientation."""
+    from jaxview.ik import IK
+
+    ik = IK()
+    p = np.array([0.5, 0.0, 0.5])
+    for bad in (np.zeros((3, 3)), 2 * np.eye(3), -np.eye(3), np.diag([1.0, 1.0, -1.0])):
+        with pytest.raises(ValueError, match="not a rotation matrix"):
+            ik.solve(Q0, p, bad)
+    with pytest.raises(ValueError, match="goal rotation 1 is not a rotation"):
+        ik.solve_goals(Q0, np.stack([p, p]), np.stack([np.eye(3), -np.eye(3)]))
+
+
+def test_a_log_whose_arrays_would_decompress_to_gbs_is_refused_from_its_header(tmp_path):
+    """A 350 KB npz held 5 million rows: it was decompressed (about 1 GB) before the row limit."""
+    import zipfile
+
+    path = tmp_path / "bomb.npz"
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as z:
+        for name, shape in (("t", (4_000_000,)), ("command", (4_000_000, 4)), ("drone", (4_000_000, 4))):
+            with z.open(name + ".npy", "w", force_zip64=True) as f:
+                np.lib.format.write_array_header_1_0(f, {"descr": "<f8", "fortran_order": False, "shape": shape})
+                f.write(bytes(1 << 16))  # the header is what is read: the data need not be there
+    from jaxview.sim.characterize import characterize_log
+
+    with pytest.raises(ValueError, match="'command' holds 16000000 numbers"):
+        characterize_log(path)
+
+
+def test_a_truncated_recording_is_a_clear_error(tmp_path):
+    """rerun's reader raised RuntimeError lazily, while streaming: `replay --summary` printed a traceback."""
+    import rerun as rr
+
+    from jaxview.viz import replay
+
+    rec = rr.RecordingStream("jaxview-test")
+    rec.save(str(tmp_path / "ok.rrd"))
+    for i in range(200):
+        rec.set_time("sim_time", duration=i * 0.01)
+        rec.log("series", rr.Scalars(float(i)))
+        rec.log("points", rr.Points3D(np.random.default_rng(i).normal(size=(50, 3))))
+    rec.flush()
+    rec.disconnect()
+    data = (tmp_path / "ok.rrd").read_bytes()
+    assert replay.summary(tmp_path / "ok.rrd")["entities"]
+    (tmp_path / "cut.rrd").write_bytes(data[: len(data) // 2])
+    with pytest.raises(ValueError, match="cannot read it as a rerun recording"):
+        replay.summary(tmp_path / "cut.rrd")
+
+
+def test_evaluate_checks_every_task_file_before_any_run(tmp_path, monkeypatch):
+    """A bad task3.yaml was found only after the task 1 and 2 runs (80 at the default seeds)."""
+    from jaxview.sim import evaluate
+
+    tasks = tmp_path / "tasks"
+    tasks.mkdir()
+    for name in ("task1", "task2"):
+        text = (PANEL_SCENE.parent.parent / "tasks" / f"{name}.yaml").read_text()
+        (tasks / f"{name}.yaml").write_text(text.replace("../scenes/", str(PANEL_SCENE.parent) + "/"))
+    (tasks / "task3.yaml").write_text("name: task3\nsteps: 5\n")
+    calls = []
+    monkeypatch.setattr(evaluate, "run_sim", lambda *a, **k: calls.append(a))
+    with pytest.raises(TaskError, match="task3.yaml"):
+        evaluate.evaluate(tasks, tmp_path / "out", seeds=1)
+    assert calls == [] and not (tmp_path / "out").exists()

@@ -161,6 +161,24 @@ def test_unreachable_waypoint_fails_before_the_run(tmp_path, panel_scene):
         check_reachable(task, IK(), np.asarray(panel_scene.q0))
 
 
+def test_characterize_leaves_out_moves_and_writes_only_dp(tmp_path):
+    """A simulator trajectory's moves to an alternate (mode 1: the command a waypoint ahead)
+    are not pose uncertainty; the YAML written holds Delta-p alone."""
+    log = hover_log(seconds=20, seed=1)
+    n = len(log["t"])
+    mode = np.zeros(n, np.int8)
+    mode[n // 2 : n // 2 + 100] = 1
+    moved = {**log, "drone": log["drone"].copy(), "mode": mode}
+    moved["drone"][n // 2 : n // 2 + 100, 0] += 0.5  # 0.5 m behind the waypoint while moving
+    np.savez(tmp_path / "hover.npz", **{**log, "mode": np.zeros(n, np.int8)})
+    np.savez(tmp_path / "moved.npz", **moved)
+    assert characterize_log(tmp_path / "moved.npz", tmp_path / "dp.yaml") == characterize_log(tmp_path / "hover.npz")
+    assert yaml.safe_load((tmp_path / "dp.yaml").read_text()).keys() == {"cost"}
+    assert jv.Config.load_yaml(tmp_path / "dp.yaml").cost.dp == pytest.approx(
+        tuple(characterize_log(tmp_path / "hover.npz")[a] for a in "xyz")
+    )
+
+
 def test_characterize_recovers_the_disturbance_bound(tmp_path):
     log = hover_log(seconds=40, seed=1)
     np.savez(tmp_path / "log.npz", **log)

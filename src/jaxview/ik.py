@@ -95,6 +95,24 @@ def quaternion_of(R):
     return jnp.where(c[0] < 0, -c, c)
 
 
+ROTATION_TOLERANCE = 1e-3  # max |R^T R - I| of a goal rotation (float32 forward kinematics: ~1e-7)
+
+
+def check_rotations(R: np.ndarray) -> None:
+    """A ValueError unless every (3, 3) of ``R`` (T, 3, 3) is a rotation: orthonormal within
+    `ROTATION_TOLERANCE` and right-handed (a zero, scaled or mirrored matrix would steer the
+    arm toward a meaningless orientation)."""
+    R = np.asarray(R, np.float64)
+    off = np.abs(np.einsum("tji,tjk->tik", R, R) - np.eye(3)).max(axis=(1, 2))
+    det = np.linalg.det(R)
+    bad = np.nonzero((off > ROTATION_TOLERANCE) | (det <= 0))[0]
+    if len(bad):
+        k = int(bad[0])
+        raise ValueError(
+            f"IK goal rotation {k} is not a rotation matrix (|R^T R - I| = {off[k]:.3g}, det = {det[k]:.3g})"
+        )
+
+
 def rotation_error(R, R_goal):
     """Rotation vector (rad, world frame) of R_goal R^T: the rotation that takes R to R_goal."""
     qt = quaternion_of(R_goal @ R.T)
@@ -360,6 +378,7 @@ class IK:
             raise ValueError(f"IK needs q {shapes[0]}, p_goal (3,) and R_goal (3, 3); got {[a.shape for a in args]}")
         if not all(np.isfinite(a).all() for a in args):
             raise ValueError("IK needs finite q and EE goal")
+        check_rotations(args[2][None])
         return [a.astype(self.dtype) for a in args]
 
     # ------------------------------------------------------------------ the 100 Hz tick
@@ -396,6 +415,7 @@ class IK:
         q, _, _ = self._checked(q, p_goals[0], R_goals[0])
         if not (np.isfinite(p_goals).all() and np.isfinite(R_goals).all()):
             raise ValueError("IK needs finite q and EE goals")
+        check_rotations(R_goals)
         state = rec.initial_state(jnp.asarray(q)) if self._packed is None else rec.unpack(self._packed, q.size)
         carry = (state, jnp.asarray(q))  # the first tick starts from the caller's q, as `solve` does
         pad = -T % GOALS_CHUNK  # the last chunk repeats the last goal; its extra ticks are dropped

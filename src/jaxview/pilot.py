@@ -242,6 +242,9 @@ class Pilot:
             return None
         pose = np.asarray(pose, float)
         arm_q = np.asarray(self.scene.q0 if q is None and self.last_q is None else self.last_q if q is None else q)
+        if not (np.isfinite(pose).all() and np.isfinite(arm_q).all()):
+            log.warning("select: the drone pose or the arm state is not finite; not planning a move")
+            return None
         with self.lock:
             if index is not None and len(self.bank):
                 self.bank.cursor = int(index) % len(self.bank)

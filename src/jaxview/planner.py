@@ -393,6 +393,14 @@ class ViewpointPlanner:
                 f"(base .. joint 7 .. flange), one radius (m) each"
             )
 
+    def _finite_arm(self, q, keypoints, what: str) -> ArmState:
+        """`arm_state`, and a ValueError naming ``what`` when it is not finite (the analysis
+        calls raise; the flight calls hold their input instead, see `step_result`)."""
+        arm = self.arm_state(q, keypoints)
+        if not self._finite(arm):
+            raise ValueError(f"{what} needs a finite arm state (joint angles or keypoints)")
+        return arm
+
     @staticmethod
     def _finite(*arrays) -> bool:
         return all(np.isfinite(np.asarray(a)).all() for a in jax.tree.leaves(arrays))
@@ -540,34 +548,41 @@ class ViewpointPlanner:
     def clearance(self, poses, q=None, *, keypoints=None) -> np.ndarray:
         """(N,) distance (m) from the drone's collision hull (box + Delta-p) at poses (N, 4)
         to the nearest plane or arm capsule; negative inside."""
-        arr = np.asarray(poses, np.dtype(self.dtype)).reshape(-1, 4)
+        arr = np.asarray(poses, np.dtype(self.dtype))
+        if arr.shape == (4,):
+            arr = arr[None]
+        if arr.ndim != 2 or arr.shape[1] != 4:
+            raise ValueError(f"clearance needs poses (N, 4) [x, y, z, yaw] or one (4,), got shape {arr.shape}")
         if len(arr) == 0 or not np.isfinite(arr).all():
             raise ValueError("clearance needs one or more finite poses")
+        arm = self._finite_arm(q, keypoints, "clearance")
         n = len(arr)
         padded = pad_rows(arr, max(CLEARANCE_MIN_BATCH, next_pow2(n)))  # few shapes, each warmed up
-        d = self._clearance(self.arm_state(q, keypoints), self.planes, self._params()[0], padded)
+        d = self._clearance(arm, self.planes, self._params()[0], padded)
         return np.asarray(d)[:n]
 
     def cost_at(self, q, positions, *, keypoints=None) -> np.ndarray:
-        """View + collision cost at positions (..., 3), yaw facing the EE."""
-        return np.asarray(
-            self._points_cost(
-                self.arm_state(q, keypoints), self.planes, self._params()[0], jnp.asarray(positions, self.dtype)
-            )
-        )
+        """View + collision cost at positions (..., 3) m, yaw facing the EE."""
+        pts = np.asarray(positions, np.dtype(self.dtype))
+        if pts.ndim < 1 or pts.shape[-1] != 3:
+            raise ValueError(f"cost_at needs positions (..., 3) [x, y, z], got shape {pts.shape}")
+        if not np.isfinite(pts).all():
+            raise ValueError("cost_at needs finite positions")
+        arm = self._finite_arm(q, keypoints, "cost_at")
+        return np.asarray(self._points_cost(arm, self.planes, self._params()[0], jnp.asarray(pts)))
 
     def cost_map(self, q, resolution: int | None = None, z: float | None = None) -> np.ndarray:
         """(res, res) view + collision cost over the workspace's x, y range at EE
         height (or ``z``), yaw facing the EE; rows are y, columns x."""
         res = self._resolution(resolution)
-        height = self.keypoints(q)[-1, 2] if z is None else z
+        height = self.keypoints(q)[-1, 2] if z is None else _finite_float(z, "z")
         X, Y = np.meshgrid(self._axis(0, res), self._axis(1, res))
         return self.cost_at(q, np.stack([X, Y, np.full_like(X, height)], axis=-1))
 
     def cost_slice(self, q, resolution: int | None = None, y: float | None = None) -> np.ndarray:
         """(res_z, res_x) vertical slice through the EE (or at ``y``): rows z, columns x."""
         res = self._resolution(resolution)
-        at = self.keypoints(q)[-1, 1] if y is None else y
+        at = self.keypoints(q)[-1, 1] if y is None else _finite_float(y, "y")
         X, Z = np.meshgrid(self._axis(0, res), self._axis(2, res))
         return self.cost_at(q, np.stack([X, np.full_like(X, at), Z], axis=-1))
 
@@ -578,8 +593,19 @@ class ViewpointPlanner:
         return self.cost_at(q, np.stack([X, Y, Z], axis=-1))
 
     def keypoints(self, q=None, *, keypoints=None) -> np.ndarray:
-        """(K, 3) arm polyline for joint angles (or the keypoints themselves)."""
-        return np.asarray(self._keypoints(self.arm_state(q, keypoints)))
+        """(K, 3) arm polyline (m) for joint angles (or the keypoints themselves)."""
+        return np.asarray(self._keypoints(self._finite_arm(q, keypoints, "keypoints")))
+
+
+def _finite_float(value, name: str) -> float:
+    """``value`` as a finite float (m), or a ValueError naming it."""
+    try:
+        out = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number (m), got {value!r}") from None
+    if not np.isfinite(out):
+        raise ValueError(f"{name} must be finite (m), got {value!r}")
+    return out
 
 
 def _positive_int(value, name: str, hi: int | None = None) -> int:

@@ -88,6 +88,12 @@ def load_yaml(text: str | bytes, source: str, error: type[ValueError]) -> Any:
         raise error(f"{source}: not valid YAML: {exc}") from exc
     except RecursionError as exc:  # a parser path not covered by the depth limit
         raise error(f"{source}: nested too deeply") from exc
+    except (ValueError, TypeError, KeyError, AttributeError, OverflowError) as exc:
+        # PyYAML's constructors raise these for explicit tags that do not fit their value
+        # (``!!bool maybe``: KeyError, ``!!timestamp x``: AttributeError, ``!!int abc``: ValueError)
+        raise error(
+            f"{source}: not valid YAML: a tagged value that does not parse ({type(exc).__name__}: {exc})"
+        ) from exc
 
 
 def read_yaml(path: Path, kind: str, error: type[ValueError]) -> Any:
@@ -103,6 +109,47 @@ def read_yaml(path: Path, kind: str, error: type[ValueError]) -> Any:
     except (OSError, UnicodeDecodeError) as exc:
         raise error(f"{path}: unreadable {kind} file: {exc}") from exc
     return load_yaml(text, str(path), error)
+
+
+MAX_NPZ_ELEMENTS = 10_000_000  # per array of a log read back (a 1 h flight at 120 Hz is 1.7 M numbers a (N, 4))
+
+
+def load_npz_arrays(path, keys, error: type[ValueError] = ValueError, max_elements: int = MAX_NPZ_ELEMENTS) -> dict:
+    """The arrays ``keys`` of an .npz that has them (a missing one is left out), no pickles.
+    Each array's size is read from its header before it is decompressed (a file of a few MB
+    can hold GBs); a larger one, a file that is not an .npz archive, or a corrupt one raises
+    ``error`` naming ``path``."""
+    import numpy as np
+
+    try:
+        npz = np.load(path, allow_pickle=False)
+    except Exception as exc:  # numpy and zipfile raise several types for a corrupt file
+        raise error(f"{path}: not a readable npz archive: {type(exc).__name__}: {exc}") from exc
+    if not isinstance(npz, np.lib.npyio.NpzFile):
+        raise error(f"{path}: an .npz archive of named arrays is needed, not a single .npy array")
+    out = {}
+    try:
+        with npz:
+            for key in keys:
+                if key not in npz.files:
+                    continue
+                with npz.zip.open(f"{key}.npy") as fh:
+                    version = np.lib.format.read_magic(fh)
+                    header = (
+                        np.lib.format.read_array_header_1_0
+                        if version == (1, 0)
+                        else np.lib.format.read_array_header_2_0
+                    )
+                    shape, _, _ = header(fh)
+                n = int(np.prod(shape, dtype=object)) if shape else 1
+                if n > max_elements:
+                    raise error(f"{path}: array {key!r} holds {n} numbers, more than the {max_elements} allowed")
+                out[key] = np.asarray(npz[key])
+    except error:
+        raise
+    except Exception as exc:
+        raise error(f"{path}: not a readable npz archive: {type(exc).__name__}: {exc}") from exc
+    return out
 
 
 def _range_text(lo, hi, lo_open: bool) -> str:

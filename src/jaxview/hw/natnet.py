@@ -17,15 +17,21 @@ Library choice. Two PyPI packages were inspected:
   (``DataFrame.read_from_buffer``) cover NatNet 2.x-4.x, expose the
   rigid bodies' tracking-valid flag and mean error and the frame suffix's
   ``timestamp`` and camera mid-exposure ticks, and are easy to run against a
-  loopback server. Chosen, for decoding FrameOfData only.
+  loopback server. Chosen, for its rigid-body and frame-suffix decoders only:
+  its ``DataFrame`` walker trusts every count in the packet (a force plate's
+  sample count becomes a struct format of that many ``"f"``: one 82-byte
+  datagram saying 30 million costs seconds and a gigabyte), so this module walks
+  the frame's counted sections itself (`read_frame`).
 
 What this module adds: the transport (one daemon thread, sockets bound to the
 configured interface, datagrams accepted only from the server's address,
 every exception caught and counted), the NAT_CONNECT -> NAT_SERVERINFO
 handshake (protocol version and the server's clock frequency, which ``natnet``
-does not decode), unicast keep-alives, a little-endian buffer (``natnet`` reads
-uint64 with the native ``"L"``, 4 bytes on Windows), the calibration into the
-base frame, and the `PoseGate`. NatNet 3.0-4.x is accepted; older servers are
+does not decode), unicast keep-alives, a bounded little-endian reader
+(`PacketReader`: ``natnet`` reads uint64 with the native ``"L"``, 4 bytes on
+Windows; every count is checked against the bytes left before anything is read,
+and no struct format is ever built from a packet's numbers), the calibration
+into the base frame, and the `PoseGate`. NatNet 3.0-4.x is accepted; older servers are
 refused (their frames carry no hi-res capture time).
 
 Transport, as the NatNet SDK's own clients do it: the client sends NAT_CONNECT
@@ -221,25 +227,141 @@ def supported(version: tuple[int, ...]) -> bool:
     return MIN_VERSION <= tuple(version[:2]) and version[0] <= MAX_MAJOR
 
 
-@functools.lru_cache(maxsize=64)
-def _little_endian(fmt: str) -> struct.Struct:
-    return struct.Struct("<" + fmt.replace("L", "Q"))  # natnet's "L" means uint64
-
-
 @functools.lru_cache(maxsize=1)
 def _natnet():
     try:
         import natnet  # imported on first use: the UDP JSON source needs no extra
     except ImportError as exc:
         raise ImportError("the NatNet receiver needs the natnet package: pip install 'jaxview[hw]'") from exc
+    return natnet
 
-    class LittleEndianBuffer(natnet.PacketBuffer):
-        """natnet's buffer with standard little-endian sizes whatever the platform."""
 
-        def read(self, data_type):
-            return super().read(_little_endian(data_type) if isinstance(data_type, str) else data_type)
+_U16, _U32, _U64 = struct.Struct("<H"), struct.Struct("<I"), struct.Struct("<Q")
+_F32, _F64 = struct.Struct("<f"), struct.Struct("<d")
+_FIXED_ARRAYS = {3: struct.Struct("<3f"), 4: struct.Struct("<4f")}
+MAX_NAME_BYTES = 256  # NatNet's MAX_NAMELENGTH, the terminating NUL included
+# bytes per item of a NatNet 3.0-4.x frame section (fixed sizes)
+RIGID_BODY_BYTES = 38  # id u32, xyz f32, qx qy qz qw f32, mean error f32, params u16
+MARKER_BYTES = 12  # xyz f32
+LABELED_MARKER_BYTES = 26  # id u32, xyz f32, size f32, params u16, residual f32 (assets' markers too)
 
-    return natnet, LittleEndianBuffer
+
+class PacketReader:
+    """A little-endian reader over one packet, with the ``natnet.PacketBuffer`` methods
+    natnet's component decoders call. Every read is checked against the bytes left
+    (`struct.error` past the end), every format is fixed (none is built from a number in
+    the packet), and `count` refuses a count whose items cannot fit in what remains."""
+
+    def __init__(self, data, pointer: int = 0):
+        self.data = memoryview(data)
+        self.pointer = pointer
+
+    @property
+    def remaining(self) -> int:
+        return len(self.data) - self.pointer
+
+    def need(self, n: int) -> None:
+        if not 0 <= n <= self.remaining:
+            raise struct.error(f"{n} bytes wanted at offset {self.pointer}, {self.remaining} left")
+
+    def skip(self, n: int) -> None:
+        """Step over ``n`` bytes, all inside the packet."""
+        self.need(n)
+        self.pointer += n
+
+    def _unpack(self, fmt: struct.Struct) -> tuple:
+        values = fmt.unpack_from(self.data, self.pointer)  # struct.error past the end
+        self.pointer += fmt.size
+        return values
+
+    def read_uint16(self) -> int:
+        return self._unpack(_U16)[0]
+
+    def read_uint32(self) -> int:
+        return self._unpack(_U32)[0]
+
+    def read_uint64(self) -> int:
+        return self._unpack(_U64)[0]
+
+    def read_float32(self) -> float:
+        return self._unpack(_F32)[0]
+
+    def read_float64(self) -> float:
+        return self._unpack(_F64)[0]
+
+    def read_float32_array(self, count: int) -> tuple[float, ...]:
+        fixed = _FIXED_ARRAYS.get(count)
+        if fixed is not None:
+            return self._unpack(fixed)
+        start = self.pointer
+        self.skip(4 * count)  # bounds first, then one fixed float format over that slice
+        return tuple(v for (v,) in _F32.iter_unpack(self.data[start : self.pointer]))
+
+    def count(self, item_bytes: int, header_bytes: int = 0) -> int:
+        """A u32 count (then ``header_bytes`` more, skipped) of items of at least ``item_bytes``
+        each; `struct.error` if those items cannot fit in the rest of the packet."""
+        n = self.read_uint32()
+        self.skip(header_bytes)
+        self.need(n * item_bytes)
+        return n
+
+    def skip_string(self) -> None:
+        """Step over a NUL-terminated name of at most `MAX_NAME_BYTES`."""
+        end = bytes(self.data[self.pointer : self.pointer + MAX_NAME_BYTES]).find(b"\0")
+        if end < 0:
+            raise struct.error(f"no name terminator within {MAX_NAME_BYTES} bytes of offset {self.pointer}")
+        self.pointer += end + 1
+
+
+@dataclasses.dataclass(frozen=True)
+class Frame:
+    """What this client uses of a FrameOfData: its number, its rigid bodies
+    (``natnet.RigidBody``) and its suffix (``natnet.FrameSuffix``)."""
+
+    frame_number: int
+    rigid_bodies: tuple
+    suffix: Any
+
+
+def read_frame(data, version: tuple[int, ...]) -> Frame:
+    """Walk a NatNet 3.0-4.x NAT_FRAMEOFDATA packet (header included) in the layout
+    ``natnet.DataFrame`` reads: prefix; marker sets, legacy markers, rigid bodies,
+    skeletons, assets (4.1+), labeled markers, force plates, devices (each section a u32
+    count, from 4.1 on then a u32 byte size, then the items); suffix. The rigid bodies and
+    the suffix are decoded, the rest stepped over. Every count is checked against the bytes
+    left before its items are read (`struct.error` if they cannot fit), so the work and
+    memory are bounded by the packet's size, whatever its numbers say."""
+    natnet = _natnet()
+    v = natnet.Version(*version[:4])
+    r = PacketReader(data, 4)  # past message id and size
+    size_field = 4 if tuple(version[:2]) >= (4, 1) else 0  # each section's byte size (unused, as by natnet)
+
+    def channels() -> None:  # one force plate or device: id, channel count, each a sample count and f32s
+        r.skip(4)
+        for _ in range(r.count(4)):
+            r.skip(4 * r.count(4))
+
+    frame_number = r.read_uint32()
+    for _ in range(r.count(1 + 4, size_field)):  # marker sets: name, marker count, markers
+        r.skip_string()
+        r.skip(MARKER_BYTES * r.count(MARKER_BYTES))
+    r.skip(MARKER_BYTES * r.count(MARKER_BYTES, size_field))  # legacy unlabeled markers
+    n_bodies = r.count(RIGID_BODY_BYTES, size_field)
+    bodies = tuple(natnet.RigidBody.read_from_buffer(r, v) for _ in range(n_bodies))
+    for _ in range(r.count(4 + 4, size_field)):  # skeletons: id, rigid body count, rigid bodies
+        r.skip(4)
+        r.skip(RIGID_BODY_BYTES * r.count(RIGID_BODY_BYTES))
+    if size_field:
+        for _ in range(r.count(4 + 4 + 4, size_field)):  # assets (4.1+): id, rigid bodies, markers
+            r.skip(4)
+            r.skip(RIGID_BODY_BYTES * r.count(RIGID_BODY_BYTES))
+            r.skip(LABELED_MARKER_BYTES * r.count(LABELED_MARKER_BYTES))
+    r.skip(LABELED_MARKER_BYTES * r.count(LABELED_MARKER_BYTES, size_field))
+    for _ in range(r.count(4 + 4, size_field)):  # force plates
+        channels()
+    for _ in range(r.count(4 + 4, size_field)):  # devices
+        channels()
+    return Frame(frame_number, bodies, natnet.FrameSuffix.read_from_buffer(r, v))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -265,11 +387,11 @@ def capture_time(suffix, clock_hz: int) -> float:
 
 def parse_frame(data: bytes, version: tuple[int, ...], clock_hz: int, body_id: int) -> BodySample:
     """Rigid body ``body_id`` of a whole NAT_FRAMEOFDATA packet (header included); `Rejected` otherwise."""
-    natnet, Buffer = _natnet()
-    buffer = Buffer(data)
-    buffer.pointer = 4  # past message id and size
+    if not supported(version):
+        raise Rejected("unsupported NatNet version")
     try:
-        frame = natnet.DataFrame.read_from_buffer(buffer, natnet.Version(*version[:4]))
+        (size,) = struct.unpack_from("<H", data, 2)
+        frame = read_frame(memoryview(data)[: 4 + size], version)  # nothing past the header's size
     except (struct.error, UnicodeDecodeError, ValueError, IndexError, TypeError, OverflowError, MemoryError):
         raise Rejected("malformed frame") from None
     body = next((b for b in frame.rigid_bodies if b.id_num == body_id), None)
@@ -282,7 +404,7 @@ def parse_frame(data: bytes, version: tuple[int, ...], clock_hz: int, body_id: i
         mean_error_m=float(body.marker_error),
         tracking_valid=bool(body.tracking_valid),
         t_capture=capture_time(frame.suffix, clock_hz),
-        frame=frame.prefix.frame_number,
+        frame=frame.frame_number,
     )
 
 

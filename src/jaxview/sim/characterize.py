@@ -2,7 +2,11 @@
 
 Given commanded and actual poses over stationary-hover and tracking segments,
 Delta-p is the largest deviation per Cartesian axis (the paper incorporates
-x, y, z; yaw is reported but not used).
+x, y, z; yaw is reported but not used). The log should be a characterisation
+flight (the paper's "series of command-tracking tasks", e.g. prolonged stationary
+pose tracking): in a task run the drone lags behind a command that jumps, and
+that lag is not pose uncertainty. A simulator trajectory's moves to an alternate
+(``mode`` 1, the command a waypoint ahead) are left out.
 """
 
 from __future__ import annotations
@@ -13,6 +17,7 @@ import numpy as np
 
 from jaxview.config import Config
 from jaxview.frames import wrap_angle
+from jaxview.validate import load_npz_arrays
 
 
 def deviations(commanded: np.ndarray, actual: np.ndarray, settle: int = 0) -> dict[str, float]:
@@ -38,11 +43,7 @@ def characterize_log(
 ) -> dict[str, float]:
     """Read an npz with ``command`` and ``drone`` (N, 4) and ``t`` (N,) (the simulator's
     trajectory.npz, or a hardware log in the same layout); write dp into a config YAML."""
-    try:
-        with np.load(path, allow_pickle=False) as npz:
-            data = {k: np.asarray(npz[k]) for k in ("command", "drone", "t") if k in npz.files}
-    except Exception as exc:  # numpy and zipfile raise several types for a corrupt or non-npz file
-        raise ValueError(f"{path}: not a readable npz log: {type(exc).__name__}: {exc}") from exc
+    data = load_npz_arrays(path, ("command", "drone", "t", "mode"))
     for k in ("command", "drone", "t"):
         if k not in data:
             raise ValueError(f"{path}: missing array {k!r}")
@@ -55,14 +56,32 @@ def characterize_log(
     if not np.all(np.isfinite(t)) or np.any(np.diff(t) < 0):
         raise ValueError(f"{path}: 't' must be finite and non-decreasing (s)")
     settle = int(np.searchsorted(t, t[0] + settle_s)) if len(t) else 0
+    command, drone = data["command"], data["drone"]
+    if "mode" in data:  # a simulator trajectory: tracking ticks only (mode 1 is a move to an alternate)
+        mode = np.asarray(data["mode"])
+        if mode.shape != t.shape:
+            raise ValueError(f"{path}: 'mode' must be one value per row of 'command' ({n}), got shape {mode.shape}")
+        keep = (mode == 0) & (np.arange(n) >= settle)
+        command, drone, settle = np.asarray(command)[keep], np.asarray(drone)[keep], 0
     try:
-        dev = deviations(data["command"], data["drone"], settle)
+        dev = deviations(command, drone, settle)
     except ValueError as exc:
         raise ValueError(f"{path}: {exc}") from exc
     if out is not None:
-        cfg = (base or Config()).replace(dp=(dev["x"], dev["y"], dev["z"]))
-        cfg.dump_yaml(out)
+        write_dp(out, (dev["x"], dev["y"], dev["z"]), base)
     return dev
+
+
+def write_dp(out: str | Path, dp, base: Config | None = None) -> None:
+    """A config YAML holding Delta-p (m): ``base`` with it, or only ``cost: {dp: [...]}``
+    (every other field keeps its default when loaded) without one."""
+    import yaml
+
+    if base is not None:
+        base.replace(dp=tuple(dp)).dump_yaml(out)
+        return
+    Config(dp=tuple(dp))  # validated like any config
+    Path(out).write_text(yaml.safe_dump({"cost": {"dp": [float(v) for v in dp]}}, sort_keys=False))
 
 
 def hover_log(seconds: float = 30.0, seed: int = 0, rate_hz: float = 120.0) -> dict[str, np.ndarray]:
@@ -181,11 +200,7 @@ def rc_step_log(seconds: float = 40.0, gains=None, seed: int = 0, hold_s: float 
 def characterize_rc(path: str | Path) -> dict[str, float]:
     """`fit_rc_scale` on an npz log holding ``t``, ``rc`` and ``drone`` (the hardware
     run script's ``--flight-log``, or `rc_step_log`)."""
-    try:
-        with np.load(path, allow_pickle=False) as npz:
-            data = {k: np.asarray(npz[k]) for k in ("t", "rc", "drone") if k in npz.files}
-    except Exception as exc:  # numpy and zipfile raise several types for a corrupt or non-npz file
-        raise ValueError(f"{path}: not a readable npz log: {type(exc).__name__}: {exc}") from exc
+    data = load_npz_arrays(path, ("t", "rc", "drone"))
     missing = [k for k in ("t", "rc", "drone") if k not in data]
     if missing:
         raise ValueError(f"{path}: missing array(s) {missing} (an rc log holds t, rc and drone)")

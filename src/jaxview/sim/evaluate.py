@@ -43,11 +43,11 @@ def evaluate(
     ablation arms: ours without Delta-p and the paper's with and without. Run
     directories are ``{task}-{dp|nodp}-{seed}`` for ours and
     ``{task}-paper-{dp|nodp}-{seed}`` for the paper's."""
+    tasks = {name: load_task(task_dir / f"{name}.yaml") for name in TASKS}  # every file checked before any run
     out.mkdir(parents=True, exist_ok=True)
     n_ablation = seeds if ablation_seeds is None else ablation_seeds
     rows = []
-    for name in TASKS:
-        task = load_task(task_dir / f"{name}.yaml")
+    for name, task in tasks.items():
         for objectives in OBJECTIVES:
             for uncertainty in (True, False):
                 n_seeds = seeds if (objectives == "jaxview" and uncertainty) else n_ablation

@@ -3,6 +3,7 @@ and opening it in the viewer (`jaxview replay FILE.rrd`)."""
 
 from __future__ import annotations
 
+import contextlib
 import subprocess
 import sys
 import warnings
@@ -22,6 +23,16 @@ def _reader(path) -> RrdReader:
             raise ValueError(f"{path}: cannot read it as a rerun recording: {exc}") from None
 
 
+@contextlib.contextmanager
+def _readable(path):
+    """rerun's reader raises RuntimeError lazily, while it streams (a truncated file: "Message
+    payload ... exceeds file size"): a ValueError naming the file instead."""
+    try:
+        yield
+    except RuntimeError as exc:
+        raise ValueError(f"{path}: cannot read it as a rerun recording: {exc}") from None
+
+
 def _archetype(field) -> str | None:
     meta = field.metadata or {}
     name = meta.get(b"rerun:archetype")
@@ -32,6 +43,11 @@ def summary(path: str | Path, timeline: str = "sim_time") -> dict:
     """What a .rrd holds: ``entities`` (path -> archetypes, temporal ``rows``, ``static_rows``), the
     blueprint's ``views`` ((kind, name) pairs, empty without a blueprint) and the span of ``timeline``
     (``t0``, ``t1`` s, None if absent)."""
+    with _readable(path):
+        return _summary(path, timeline)
+
+
+def _summary(path, timeline: str) -> dict:
     reader = _reader(path)
     if not reader.recordings():
         raise ValueError(f"{path}: no recording in this file")
@@ -66,6 +82,11 @@ def summary(path: str | Path, timeline: str = "sim_time") -> dict:
 def rows(path: str | Path, entity: str, component: str, timeline: str = "sim_time") -> tuple[np.ndarray, list]:
     """One component of one entity, temporal rows sorted by time: (times (N,) s, values: a list of
     each row's instances, e.g. ``"Scalars:scalars"`` -> [[v], ...])."""
+    with _readable(path):
+        return _rows(path, entity, component, timeline)
+
+
+def _rows(path, entity: str, component: str, timeline: str) -> tuple[np.ndarray, list]:
     entity = "/" + entity.lstrip("/")
     times, values = [], []
     for chunk in _reader(path).stream():
