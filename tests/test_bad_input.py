@@ -208,6 +208,10 @@ CONFIGS = [
     ("tag-bool-maybe", "cost: {w1: !!bool maybe}\n", "tagged value"),
     ("tag-timestamp-x", "cost: {w1: !!timestamp x}\n", "tagged value"),
     ("tag-int-abc", "cost: {w1: !!int abc}\n", "tagged value"),
+    ("top-level-zero", "0\n", "must be a mapping"),
+    ("top-level-false", "false\n", "must be a mapping"),
+    ("top-level-empty-list", "[]\n", "must be a mapping"),
+    ("flat-and-nested-w1", "w1: 5\ncost: {w1: 7}\n", "given twice"),
 ]
 
 
@@ -334,6 +338,7 @@ PLANNER = [
     ("set-planes-nan-centre", lambda p: p.set_planes(planes_with(p, center=(0, np.nan))), "row 0: center"),
     ("set-planes-zero-normal", lambda p: p.set_planes(planes_with(p, normal=(0, 0.0))), "row 0: normal"),
     ("set-planes-no-size", lambda p: p.set_planes(planes_with(p, half_size=(0, 0.0))), "half sizes"),
+    ("set-planes-u-along-normal", lambda p: p.set_planes(planes_with(p, u=(0, p.planes.normal[0]))), "perpendicular"),
     # the analysis calls returned NaN maps, a scalar or a finite -1e6 for these (a fault hunt)
     ("cost-at-nan-positions", lambda p: p.cost_at(Q0, np.full((2, 3), np.nan)), "finite positions"),
     ("cost-at-positions-5", lambda p: p.cost_at(Q0, np.zeros(5)), r"\(\.\.\., 3\)"),
@@ -520,3 +525,19 @@ def test_evaluate_checks_every_task_file_before_any_run(tmp_path, monkeypatch):
     with pytest.raises(TaskError, match="task3.yaml"):
         evaluate.evaluate(tasks, tmp_path / "out", seeds=1)
     assert calls == [] and not (tmp_path / "out").exists()
+
+
+def test_config_sections_of_the_wrong_type_are_named():
+    with pytest.raises(ValueError, match="cost must be a CostParams"):
+        jv.Config(cost=5)
+    with pytest.raises(ValueError, match="camera must be a jaxview.camera.Camera"):
+        jv.Config(camera={"fx": 1.0})
+
+
+def test_a_transition_holds_its_waypoint_on_a_non_finite_pose():
+    """A NaN pose compared as 'not far' from every waypoint: the move skipped to its end, done."""
+    from jaxview.alternates import Transition
+
+    tr = Transition(np.array([[0.0, 0, 1, 0], [1.0, 0, 1, 0], [2.0, 0, 1, 0]]))
+    np.testing.assert_array_equal(tr.advance(np.full(4, np.nan)), [0.0, 0, 1, 0])
+    assert tr.index == 0 and not tr.done

@@ -86,6 +86,23 @@ def test_a_seeded_run_is_reproducible_with_the_search_on_its_worker(sim_run, tmp
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
 
 
+def test_a_run_shorter_than_a_tick_still_gives_metrics(sim_run, tmp_path):
+    """--max-seconds 0.005 gave 0 ticks, and the metrics a zero-size reduction (a fault hunt)."""
+    out = tmp_path / "tiny"
+    assert main([*SIM_ARGV[:1], "--max-seconds", "0.005", *SIM_ARGV[3:], "--out", str(out)]) == 0
+    assert len(np.load(out / "trajectory.npz")["t"]) == 1
+    assert json.loads((out / "metrics.json").read_text())["collisions"] == 0
+
+
+def test_cost_excludes_c8_c9_unless_a_current_pose_is_given(capsys):
+    """Against itself c9 = 1/(eps + 0) added 10 to every pose's total (a review)."""
+    assert main(["cost"]) == 0
+    alone = capsys.readouterr().out
+    assert "c9" not in alone and "c8" not in alone
+    assert main(["cost", "--current", "-0.4", "-0.9", "0.9", "0.84"]) == 0
+    assert "c9" in capsys.readouterr().out
+
+
 def test_recording_reads_back_with_rerun(sim_run):
     rrd = sim_run / "run.rrd"
     printed = subprocess.run(

@@ -87,7 +87,6 @@ def test_select_refuses_a_move_with_no_clear_path(panel_scene, monkeypatch, capl
     dropped, kept in ``refused``, and said in a warning (a review found the flagged nearest
     path flown as if it were clear)."""
     pilot = jv.Pilot(panel_scene, clock=FakeClock())  # the shared kernels: nothing compiles
-    q = np.asarray(panel_scene.q0)
     pose = np.asarray(panel_scene.drone_start, float)
     goal = pose + [0.0, 1.2, 0.0, 0.0]
     pilot.bank.update(goal[None], [1.0])

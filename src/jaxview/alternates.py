@@ -70,7 +70,10 @@ class Transition:
     _reached_last: bool = False
 
     def advance(self, drone: np.ndarray) -> np.ndarray:
-        """Given the drone's pose, the waypoint to command now."""
+        """Given the drone's pose, the waypoint to command now (a non-finite pose, a bad
+        mocap sample, advances nothing: the same waypoint is held)."""
+        if not np.isfinite(np.asarray(drone, float)[:3]).all():
+            return self.waypoints[self.index]
         while True:
             last = self.index == len(self.waypoints) - 1
             if np.linalg.norm(np.asarray(drone)[:3] - self.waypoints[self.index, :3]) >= (

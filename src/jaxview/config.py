@@ -295,6 +295,14 @@ class Config:
         cost_map_resolution: int = 500,
         **fields: Any,
     ) -> None:
+        for name, given in (("cost", cost), ("search", search), ("pd", pd), ("bank", bank), ("rates", rates)):
+            if given is not None and not isinstance(given, SECTIONS[name]):
+                raise ValueError(
+                    f"config: {name} must be a {SECTIONS[name].__name__}, got {type(given).__name__} "
+                    f"(a section's fields may also be given by name: Config(w1=60))"
+                )
+        if "camera" in fields and not isinstance(fields["camera"], Camera):
+            raise ValueError(f"config: camera must be a jaxview.camera.Camera, got {type(fields['camera']).__name__}")
         sections = {
             "cost": cost or CostParams(),
             "search": search or SearchParams(),
@@ -401,6 +409,8 @@ class Config:
                 for name, v in value.items():
                     if FIELD_SECTION.get(name) != key:
                         raise ValueError(f"{source}: unknown config key {key}.{name}")
+                    if name in changes:
+                        raise ValueError(f"{source}: {key}.{name} is given twice (flat and in {key!r})")
                     changes[name] = _coerce(key, name, v, source)
             elif key == "cost_map_resolution":
                 changes[key] = _coerce(None, key, value, source)
@@ -413,6 +423,8 @@ class Config:
                     flat.append(f"{key} (no longer used, ignored)")
                     continue
                 flat.append(f"{key} -> {section}.{name}")
+                if name in changes:  # also given in its section (or the other way round, below)
+                    raise ValueError(f"{source}: {section}.{name} is given twice (as {key!r} and in {section!r})")
                 changes[name] = _coerce(section, name, value, source)
             else:
                 raise ValueError(f"{source}: unknown config key(s) [{key!r}]")
@@ -434,8 +446,8 @@ class Config:
     @classmethod
     def load_yaml(cls, path: str | Path) -> Config:
         """A config file (bounded YAML, see `jaxview.validate`); errors name the file and the field."""
-        data = read_yaml(Path(path), "config", ValueError) or {}
-        return cls.from_dict(data, source=str(path))
+        data = read_yaml(Path(path), "config", ValueError)
+        return cls.from_dict({} if data is None else data, source=str(path))  # an empty file: the defaults
 
 
 def _section_fields(section_cls: type) -> list[str]:

@@ -66,7 +66,8 @@ class Planes:
 
     def check(self) -> Planes:
         """``self`` if every row is finite and every real plane (``mask``) has unit ``normal``
-        and ``u`` (within 1e-3; ``v`` within 3e-3) and positive half sizes; else a SceneError naming the row
+        and ``u`` (within 1e-3; ``v`` within 3e-3), the three mutually perpendicular (within
+        3e-3), and positive half sizes; else a SceneError naming the row
         (such a row gives NaN costs, or a plane the kernels silently ignore)."""
         arrays = {f.name: np.asarray(getattr(self, f.name)) for f in dataclasses.fields(self) if f.name != "mask"}
         mask = np.asarray(self.mask, bool).reshape(-1)
@@ -81,6 +82,11 @@ class Planes:
             off = mask & (np.abs(np.linalg.norm(arrays[name], axis=1) - 1.0) > tol)
             if off.any():
                 raise SceneError(f"planes: row {int(np.argmax(off))}: {name} is not a unit vector")
+        # and mutually perpendicular (u along the normal, or a v left over from another u, is no frame)
+        for a, b in (("normal", "u"), ("normal", "v"), ("u", "v")):
+            skew = mask & (np.abs(np.sum(arrays[a] * arrays[b], axis=1)) > 3e-3)
+            if skew.any():
+                raise SceneError(f"planes: row {int(np.argmax(skew))}: {a} and {b} are not perpendicular")
         small = mask & ~((arrays["half_size"] > 0).all(axis=1) & (arrays["half_thickness"] > 0))
         if small.any():
             raise SceneError(f"planes: row {int(np.argmax(small))}: half sizes must be positive")

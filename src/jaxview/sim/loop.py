@@ -170,7 +170,10 @@ def run_sim(
         search_every = int(round(cfg.rates.local_hz / cfg.rates.global_hz))
         judge_every = max(1, int(round(cfg.rates.local_hz / judge_hz)))
         ctrl_per_tick = cfg.rates.control_hz / cfg.rates.local_hz
-        n_ticks = len(goals_p) if max_seconds is None else min(len(goals_p), int(max_seconds * cfg.rates.local_hz))
+        # at least one tick: a --max-seconds shorter than a tick (0.005 s) still gives metrics
+        n_ticks = (
+            len(goals_p) if max_seconds is None else min(len(goals_p), max(1, int(max_seconds * cfg.rates.local_hz)))
+        )
         # the arm's k-th IK tick goes to goal min(k, last); it pauses while the drone moves, so at most
         # n_ticks of them, computed ahead in one scan
         follow = np.minimum(np.arange(n_ticks), len(goals_p) - 1)
