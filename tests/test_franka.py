@@ -333,3 +333,31 @@ def test_franky_connection_failures_are_clear_and_bounded(gate):
         silent.close()  # resets the pending connection: libfranka's connect thread ends
     err.value.worker.join(5.0)
     assert not err.value.worker.is_alive()
+
+
+# --------------------------------------------------------------------------- the hardware YAML
+def test_hardware_config_needs_the_arms_host_and_bounds_its_timeouts():
+    """Fault: ``franka: {kind: bridge}`` was accepted with host None: the first command raised
+    TypeError deep in the bridge, and with no peer it trusted joint states from any sender.
+    And ``tello.response_timeout_s: 1e9`` passed: djitellopy would wait that long on a silent drone."""
+    from jaxview.hw.config import FrankaSection, HardwareConfig, HardwareConfigError
+
+    for kind in ("bridge", "libfranka"):
+        needs_host = f"lab.yaml: franka: field franka.host is required for kind {kind}"
+        with pytest.raises(HardwareConfigError, match=needs_host):
+            HardwareConfig.from_dict({"franka": {"kind": kind}}, "lab.yaml")
+        with pytest.raises(HardwareConfigError, match="franka.host"):
+            HardwareConfig().replace(franka=FrankaSection(kind=kind)).checked("the command line")
+    hw = HardwareConfig.from_dict({"franka": {"kind": "bridge", "host": "172.16.0.2"}})
+    assert (hw.franka.host, hw.franka.port) == ("172.16.0.2", 5006)
+    assert HardwareConfig.from_dict({"franka": {"kind": "dry_run"}}).franka.host is None  # needs none
+    for doc, field in (
+        ({"tello": {"response_timeout_s": 1e9}}, "response_timeout_s"),
+        ({"tello": {"response_timeout_s": 0}}, "response_timeout_s"),
+        ({"duration_s": 1e9}, "duration_s"),
+        ({"mocap": {"rigid_body": 2**40}}, "rigid_body"),
+        ({"operator": {"port": 70000}}, "port"),
+    ):
+        with pytest.raises(HardwareConfigError, match=rf"field '{field}' must be"):
+            HardwareConfig.from_dict(doc, "lab.yaml")
+    assert HardwareConfig.from_dict({"tello": {"response_timeout_s": 10}}).tello.response_timeout_s == 10.0

@@ -212,6 +212,37 @@ def test_operator_input_messages():
         out.twist[0] = 1.0  # read-only
 
 
+def test_udp_twists_beyond_the_gamepads_bounds_are_refused():
+    """Fault: a UDP twist had no magnitude limit: {"twist": [1e6, 0, 0, 0, 0, 0]} moved the
+    arm's goal 10 km in one 0.01 s tick (1e300: 1e298 m, for good). Now refused (counted) beyond
+    the gamepad's own full-deflection bounds, which every gamepad twist stays within."""
+    import socket
+
+    from jaxview.hw.gamepad import MAX_SCALE
+    from jaxview.hw.teleop_udp import MAX_ANGULAR_RADPS, MAX_LINEAR_MPS, UdpOperator, parse_message
+
+    assert (MAX_LINEAR_MPS, MAX_ANGULAR_RADPS) == (MAX_SCALE["v"], MAX_SCALE["w"])
+    v, w = MAX_LINEAR_MPS, MAX_ANGULAR_RADPS
+    for twist in ([1e6, 0, 0, 0, 0, 0], [1e300, 0, 0, 0, 0, 0], [0, -v * 1.01, 0, 0, 0, 0], [0, 0, 0, 0, 0, w + 0.1]):
+        assert parse_message(json.dumps({"twist": twist, "select": True}).encode()) is None, twist
+    full = OperatorInput([v, -v, v, w, -w, w], "drone")  # a mapping at its largest scales, sticks full
+    parsed = parse_message(json.dumps(full.to_teleop_messages()[0]).encode())
+    assert parsed is not None and parsed[0].tolist() == [v, -v, v, w, -w, w]
+    op = UdpOperator(0)  # loopback, an ephemeral port
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        tx.sendto(b'{"twist": [1e6, 0, 0, 0, 0, 0]}', ("127.0.0.1", op.port))
+        tx.sendto(b'{"twist": [0.1, 0, 0, 0, 0, 0.2]}', ("127.0.0.1", op.port))
+        deadline = time.monotonic() + 2.0
+        while op.twist[0] == 0 and time.monotonic() < deadline:
+            op.poll()
+            time.sleep(0.005)
+        assert op.twist.tolist() == [0.1, 0, 0, 0, 0, 0.2] and op.rejected == 1
+    finally:
+        op.close()
+        tx.close()
+
+
 def test_input_events_without_pygame():
     m = InputMapper()
     m.update(REST)

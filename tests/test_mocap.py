@@ -441,6 +441,84 @@ def test_natnet_frames_are_byte_exact_and_decode():
     assert parse_server_info(server_info_payload()[:264]).clock_hz == 0
 
 
+def counted_frame(version=(4, 1), stamps=True, **lies):
+    """A whole NAT_FRAMEOFDATA with one item in every section and every nested count (marker set,
+    legacy marker, rigid body 7, skeleton, asset (4.1+), labeled marker, force plate, device);
+    ``lies`` sets a count by name to another number, the items left as they are. ``stamps=False``:
+    a zero suffix (so a parser that reads it as counts reads small ones)."""
+
+    def count(name, real):
+        return struct.pack("<I", lies.get(name, real))
+
+    def sec(name, items):
+        body = b"".join(items)
+        return count(name, len(items)) + (struct.pack("<I", len(body)) if version >= (4, 1) else b"") + body
+
+    marker = struct.pack("<3f", 0.0, 0.0, 0.0)
+    labeled = struct.pack("<I3ffhf", 0x10001, 0.0, 0.0, 0.0, 0.0, 0, 0.0)
+    home = rigid_body(9, (0, 0, 0), (0, 0, 0, 1))
+    payload = struct.pack("<I", 42)
+    payload += sec("marker_sets", [b"drone\0" + count("set_markers", 1) + marker])
+    payload += sec("markers", [marker])
+    payload += sec("rigid_bodies", [rigid_body(7, (0.25, -0.5, 1.0), (0, 0, S30, C30))])
+    payload += sec("skeletons", [struct.pack("<I", 5) + count("skeleton_bodies", 1) + home])
+    if version >= (4, 1):
+        asset = struct.pack("<I", 6) + count("asset_bodies", 1) + home + count("asset_markers", 1) + labeled
+        payload += sec("assets", [asset])
+    payload += sec("labeled_markers", [labeled])
+    for name in ("plate", "device"):
+        item = struct.pack("<I", 8) + count(f"{name}_channels", 1) + count(f"{name}_samples", 2) + bytes(8)
+        payload += sec(f"{name}s", [item])
+    ticks = round(99.0 * CLOCK_HZ) if stamps else 0
+    payload += struct.pack("<IIdQQQh", 0, 0, 12.25 if stamps else 0.0, ticks, ticks and ticks + 20_000, ticks, 0)
+    return packet(7, payload)
+
+
+COUNTS = ["marker_sets", "set_markers", "markers", "rigid_bodies", "skeletons", "skeleton_bodies", "assets"]
+COUNTS += ["asset_bodies", "asset_markers", "labeled_markers", "plates", "plate_channels", "plate_samples"]
+COUNTS += ["devices", "device_channels", "device_samples"]
+
+
+@needs_natnet
+@pytest.mark.parametrize("version", [(3, 0), (4, 1)])
+def test_natnet_frame_walk_reads_what_natnet_reads(version):
+    import natnet
+
+    data = counted_frame(version)
+    s = parse_frame(data, (*version, 0, 0), CLOCK_HZ, 7)
+    assert (s.body_id, s.frame, s.tracking_valid) == (7, 42, True) and s.t_capture == pytest.approx(99.0)
+    np.testing.assert_allclose(s.quaternion, [0, 0, S30, C30], atol=1e-7)
+    buffer = natnet.PacketBuffer(data)  # natnet's own walker (native sizes: right on 64-bit Linux)
+    buffer.pointer = 4
+    reference = natnet.DataFrame.read_from_buffer(buffer, natnet.Version(*version))
+    assert len(reference.skeletons) == len(reference.force_plates) == len(reference.devices) == 1
+    assert [b.id_num for b in reference.rigid_bodies] == [s.body_id]
+    assert reference.suffix.stamp_camera_mid_exposure == round(99.0 * CLOCK_HZ) and reference.suffix.timestamp == 12.25
+    with pytest.raises(Rejected, match="unsupported NatNet version"):
+        parse_frame(data, (2, 9, 0, 0), CLOCK_HZ, 7)
+
+
+@needs_natnet
+@pytest.mark.parametrize("name", COUNTS)
+def test_natnet_counts_past_the_packet_are_refused_at_once(name):
+    """Fault: one 82-byte frame whose force plate said 30 million samples made natnet build a
+    format of that many "f" (cached by the buffer): seconds and ~1 GB per datagram, for good.
+    Every count in the frame is now checked against the bytes left before anything is read."""
+    import tracemalloc
+
+    version = (3, 0) if name == "plate_samples" else (4, 1)  # 3.0: the layout of the report
+    lie = 1_000_000 if name.endswith("_samples") else 0xFFFFFFFF
+    data = counted_frame(version, stamps=False, **{name: lie})
+    tracemalloc.start()
+    try:
+        with pytest.raises(Rejected, match="malformed frame"):
+            parse_frame(data, (*version, 0, 0), CLOCK_HZ, 7)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 64_000, f"{peak} bytes allocated to refuse a {len(data)}-byte frame"
+
+
 class FakeMotive:
     """A NatNet server on loopback: answers NAT_CONNECT with NAT_SERVERINFO, counts keep-alives, and
     streams frames to the client (unicast: to the socket that connected) or to a multicast group on lo."""

@@ -5,7 +5,9 @@ One file replaces the run script's long command line (``python -m jaxview.hw.run
 annotated example (a relative ``mocap.calibration`` is read beside it) and
 ``--sim`` runs the same file's settings against simulated twins. Every section
 and field is optional (the defaults are below); an unknown key, a wrong type, a
-non-finite or out-of-range number is refused with the file and the field named.
+non-finite or out-of-range number is refused with the file and the field named
+(``duration_s`` at most 1 h, ``tello.response_timeout_s`` at most 10 s), and so is a
+``franka`` of kind bridge or libfranka without its ``host``.
 
 .. code-block:: yaml
 
@@ -15,7 +17,7 @@ non-finite or out-of-range number is refused with the file and the field named.
     restarts: 128                 # global-search restarts per 5 Hz call
     tello: {host: 192.168.10.1, port: 8889, response_timeout_s: 2.0, video: false}
     mocap: {kind: udp, host: 0.0.0.0, port: 5005, peer: 192.168.10.50}   # or kind: natnet
-    franka: {kind: none}          # none | bridge | libfranka | dry_run
+    franka: {kind: none}          # none | bridge | libfranka | dry_run (bridge, libfranka: host required)
     operator: {kind: udp, port: 5007}   # none | udp | gamepad (with an optional mapping)
     rc: {per_mps_h: 100, per_mps_v: 100, per_radps: 50}   # rc integers per m/s, rad/s
     safety: {command_hover_s: 0.1, command_land_s: 1.0, drone_silent_s: 0.5, min_battery_pct: 15}
@@ -59,7 +61,7 @@ class MocapSection:
 @dataclasses.dataclass(frozen=True)
 class FrankaSection:
     kind: str = "none"  # none: the arm held at the scene's q0 | bridge | libfranka | dry_run
-    host: str | None = None  # the robot (libfranka) or its UDP bridge
+    host: str | None = None  # the robot (libfranka) or its UDP bridge: required for those kinds
     port: int = 5006  # the bridge's port
     listen_port: int = 5006  # where the bridge's joint states arrive
 
@@ -87,6 +89,15 @@ KINDS = {
     "mocap": ("udp", "natnet"),
     "franka": ("none", "bridge", "libfranka", "dry_run"),
     "operator": ("none", "udp", "gamepad"),
+}
+# fields a kind cannot run without: {section: {field: {kind: what the field is}}}
+NEEDS = {
+    "franka": {
+        "host": {
+            "bridge": "the bridge's address; only its joint states are accepted",
+            "libfranka": "the robot's FCI address",
+        }
+    },
 }
 
 
@@ -127,11 +138,18 @@ def load_hardware_config(path: str | Path) -> HardwareConfig:
     return hw
 
 
+MAX_DURATION_S = 3600.0  # a Tello flies ~13 min on a battery: a longer run is a typo
+MAX_RESPONSE_TIMEOUT_S = 10.0  # djitellopy waits this long on a silent drone for each command's answer
+MAX_RIGID_BODY = 2**32 - 1  # NatNet rigid-body ids are u32
+
 _RANGES = {
     "port": (1, 65535),
     "listen_port": (0, 65535),
     "restarts": (1, validate.MAX_RESTARTS),
     "heartbeat_s": (0, 5.0),
+    "duration_s": (0, MAX_DURATION_S),
+    "response_timeout_s": (0, MAX_RESPONSE_TIMEOUT_S),
+    "rigid_body": (0, MAX_RIGID_BODY),
     # the rc calibration: the config's own pd bounds (rc integers per m/s or rad/s)
     **{k: (0, 1000.0) for k in ("per_mps_h", "per_mps_v", "per_radps")},
 }
@@ -181,6 +199,10 @@ def _build(cls, data: Any, where: str, section: str | None = None):
     if name_kinds := KINDS.get(section):
         if kw.get("kind", cls().kind) not in name_kinds:
             raise HardwareConfigError(f"{where}: kind must be one of {name_kinds}, got {kw.get('kind')!r}")
+    for field, kinds in NEEDS.get(section, {}).items():
+        kind = kw.get("kind", cls().kind)
+        if kind in kinds and kw.get(field, getattr(cls(), field)) is None:
+            raise HardwareConfigError(f"{where}: field {section}.{field} is required for kind {kind} ({kinds[kind]})")
     try:
         return cls(**kw)
     except ValueError as exc:  # SafetyLimits' own checks

@@ -8,9 +8,17 @@ writes the same ones): ``{"twist": [vx, vy, vz, wx, wy, wz], "frame": "drone"}``
 `UdpOperator.poll()` drains the socket without blocking and returns one
 `OperatorInput` (the newest twist, every action in order). A twist holds for
 ``hold_s`` (0.2 s) after its datagram, then is zero: a sender that dies stops
-the arm instead of driving it on. Malformed datagrams, non-finite twists, unknown
-frames and foreign senders are counted in
-``rejected`` and ignored, never raised.
+the arm instead of driving it on. Malformed datagrams, non-finite twists, twists
+beyond `MAX_LINEAR_MPS` / `MAX_ANGULAR_RADPS`, unknown frames and foreign senders
+are counted in ``rejected`` and ignored, never raised.
+
+Twist limits: each linear component at most `MAX_LINEAR_MPS` (2.0 m/s) and each
+angular one at most `MAX_ANGULAR_RADPS` (6.0 rad/s) in magnitude, the gamepad's own
+full-deflection bounds (`jaxview.hw.gamepad.MAX_SCALE`), so every twist a gamepad's
+mapping can produce (``to_teleop_messages``) passes. Beyond them (the Panda's
+end effector tops out near 1.7 m/s and 2.5 rad/s) a twist is a sender's bug or a
+hostile datagram: one 0.01 s tick of 1e6 m/s would put the arm's goal 10 km away.
+The datagram is refused whole (its actions too), not clipped.
 
 With ``heartbeat_s`` (the hardware YAML's ``operator.heartbeat_s``; off by default, as
 the protocol has no rate), the link counts as lost once a sender that was heard has
@@ -30,7 +38,7 @@ import time
 
 import numpy as np
 
-from jaxview.hw.gamepad import OperatorInput
+from jaxview.hw.gamepad import MAX_SCALE, OperatorInput
 from jaxview.teleop import FRAMES
 
 log = logging.getLogger("jaxview.hw.teleop_udp")
@@ -38,6 +46,8 @@ log = logging.getLogger("jaxview.hw.teleop_udp")
 MAX_DATAGRAM = 4096
 MAX_PER_POLL = 256  # datagrams read per poll
 RECV_BUFFER = 1 << 20  # bytes asked of the kernel for the socket's queue
+MAX_LINEAR_MPS = MAX_SCALE["v"]  # |vx|, |vy|, |vz| (m/s) at most: the gamepad's bound
+MAX_ANGULAR_RADPS = MAX_SCALE["w"]  # |wx|, |wy|, |wz| (rad/s) at most: the gamepad's bound
 
 
 def parse_message(data: bytes) -> tuple[np.ndarray | None, str | None, list[str]] | None:
@@ -56,6 +66,8 @@ def parse_message(data: bytes) -> tuple[np.ndarray | None, str | None, list[str]
         if "twist" in msg:
             twist = np.array([float(v) for v in msg["twist"]], float)
             if twist.shape != (6,) or not np.all(np.isfinite(twist)):
+                return None
+            if np.abs(twist[:3]).max() > MAX_LINEAR_MPS or np.abs(twist[3:]).max() > MAX_ANGULAR_RADPS:
                 return None
             frame = msg.get("frame", "base")
             if frame not in FRAMES:
