@@ -125,3 +125,33 @@ def test_plane_corners_and_v_axis():
     assert corners.shape == (4, 3)
     np.testing.assert_allclose(corners.mean(0), p.center)
     assert math.isclose(p.area, 2.0)
+
+
+def test_plane_clearance_against_a_dense_sampling_of_each_rectangle(panel_scene):
+    from jaxview.scene import plane_clearance
+
+    rng = np.random.default_rng(0)
+    points = rng.uniform([-1.5, -1.5, 0.0], [1.5, 1.5, 1.8], size=(200, 3))
+    ab = np.stack(np.meshgrid(np.linspace(-0.5, 0.5, 101), np.linspace(-0.5, 0.5, 101)), -1).reshape(-1, 2)
+    brute = np.full(len(points), np.inf)
+    for p in panel_scene.planes:
+        samples = np.asarray(p.center) + np.outer(ab[:, 0] * p.size[0], p.u) + np.outer(ab[:, 1] * p.size[1], p.v)
+        d = np.linalg.norm(points[:, None] - samples[None], axis=-1).min(axis=1)
+        brute = np.minimum(brute, d)
+    got = plane_clearance(panel_scene, points)
+    assert np.all(got <= brute + 1e-9) and np.all(brute - got <= 0.02)  # the grid's spacing: 1-3 cm
+
+
+def test_a_scene_from_a_scan_gets_an_open_drone_start(panel_scene):
+    """A scan says nothing of the drone, and the default start (1, 0, 0.5) lay 5 cm behind a
+    scanned front panel (a review): `open_start` picks one clear of every plane and the arm."""
+    import dataclasses
+
+    from jaxview.scene import ARM_REACH_M, open_start, plane_clearance
+
+    scene = dataclasses.replace(panel_scene, drone_start=(1.0, 0.0, 0.5, math.pi))
+    x, y, z, yaw = open_start(scene)
+    assert plane_clearance(scene, [(x, y, z)])[0] >= 0.5
+    assert math.hypot(x, y) >= ARM_REACH_M and 0.5 <= z <= 1.5
+    assert math.cos(yaw - math.atan2(-y, -x)) == pytest.approx(1.0)  # facing the arm's base
+    assert plane_clearance(scene, [scene.drone_start[:3]])[0] < 0.5

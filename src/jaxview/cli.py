@@ -248,6 +248,7 @@ def cmd_planes(args) -> int:
             sensor=args.sensor,
             progress=lambda f: bar.update(job, completed=f),
         )
+    scene = _with_drone_start(scene, args.drone_start)
     with atomic_file(out, args.force) as tmp:
         scene.save(tmp)
     table = Table(title=f"{len(scene.planes)} planes from {len(points)} points -> {out}")
@@ -272,6 +273,20 @@ def cmd_planes(args) -> int:
         if args.rrd:
             print(f"wrote {args.rrd}")
     return 0
+
+
+def _with_drone_start(scene, given):
+    """The scene with ``--drone-start`` (m, rad), or, since a scan says nothing of it, the open
+    point `jaxview.scene.open_start` picks (the default start may lie behind a scanned wall)."""
+    import dataclasses
+
+    from jaxview.scene import open_start, plane_clearance
+
+    start = tuple(float(v) for v in given) if given else open_start(scene)
+    clear = float(plane_clearance(scene, [start[:3]])[0])
+    how = "given" if given else "picked: 0.5 m or more from every plane, outside the arm's reach"
+    print(f"drone start {[round(v, 2) for v in start]} ({how}; {clear:.2f} m from the nearest plane)")
+    return dataclasses.replace(scene, drone_start=start)
 
 
 def cmd_replay(args) -> int:
@@ -518,6 +533,13 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument(
         "--sensor", type=_bounded(float, -1000.0, 1000.0), nargs=3, default=(0.0, 0.0, 1.0), help="scan origin (m)"
+    )
+    p.add_argument(
+        "--drone-start",
+        type=_bounded(float, -1000.0, 1000.0),
+        nargs=4,
+        metavar=("X", "Y", "Z", "YAW"),
+        help="the scene's drone start (m, rad); default: an open point near the arm (jaxview.scene.open_start)",
     )
     _viewer_flags(p, "write a rerun recording of the cloud coloured by plane (--rrd: the same)", rrd=True)
     _force(p)

@@ -143,6 +143,48 @@ class Scene:
         Path(path).write_text(yaml.safe_dump(_flow_lists(self.to_dict()), sort_keys=False, width=120))
 
 
+ARM_REACH_M = 0.9  # a start this far from the arm's base axis stays clear of a Panda's reach (855 mm)
+
+
+def plane_clearance(scene: Scene, points) -> np.ndarray:
+    """(N,) distance (m) from each point (N, 3) to the nearest plane rectangle (inf without planes)."""
+    pts = np.atleast_2d(np.asarray(points, float))
+    out = np.full(len(pts), np.inf)
+    for plane in scene.planes:
+        c = plane.plane_coordinates(pts)
+        a = np.clip(c[:, 0], -plane.size[0] / 2, plane.size[0] / 2)
+        b = np.clip(c[:, 1], -plane.size[1] / 2, plane.size[1] / 2)
+        out = np.minimum(out, np.sqrt((c[:, 0] - a) ** 2 + (c[:, 1] - b) ** 2 + c[:, 2] ** 2))
+    return out
+
+
+def open_start(
+    scene: Scene, spacing: float = 0.1, heights: tuple[float, float] = (0.5, 1.5), clearance: float = 0.5
+) -> tuple:
+    """A drone start [x, y, z, yaw] (m, rad) for a scene that has none (one made from a scan):
+    the point of a ``spacing`` grid over the workspace, at ``heights`` (m, clipped to it) and
+    outside the arm's reach from its base axis (`ARM_REACH_M`): the one nearest the arm among
+    those ``clearance`` (m) or more from every plane (else the one farthest from the planes),
+    facing the arm's base. The workspace's centre if no point is outside the reach."""
+    lo, hi = np.asarray(scene.workspace_min, float), np.asarray(scene.workspace_max, float)
+    z_lo, z_hi = max(lo[2], heights[0]), min(hi[2], heights[1])
+    axes = [np.arange(lo[0], hi[0] + 1e-9, spacing), np.arange(lo[1], hi[1] + 1e-9, spacing)]
+    axes.append(np.arange(z_lo, z_hi + 1e-9, spacing) if z_hi >= z_lo else np.array([(lo[2] + hi[2]) / 2]))
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+    grid = grid[np.hypot(grid[:, 0], grid[:, 1]) >= ARM_REACH_M]
+    if len(grid) == 0:
+        p = (lo + hi) / 2
+    else:
+        d = plane_clearance(scene, grid)
+        clear = d >= clearance
+        if clear.any():
+            near = np.linalg.norm(grid[clear] - [0.0, 0.0, heights[0]], axis=1)
+            p = grid[clear][int(np.argmin(near))]
+        else:
+            p = grid[int(np.argmax(d))]
+    return (float(p[0]), float(p[1]), float(p[2]), float(math.atan2(-p[1], -p[0])))
+
+
 def _floats(v) -> list[float]:
     return [float(x) for x in v]
 

@@ -183,7 +183,10 @@ class SolveInfo:
 @pytree
 @dataclasses.dataclass(frozen=True)
 class Alternates:
-    """Alternate viewpoints, best first. Slots that could not be filled cost +inf."""
+    """Alternate viewpoints, best first, in a fixed number of slots (K, the search's ``k``, so
+    that the kernels keep one shape): slots that could not be filled cost +inf and repeat a
+    filled pose, and ``len`` counts them too; ``np.isfinite(alts.costs)`` marks the real ones
+    (`AlternateBank.update` skips the rest)."""
 
     poses: jax.Array  # (K, 4) [x, y, z, yaw]
     costs: jax.Array  # (K,) view + collision cost (terms c1..c7 and fov), lower is better
