@@ -284,3 +284,69 @@ def test_valid_cloud_layouts_the_header_checks_must_not_refuse(tmp_path):
     with zipfile.ZipFile(tmp_path / "bare.npz", "w") as zf:
         zf.writestr("points", buf.getvalue())  # a member without the .npy suffix
     np.testing.assert_allclose(load_cloud(tmp_path / "bare.npz"), xyz)
+
+
+XYZ_PLY = b"element vertex 3\nproperty float x\nproperty float y\nproperty float z\nend_header\n"
+
+
+@pytest.mark.parametrize(
+    ("fmt", "after_header", "match"),
+    [
+        # RPly aborts the process ("Line too long", then a buffer overflow) on the long comment
+        (b"ascii", b"comment " + b"ab " * 700 + b"\n", "header line"),
+        (b"binary_little_endian", b"", "truncated"),  # 500 vertices claimed, 100 held: 400 zero rows loaded
+    ],
+    ids=["long-line-after-fake-end", "truncated-binary-behind-fake-end"],
+)
+def test_a_comment_saying_end_header_does_not_end_the_header(tmp_path, fmt, after_header, match):
+    """The header ends at the first line that is ``end_header``: a ``comment end_header``
+    line before it does not hide the real header from the checks."""
+    head = b"ply\nformat " + fmt + b" 1.0\ncomment end_header\n" + after_header
+    if fmt == b"ascii":
+        body = XYZ_PLY + b"1 2 3\n4 5 6\n7 8 9\n"
+    else:
+        body = XYZ_PLY.replace(b"vertex 3", b"vertex 500") + np.ones((100, 3), "<f4").tobytes()
+    path = tmp_path / "fake_end.ply"
+    path.write_bytes(head + body)
+    with pytest.raises(CloudError, match=match) as err:
+        load_cloud(path)
+    assert str(path) in str(err.value)
+    ok = tmp_path / "ok.ply"  # the same comment in a sound file is just a comment
+    ok.write_bytes(b"ply\nformat ascii 1.0\ncomment end_header\n" + XYZ_PLY + b"1 2 3\n4 5 6\n7 8 9\n")
+    np.testing.assert_allclose(load_cloud(ok), [[1, 2, 3], [4, 5, 6], [7, 8, 9]])
+
+
+PCD_HEAD = "FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 4\nHEIGHT 1\nPOINTS 4\nDATA ascii\n"
+
+
+@pytest.mark.parametrize(
+    ("name", "content", "match"),
+    [
+        # open3d: all 3 points, the rest of the row after 'abc' left as whatever memory held
+        ("word.ply", b"ply\nformat ascii 1.0\n" + XYZ_PLY + b"1 2 3\n4 abc 6\n7 8 9\n", "line 9: 'abc' is not a"),
+        # open3d: skips the short row, leaves the 4th point zero
+        ("short.pcd", (PCD_HEAD + "1 1 1\n2 2 2\n3 3\n4 4 4\n").encode(), "line 11: 2 values where the rows hold 3"),
+        ("short.xyz", b"1 1 1\n2 2\n3 3 3\n", "line 2: 2 values"),  # open3d: 2 points, the short row dropped
+        ("trunc.pts", b"1000\n1 1 1\n2 2 2\n3 3 3\n", "truncated"),  # open3d: 1000 points, 997 zeros
+        (
+            "noz.ply",
+            b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nend_header\n1 2\n4 5\n7 8\n",
+            "property z, got none",
+        ),  # open3d: scrambled values
+        (  # open3d reads a binary float of SIZE 8 as 0: four zero points
+            "double.pcd",
+            PCD_HEAD.replace("SIZE 4 4 4", "SIZE 8 8 8").replace("ascii", "binary").encode()
+            + np.ones((4, 3), "<f8").tobytes(),
+            "SIZE 4",
+        ),
+    ],
+    ids=["ply-word", "pcd-short-row", "xyz-short-row", "pts-truncated", "ply-no-z", "pcd-binary-float64"],
+)
+def test_ascii_data_is_parsed_strictly_and_xyz_must_be_floats(tmp_path, name, content, match):
+    """A data row short of numbers, a word that is not one, fewer rows than declared, or no
+    float x/y/z is a CloudError naming the file and the line; open3d returned wrong points."""
+    path = tmp_path / name
+    path.write_bytes(content)
+    with pytest.raises(CloudError, match=match) as err:
+        load_cloud(path)
+    assert str(path) in str(err.value)

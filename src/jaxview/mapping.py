@@ -14,7 +14,8 @@ parameters). Normals point towards the sensor (free space).
 from __future__ import annotations
 
 import dataclasses
-import re
+import itertools
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -80,7 +81,12 @@ class MappingParams:
 
 # --------------------------------------------------------------------------- input
 def load_cloud(path: str | Path) -> np.ndarray:
-    """Read a cloud (.ply .pcd .xyz .pts via open3d, .npz/.npy via numpy) as (N, 3) float64."""
+    """Read a cloud as (N, 3) float64. ASCII files (.xyz, .pts, ASCII .ply and .pcd) are parsed
+    here, strictly: every data row holds the columns of numbers its header (or first row)
+    declares and there are as many rows as the header declares; binary .ply and .pcd are read
+    by open3d after their headers are checked against the file size, and must give the declared
+    number of points; .npz/.npy by numpy. Anything else is a `CloudError` naming the file and
+    the problem (open3d alone returns zeros, leftovers or a partial cloud, or aborts)."""
     path = Path(path)
     if not path.is_file():
         raise CloudError(f"{path}: file not found")
@@ -94,15 +100,14 @@ def load_cloud(path: str | Path) -> np.ndarray:
         raise CloudError(f"{path}: {size} bytes is larger than the {MAX_CLOUD_BYTES} a cloud file may have")
     if suffix in (".npz", ".npy"):
         points = _load_numpy_cloud(path, suffix)
+    elif suffix == ".ply":
+        points = _load_ply(path, size)
+    elif suffix == ".pcd":
+        points = _load_pcd(path, size)
+    elif suffix == ".pts":
+        points = _load_pts(path)
     else:
-        import open3d as o3d
-
-        if suffix == ".ply":
-            _check_ply_header(path, size)
-        elif suffix == ".pcd":
-            _check_pcd_header(path, size)
-        pcd = o3d.io.read_point_cloud(str(path))
-        points = np.asarray(pcd.points, float)
+        points = _load_xyz(path)
     return validate_points(points, str(path))
 
 
@@ -138,109 +143,98 @@ def _check_npz_member_size(path: Path, archive, member: str) -> None:
         raise CloudError(f"{path}: {n // 3} points, more than the {MAX_CLOUD_POINTS} a cloud may have")
 
 
-PLY_MAX_LINE = 1000  # bytes: open3d's PLY reader (RPly) aborts the process on a header line of ~1 KiB
-PLY_MAX_WORD = 256  # bytes: RPly reads a longer ASCII number as 0 ("Word too long")
-PLY_MAX_HEADER = 65536  # bytes
+def _open3d_points(path: Path, expected: int) -> np.ndarray:
+    """A binary PLY or PCD read by open3d, which must give the ``expected`` points (on data it
+    cannot read it returns none, or keeps what it had read)."""
+    import open3d as o3d
+
+    points = np.asarray(o3d.io.read_point_cloud(str(path), print_progress=False).points, float)
+    if len(points) != expected:
+        raise CloudError(f"{path}: open3d read {len(points)} points where the header declares {expected}: corrupt data")
+    return points
 
 
-def _has_long_word(path: Path, n: int, chunk: int = 1 << 24) -> bool:
-    """Whether the file holds a run of ``n`` or more non-whitespace bytes (read in chunks)."""
-    pattern = re.compile(rb"\S{%d,}" % n)
-    tail = b""
+# ASCII data: rows of numbers -------------------------------------------------
+ROWS_CHUNK = 1 << 16  # lines parsed by one np.loadtxt call
+
+
+def _read_rows(
+    path: Path, start: int, line_no: int, rows: int, width: int | None, cols: list[int], skip: int = 0
+) -> np.ndarray:
+    """Columns ``cols`` of ``rows`` rows of numbers from byte ``start`` (line ``line_no``) on,
+    after ``skip`` non-blank lines; blank lines are skipped. Every row must hold ``width``
+    numbers (None: as many as the first row, at least 3). The caller has counted the lines."""
+    out, got = [], 0
     with open(path, "rb") as fh:
-        while block := fh.read(chunk):
-            if pattern.search(tail + block):
-                return True
-            tail = block[-n:]
-    return False
-
-
-def _check_ply_header(path: Path, size: int) -> None:
-    """Refuse a PLY that open3d's reader would crash on or misread: a header without
-    ``end_header`` in its first 64 KiB, a header line of `PLY_MAX_LINE` bytes or more (RPly
-    aborts the whole process on one: no exception to catch), in an ASCII file a number of
-    `PLY_MAX_WORD` bytes or more (read as 0), or a header that claims more vertices than the
-    file (or the cap) can hold."""
-    with open(path, "rb") as fh:
-        head = fh.read(PLY_MAX_HEADER)
-    end = head.find(b"end_header")
-    if end < 0:
-        raise CloudError(f"{path}: not a PLY file open3d can read: no end_header in its first {PLY_MAX_HEADER} bytes")
-    lines = head[:end].split(b"\n")
-    if max(len(line) for line in lines) >= PLY_MAX_LINE:
-        raise CloudError(f"{path}: a PLY header line of {PLY_MAX_LINE} bytes or more (open3d's reader aborts on it)")
-    text = any(line.split()[:2] == [b"format", b"ascii"] for line in lines)
-    if text and _has_long_word(path, PLY_MAX_WORD):
-        raise CloudError(f"{path}: an ASCII PLY number of {PLY_MAX_WORD} bytes or more (open3d's reader reads it as 0)")
-    elements = _ply_elements(path, lines)
-    claimed = next((count for name, count, *_ in elements if name == b"vertex"), 0)
-    if claimed > MAX_CLOUD_POINTS:
-        raise CloudError(f"{path}: PLY header claims {claimed} vertices, more than the {MAX_CLOUD_POINTS}-point cap")
-    data_start = end + len(b"end_header")
-    data_start += 2 if head[data_start : data_start + 2] == b"\r\n" else 1  # the line's end: \n or \r\n
-    if text:  # RPly reads numbers, whatever the lines: at least one per property of every item
-        numbers_held = _count_words(path, data_start)
-        needed = sum(count * properties for _, count, _, properties in elements)
-        if numbers_held < needed:
-            raise CloudError(
-                f"{path}: truncated PLY: its header claims {needed} numbers of data at least "
-                f"({claimed} vertices), the file holds {numbers_held}"
-            )
-    else:
-        needed = sum(count * least for _, count, least, _ in elements)
-        if needed > size - data_start:
-            raise CloudError(
-                f"{path}: truncated PLY: its header claims {claimed} vertices ({needed} bytes of data "
-                f"at least), the file holds {size - data_start}"
-            )
-
-
-PLY_TYPE_BYTES = {
-    **dict.fromkeys((b"char", b"uchar", b"int8", b"uint8"), 1),
-    **dict.fromkeys((b"short", b"ushort", b"int16", b"uint16"), 2),
-    **dict.fromkeys((b"int", b"uint", b"int32", b"uint32", b"float", b"float32"), 4),
-    **dict.fromkeys((b"double", b"float64"), 8),
-}
-
-
-def _ply_elements(path: Path, lines: list[bytes]) -> list[tuple[bytes, int, int, int]]:
-    """The header's elements as (name, count, least binary bytes per item, properties per
-    item): the bytes are the sum of its properties' sizes (a list counts its length field only)."""
-    elements: list[list] = []
-    for line in lines:
-        parts = line.split()
-        if parts[:1] == [b"element"]:
-            if len(parts) != 3:
-                raise CloudError(f"{path}: PLY header has a bad element line {line[:80]!r}")
+        fh.seek(start)
+        while skip > 0 and (line := fh.readline()):
+            line_no += 1
+            skip -= bool(line.strip())
+        while got < rows and (lines := list(itertools.islice(fh, min(ROWS_CHUNK, rows - got)))):
             try:
-                count = int(parts[2])
-            except ValueError:
-                raise CloudError(
-                    f"{path}: PLY header has a bad {parts[1].decode(errors='replace')} count {parts[2]!r}"
-                ) from None
-            if count < 0:
-                raise CloudError(f"{path}: PLY header has a negative element count {count}")
-            elements.append([parts[1], count, 0, 0])
-        elif parts[:1] == [b"property"] and elements:
-            kind = (parts[2:3] if parts[1:2] == [b"list"] else parts[1:2]) or [b""]  # a list: its length's type
-            if kind[0] not in PLY_TYPE_BYTES:
-                raise CloudError(f"{path}: PLY header has an unknown property type {kind[0]!r}")
-            elements[-1][2] += PLY_TYPE_BYTES[kind[0]]
-            elements[-1][3] += 1
-    return [tuple(e) for e in elements]
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", UserWarning)  # a chunk of blank lines "contained no data"
+                    block = np.loadtxt(lines, comments=None, ndmin=2, encoding="latin-1")
+            except ValueError as exc:
+                raise CloudError(_bad_row(path, lines, line_no, width, exc)) from None
+            if len(block):
+                if width is None:
+                    width = block.shape[1]
+                    if width < 3:
+                        raise CloudError(f"{path}: rows of {width} numbers; a point needs 3 (x y z)")
+                if block.shape[1] != width:
+                    raise CloudError(_bad_row(path, lines, line_no, width, None))
+                out.append(block[:, cols])
+                got += len(block)
+            line_no += len(lines)
+    if got != rows:
+        raise CloudError(f"{path}: {got} rows of numbers where its {rows} lines were counted")
+    return np.concatenate(out) if out else np.zeros((0, 3))
 
 
-def _count_words(path: Path, start: int, chunk: int = 1 << 24) -> int:
-    """Runs of non-whitespace bytes from byte ``start`` on, read in chunks."""
-    count, carry = 0, b""
+def _bad_row(path: Path, lines: list[bytes], line_no: int, width: int | None, exc: Exception | None) -> str:
+    """What is wrong with the first row of ``lines`` (from line ``line_no``) that is not ``width`` numbers."""
+    for i, line in enumerate(lines):
+        words = line.split()
+        if not words:
+            continue
+        width = width or len(words)
+        if len(words) != width:
+            return f"{path}: line {line_no + i}: {len(words)} values where the rows hold {width}"
+        for word in words:
+            if not _is_number(word):
+                return f"{path}: line {line_no + i}: {word[:40].decode('latin-1')!r} is not a number"
+    return f"{path}: unreadable numbers in lines {line_no}-{line_no + len(lines) - 1}: {exc}"
+
+
+def _is_number(word: bytes) -> bool:
+    try:
+        float(word)
+    except ValueError:
+        return False
+    return True
+
+
+def _words(path: Path, start: int, chunk: int = 1 << 22):
+    """Lists of the runs of non-whitespace bytes from byte ``start`` on, read in chunks."""
+    carry = b""
     with open(path, "rb") as fh:
         fh.seek(start)
         while block := fh.read(chunk):
             words = (carry + block).split()
-            ends_in_space = block[-1:].isspace()
-            count += len(words) if ends_in_space else max(len(words) - 1, 0)
-            carry = b"" if ends_in_space or not words else words[-1]
-    return count + (1 if carry else 0)
+            carry = b"" if block[-1:].isspace() or not words else words.pop()
+            yield words
+    if carry:
+        yield [carry]
+
+
+def _word_stats(path: Path, start: int) -> tuple[int, int]:
+    """The number of runs of non-whitespace bytes from byte ``start`` on, and the longest's length."""
+    count = longest = 0
+    for words in _words(path, start):
+        count += len(words)
+        longest = max(longest, max(map(len, words), default=0))
+    return count, longest
 
 
 def _count_lines(path: Path, start: int, chunk: int = 1 << 24) -> int:
@@ -254,60 +248,308 @@ def _count_lines(path: Path, start: int, chunk: int = 1 << 24) -> int:
     return count + (1 if tail.strip() else 0)
 
 
+def _check_row_count(path: Path, start: int, declared: int, what: str) -> None:
+    """The data lines from byte ``start`` on must be the ``declared`` count (``what`` says whose)."""
+    held = _count_lines(path, start)
+    if held < declared:
+        raise CloudError(f"{path}: truncated {what}: it declares {declared} points, the file holds {held} data lines")
+    if held > declared:
+        raise CloudError(f"{path}: {what} holds {held} data lines, more than the {declared} points it declares")
+
+
+def _load_xyz(path: Path) -> np.ndarray:
+    """An .xyz file: rows of numbers, x y z first (each row as many as the first)."""
+    rows = _count_lines(path, 0)
+    if rows > MAX_CLOUD_POINTS:
+        raise CloudError(f"{path}: {rows} lines, more points than the {MAX_CLOUD_POINTS}-point cap")
+    return _read_rows(path, 0, 1, rows, None, [0, 1, 2])
+
+
+def _load_pts(path: Path) -> np.ndarray:
+    """A .pts file: its point count on the first line, then that many rows of x y z [i [r g b]]."""
+    with open(path, "rb") as fh:
+        first = fh.readline(256)
+    words = first.split()
+    if len(words) != 1 or not words[0].isdigit() or not (first.endswith(b"\n") or len(first) < 256):
+        raise CloudError(f"{path}: a .pts file starts with its point count on a line of its own, got {first[:40]!r}")
+    count = int(words[0])
+    if count > MAX_CLOUD_POINTS:
+        raise CloudError(f"{path}: .pts header claims {count} points, more than the {MAX_CLOUD_POINTS}-point cap")
+    _check_row_count(path, len(first), count, ".pts")
+    return _read_rows(path, len(first), 2, count, None, [0, 1, 2])
+
+
+# PLY ---------------------------------------------------------------------------
+PLY_MAX_LINE = 1000  # bytes: open3d's PLY reader (RPly, LINESIZE 1024) aborts the process on a longer header line
+PLY_MAX_WORD = 256  # bytes: RPly reads a longer ASCII number as 0 ("Word too long")
+PLY_MAX_HEADER = 65536  # bytes
+PLY_FORMATS = (b"ascii", b"binary_little_endian", b"binary_big_endian")
+
+
+PLY_TYPE_BYTES = {
+    **dict.fromkeys((b"char", b"uchar", b"int8", b"uint8"), 1),
+    **dict.fromkeys((b"short", b"ushort", b"int16", b"uint16"), 2),
+    **dict.fromkeys((b"int", b"uint", b"int32", b"uint32", b"float", b"float32"), 4),
+    **dict.fromkeys((b"double", b"float64"), 8),
+}
+PLY_FLOAT_TYPES = (b"float", b"float32", b"double", b"float64")
+
+
+@dataclasses.dataclass
+class _PlyElement:
+    name: bytes
+    count: int
+    properties: list[tuple[bytes, bytes, bool]]  # (name, type (a list: its length's), is a list)
+
+    def least_bytes(self) -> int:
+        """Bytes of binary data per item at least (a list counts its length field only)."""
+        return sum(PLY_TYPE_BYTES[kind] for _, kind, _ in self.properties)
+
+
+def _check_ply_header(path: Path, size: int) -> tuple[bytes, int, int, list[_PlyElement]]:
+    """The header of a PLY: (format, the data's first byte, its line number, the elements).
+
+    Read line by line up to the first line that is ``end_header`` (a comment saying
+    ``end_header`` does not end it), it must be in the first 64 KiB, hold no line of
+    `PLY_MAX_LINE` bytes or more (RPly aborts the whole process on one: no exception to
+    catch), only known keywords and property types, and a vertex element with float or double
+    ``x``, ``y`` and ``z`` and at most `MAX_CLOUD_POINTS` items. A binary file must hold the
+    bytes its elements need and end its header where RPly starts reading the data."""
+    with open(path, "rb") as fh:
+        head = fh.read(PLY_MAX_HEADER)
+    lines, pos = [], 0
+    while True:
+        nl = head.find(b"\n", pos)
+        line = head[pos:] if nl < 0 else head[pos:nl]
+        if len(line) >= PLY_MAX_LINE:
+            raise CloudError(
+                f"{path}: a PLY header line of {PLY_MAX_LINE} bytes or more (open3d's reader aborts on it)"
+            )
+        if nl < 0 and not (line.strip() == b"end_header" and pos + len(line) == size):
+            raise CloudError(
+                f"{path}: not a PLY file open3d can read: no end_header line in its first {PLY_MAX_HEADER} bytes"
+            )
+        pos = len(head) if nl < 0 else nl + 1
+        if line.strip() == b"end_header":
+            break
+        lines.append(line)
+    data_start, line_no, end_line = pos, len(lines) + 2, line
+    if lines[:1] != [b"ply"] and lines[:1] != [b"ply\r"]:
+        raise CloudError(f"{path}: not a PLY file: its first line is {lines[0][:40] if lines else b''!r}, not 'ply'")
+    fmt = lines[1].split() if len(lines) > 1 else []
+    if len(fmt) != 3 or fmt[0] != b"format" or fmt[1] not in PLY_FORMATS or fmt[2] != b"1.0":
+        raise CloudError(
+            f"{path}: PLY header's second line must be 'format ascii|binary_little_endian|binary_big_endian 1.0', "
+            f"got {(lines[1] if len(lines) > 1 else b'')[:80]!r}"
+        )
+    elements = _ply_elements(path, lines[2:])
+    vertices = [e for e in elements if e.name == b"vertex"]
+    if len(vertices) != 1:
+        raise CloudError(f"{path}: a PLY header needs one vertex element, this one has {len(vertices)}")
+    vertex = vertices[0]
+    if vertex.count > MAX_CLOUD_POINTS:
+        raise CloudError(
+            f"{path}: PLY header claims {vertex.count} vertices, more than the {MAX_CLOUD_POINTS}-point cap"
+        )
+    kinds = {name: (b"list" if is_list else kind) for name, kind, is_list in vertex.properties}
+    for axis in (b"x", b"y", b"z"):
+        if kinds.get(axis) not in PLY_FLOAT_TYPES:
+            got = "none" if axis not in kinds else f"type {kinds[axis].decode(errors='replace')}"
+            raise CloudError(f"{path}: PLY vertices need a float or double property {axis.decode()}, got {got}")
+    if fmt[1] == b"ascii":
+        return fmt[1], data_start, line_no, elements
+    # RPly starts the binary data one byte after the word end_header (two if the 'ply' line ends in \r\n)
+    if end_line != (b"end_header\r" if lines[0].endswith(b"\r") else b"end_header"):
+        raise CloudError(
+            f"{path}: binary PLY's end_header line {end_line[:40]!r} is not 'end_header' ended as the 'ply' line "
+            "is (open3d's reader would read the data from the wrong byte)"
+        )
+    needed = sum(e.count * e.least_bytes() for e in elements)
+    if needed > size - data_start:
+        raise CloudError(
+            f"{path}: truncated PLY: its header claims {vertex.count} vertices ({needed} bytes of data "
+            f"at least), the file holds {size - data_start}"
+        )
+    return fmt[1], data_start, line_no, elements
+
+
+def _ply_elements(path: Path, lines: list[bytes]) -> list[_PlyElement]:
+    """The elements declared by a PLY header's lines after its format line."""
+    elements: list[_PlyElement] = []
+    for line in lines:
+        parts = line.split()
+        if not parts or parts[0] in (b"comment", b"obj_info"):
+            continue
+        if parts[0] == b"element":
+            if len(parts) != 3:
+                raise CloudError(f"{path}: PLY header has a bad element line {line[:80]!r}")
+            try:
+                count = int(parts[2])
+            except ValueError:
+                raise CloudError(
+                    f"{path}: PLY header has a bad {parts[1].decode(errors='replace')} count {parts[2]!r}"
+                ) from None
+            if count < 0:
+                raise CloudError(f"{path}: PLY header has a negative element count {count}")
+            elements.append(_PlyElement(parts[1], count, []))
+        elif parts[0] == b"property":
+            is_list = parts[1:2] == [b"list"]
+            if len(parts) != (5 if is_list else 3) or not elements:
+                raise CloudError(f"{path}: PLY header has a bad property line {line[:80]!r}")
+            kinds = parts[2:4] if is_list else parts[1:2]
+            for kind in kinds:
+                if kind not in PLY_TYPE_BYTES:
+                    raise CloudError(f"{path}: PLY header has an unknown property type {kind!r}")
+            elements[-1].properties.append((parts[-1], kinds[0], is_list))
+        else:
+            raise CloudError(f"{path}: PLY header has an unexpected line {line[:80]!r}")
+    return elements
+
+
+def _load_ply(path: Path, size: int) -> np.ndarray:
+    """A PLY's vertices: binary by open3d, ASCII parsed here, no number of `PLY_MAX_WORD` bytes
+    or more (as documented; RPly reads one as 0). RPly reads ASCII data as a stream of words,
+    whatever the lines: with one item a line (the usual layout) every vertex line must hold
+    its properties' numbers; otherwise the words must be exactly the header's numbers (a file
+    with list properties must hold one item a line)."""
+    fmt, start, line_no, elements = _check_ply_header(path, size)
+    vertex = next(e for e in elements if e.name == b"vertex")
+    if fmt != b"ascii":
+        return _open3d_points(path, vertex.count)
+    words, longest = _word_stats(path, start)
+    if longest >= PLY_MAX_WORD:
+        raise CloudError(f"{path}: an ASCII PLY number of {PLY_MAX_WORD} bytes or more (open3d's reader reads it as 0)")
+    names = [name for name, _, _ in vertex.properties]
+    cols = [names.index(axis) for axis in (b"x", b"y", b"z")]
+    width = len(names)
+    before = elements[: elements.index(vertex)]
+    items = sum(e.count for e in elements if e.properties)
+    skip_items = sum(e.count for e in before if e.properties)
+    if any(is_list for e in elements for _, _, is_list in e.properties):
+        if any(is_list for _, _, is_list in vertex.properties):
+            raise CloudError(f"{path}: an ASCII PLY vertex element with a list property is not supported")
+        held = _count_lines(path, start)
+        if held != items:
+            raise CloudError(
+                f"{path}: {'truncated PLY: ' if held < items else ''}its header declares {items} items "
+                f"({vertex.count} vertices), one a line, the file holds {held} data lines"
+            )
+        return _read_rows(path, start, line_no, vertex.count, width, cols, skip=skip_items)
+    needed = sum(e.count * len(e.properties) for e in elements)
+    if words != needed:
+        raise CloudError(
+            f"{path}: {'truncated PLY: ' if words < needed else ''}its header declares {needed} numbers of data "
+            f"({vertex.count} vertices), the file holds {words}"
+        )
+    if _count_lines(path, start) == items:
+        return _read_rows(path, start, line_no, vertex.count, width, cols, skip=skip_items)
+    return _read_ply_words(path, start, sum(e.count * len(e.properties) for e in before), vertex.count, width, cols)
+
+
+def _read_ply_words(path: Path, start: int, skip: int, count: int, width: int, cols: list[int]) -> np.ndarray:
+    """Columns ``cols`` of ``count`` vertices of ``width`` numbers, after ``skip`` numbers, from
+    the stream of words from byte ``start`` on (the caller has counted the words)."""
+    out, pending, pos, end = [], np.zeros(0), 0, skip + count * width
+    for words in _words(path, start):
+        lo, hi = max(skip - pos, 0), min(end - pos, len(words))
+        pos += len(words)
+        if lo >= hi:
+            continue
+        try:
+            values = np.concatenate([pending, np.array(words[lo:hi]).astype(float)])
+        except ValueError:
+            bad = next((w for w in words[lo:hi] if not _is_number(w)), b"?")
+            raise CloudError(f"{path}: PLY vertex value {bad[:40].decode('latin-1')!r} is not a number") from None
+        whole = len(values) // width * width
+        out.append(values[:whole].reshape(-1, width)[:, cols])
+        pending = values[whole:]
+    return np.concatenate(out) if out else np.zeros((0, 3))
+
+
+# PCD ---------------------------------------------------------------------------
 PCD_MAX_HEADER = 65536  # bytes (open3d takes any number of comment lines)
 
 
-def _check_pcd_header(path: Path, size: int) -> None:
-    """Refuse a PCD whose header claims more points than the cap or the file holds (open3d
-    allocates the claimed count first, then fills what it reads and leaves the rest as
-    zeros): ``POINTS`` against the ASCII data lines, the binary data's bytes (``SIZE`` x
-    ``COUNT`` per point), or a compressed block's sizes."""
+def _check_pcd_header(path: Path, size: int) -> tuple[int, bytes, int, int, int, list[int]]:
+    """The header of a PCD: (points, DATA kind, the data's first byte, its line number, numbers
+    a point, the columns of x y z). Refused: a header without ``DATA`` in its first 64 KiB,
+    fields without float ``x``, ``y`` and ``z`` (binary: float32, all open3d reads), SIZE, TYPE
+    or COUNT lines that do not match FIELDS, and more points than the cap or the file holds
+    (open3d allocates the claimed count first, then fills what it reads and leaves the rest as
+    zeros): binary data's bytes (``SIZE`` x ``COUNT`` per point), or a compressed block's sizes."""
     with open(path, "rb") as fh:
         head = fh.read(PCD_MAX_HEADER)
     fields: dict[bytes, list[bytes]] = {}
-    offset = 0
+    offset = lines = 0
     for line in head.split(b"\n"):
         offset += len(line) + 1
+        lines += 1
         parts = line.split()
         if not parts or parts[0].startswith(b"#"):
             continue
-        fields[parts[0].upper()] = parts[1:]
-        if parts[0].upper() == b"DATA":
+        key = parts[0].upper()
+        fields[b"FIELDS" if key == b"COLUMNS" else key] = parts[1:]
+        if key == b"DATA":
             break
     else:
         raise CloudError(f"{path}: not a PCD file open3d can read: no DATA line in its first {PCD_MAX_HEADER} bytes")
 
-    def ints(key: bytes) -> list[int]:
+    names = fields.get(b"FIELDS", [])
+
+    def per_field(key: bytes, default: list | None, integer: bool = True) -> list:
+        if key not in fields and default is not None:
+            return default
+        values = fields.get(key, [])
         try:
-            values = [int(v) for v in fields.get(key, [])]
+            values = [int(v) for v in values] if integer else values
         except ValueError:
             raise CloudError(f"{path}: PCD header has a bad {key.decode()} line {fields[key]!r}") from None
-        if not values or min(values) < 0:
-            raise CloudError(f"{path}: PCD header has no valid {key.decode()} line")
+        if not values or len(values) != len(names) or (integer and min(values) < 0):
+            raise CloudError(f"{path}: PCD header has no valid {key.decode()} line (one entry for each of FIELDS)")
         return values
 
-    points = ints(b"POINTS")[0] if b"POINTS" in fields else ints(b"WIDTH")[0] * ints(b"HEIGHT")[0]
+    def ints(key: bytes) -> int:
+        try:
+            value = int(fields.get(key, [b"-1"])[0])
+        except ValueError:
+            raise CloudError(f"{path}: PCD header has a bad {key.decode()} line {fields[key]!r}") from None
+        if value < 0:
+            raise CloudError(f"{path}: PCD header has no valid {key.decode()} line")
+        return value
+
+    points = ints(b"POINTS") if b"POINTS" in fields else ints(b"WIDTH") * ints(b"HEIGHT")
     if points > MAX_CLOUD_POINTS:
         raise CloudError(f"{path}: PCD header claims {points} points, more than the {MAX_CLOUD_POINTS}-point cap")
     data = (fields[b"DATA"] or [b""])[0].lower()
+    if data not in (b"ascii", b"binary", b"binary_compressed"):
+        raise CloudError(f"{path}: PCD DATA must be ascii, binary or binary_compressed, got {data!r}")
+    if not names:
+        raise CloudError(f"{path}: PCD header has no FIELDS line")
+    counts = per_field(b"COUNT", [1] * len(names))
+    types = per_field(b"TYPE", [b"F"] * len(names), integer=False)
+    sizes = per_field(b"SIZE", [4] * len(names) if data == b"ascii" else None)
+    cols = []
+    for axis in (b"x", b"y", b"z"):
+        if axis not in names:
+            raise CloudError(f"{path}: PCD header has no {axis.decode()} field (FIELDS {b' '.join(names)[:80]!r})")
+        i = names.index(axis)
+        if types[i].upper() != b"F" or counts[i] < 1 or (data != b"ascii" and sizes[i] != 4):
+            raise CloudError(
+                f"{path}: PCD field {axis.decode()} must be a float{'' if data == b'ascii' else ' of SIZE 4'}, "
+                f"got TYPE {types[i].decode(errors='replace')} SIZE {sizes[i]} COUNT {counts[i]}"
+            )
+        cols.append(sum(counts[:i]))
     held = size - offset
     if data == b"ascii":
-        lines_held = _count_lines(path, offset)
-        if lines_held < points:
-            raise CloudError(
-                f"{path}: truncated PCD: its header claims {points} points, the file holds {lines_held} lines"
-            )
-        return
-    sizes = ints(b"SIZE")
-    counts = ints(b"COUNT") if b"COUNT" in fields else [1] * len(sizes)
-    stride = sum(a * b for a, b in zip(sizes, counts, strict=False))
+        return points, data, offset, lines + 1, sum(counts), cols
+    stride = sum(a * b for a, b in zip(sizes, counts, strict=True))
     if data == b"binary":
         if points * stride > held:
             raise CloudError(
                 f"{path}: truncated PCD: its header claims {points} points ({points * stride} bytes), "
                 f"the file holds {held}"
             )
-    elif data == b"binary_compressed":
+    else:
         with open(path, "rb") as fh:
             fh.seek(offset)
             block = fh.read(8)
@@ -319,8 +561,16 @@ def _check_pcd_header(path: Path, size: int) -> None:
                 f"{path}: truncated or inconsistent PCD: its header claims {points} points ({points * stride} "
                 f"bytes), the compressed block {raw} bytes in {compressed}, the file holds {held - 8}"
             )
-    else:
-        raise CloudError(f"{path}: PCD DATA must be ascii, binary or binary_compressed, got {data!r}")
+    return points, data, offset, lines + 1, sum(counts), cols
+
+
+def _load_pcd(path: Path, size: int) -> np.ndarray:
+    """A PCD's points: binary by open3d, ASCII parsed here (``POINTS`` rows of its fields' numbers)."""
+    points, data, offset, line_no, width, cols = _check_pcd_header(path, size)
+    if data != b"ascii":
+        return _open3d_points(path, points)
+    _check_row_count(path, offset, points, "PCD")
+    return _read_rows(path, offset, line_no, points, width, cols)
 
 
 def validate_points(points: np.ndarray, where: str = "cloud") -> np.ndarray:
