@@ -487,6 +487,10 @@ def test_a_log_whose_arrays_would_decompress_to_gbs_is_refused_from_its_header(t
 
     with pytest.raises(ValueError, match="'command' holds 16000000 numbers"):
         characterize_log(path)
+    wide = tmp_path / "wide.npz"  # few elements of a wide dtype: 100 MB in one (a review of the check above)
+    np.savez_compressed(wide, t=np.zeros(1), command=np.zeros(1, "V100000000"), drone=np.zeros((1, 4)))
+    with pytest.raises(ValueError, match="'command' holds 100000000 bytes"):
+        characterize_log(wide)
 
 
 def test_a_truncated_recording_is_a_clear_error(tmp_path):
@@ -541,3 +545,13 @@ def test_a_transition_holds_its_waypoint_on_a_non_finite_pose():
     tr = Transition(np.array([[0.0, 0, 1, 0], [1.0, 0, 1, 0], [2.0, 0, 1, 0]]))
     np.testing.assert_array_equal(tr.advance(np.full(4, np.nan)), [0.0, 0, 1, 0])
     assert tr.index == 0 and not tr.done
+
+
+def test_a_non_finite_sensor_position_is_refused():
+    """extract_planes(sensor=(nan,)*3) oriented its normals at random, silently (a fault hunt)."""
+    from jaxview.mapping import extract_planes
+
+    pts = np.random.default_rng(0).uniform(-1, 1, (200, 3)) * [1, 1, 0]
+    for sensor in ((np.nan,) * 3, (0.0, 0.0), (0.0, np.inf, 1.0)):
+        with pytest.raises(CloudError, match="sensor position"):
+            extract_planes(pts, sensor=sensor)

@@ -377,7 +377,7 @@ def test_stale_mocap_hovers_then_lands(panel_scene, pilot):
     assert_fail_safe(f, hover=False)
     t_hover = f.first("rc 0 0 0 0", f.t_fault)
     assert t_hover - f.t_fault <= LIMITS.pose_hover_s + 0.1  # hover once the pose is 0.15 s old
-    assert "mocap" in f.summary["reason"]
+    assert "mocap" in f.summary["reason"] and "stood still" not in f.summary["reason"]  # the age rule landed it
 
 
 # --------------------------------------------------------------------------- shutdown
@@ -534,7 +534,7 @@ def test_replayed_frozen_pose_is_stale(panel_scene, pilot):
 
     f = fly(panel_scene, pilot, duration=6.0, inject=replay)
     assert_fail_safe(f, hover=False)
-    assert "mocap" in f.summary["reason"]
+    assert "mocap" in f.summary["reason"] and "stood still" not in f.summary["reason"]  # the age rule landed it
     assert f.summary["mocap_rejections"].get("replay", 0) > 50
 
 
@@ -568,6 +568,25 @@ def test_a_frozen_pose_at_rest_lands_on_still_time(panel_scene, pilot):
     assert_fail_safe(f, hover=False, land_s=2.0)
     faults = " ".join(f.summary["faults"])
     assert "stood still for 1.0" in faults, faults
+
+
+def test_a_frozen_pose_while_hovering_for_a_slow_planner_lands(panel_scene, pilot):
+    """Fault: the freeze while the supervisor hovers (a planner whose every tick takes 0.4 s, so
+    its commands arrive too old: hover, and land only after hover_land_s of it). The hover
+    branch counts the still time too: it lands 1 s into the freeze, not after 3 s of hover."""
+    slow, tick = slow_planner(pilot, 0.4)
+
+    def slow_and_frozen(run, twins):
+        slow(run, twins)
+        freeze_mocap(run, twins)
+
+    try:
+        f = fly(panel_scene, pilot, duration=8.0, inject=slow_and_frozen)
+    finally:
+        pilot.tick = tick
+    assert_fail_safe(f, land_s=2.0)
+    assert f.first("land", f.t_fault) - f.t_fault < LIMITS.hover_land_s  # the still time, not the long hover
+    assert "stood still for 1.0" in " ".join(f.summary["faults"]), f.summary
 
 
 def test_poses_alternating_0_3_m_apart_are_refused(panel_scene, pilot):

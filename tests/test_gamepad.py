@@ -225,6 +225,9 @@ def test_udp_twists_beyond_the_gamepads_bounds_are_refused():
     v, w = MAX_LINEAR_MPS, MAX_ANGULAR_RADPS
     for twist in ([1e6, 0, 0, 0, 0, 0], [1e300, 0, 0, 0, 0, 0], [0, -v * 1.01, 0, 0, 0, 0], [0, 0, 0, 0, 0, w + 0.1]):
         assert parse_message(json.dumps({"twist": twist, "select": True}).encode()) is None, twist
+    # a land bundled with a refused twist (or frame) still lands: found by a review of the bound
+    assert parse_message(b'{"twist": [2.5, 0, 0, 0, 0, 0], "land": true, "select": true}') == (None, None, ["land"])
+    assert parse_message(b'{"twist": [0, 0, 0, 0, 0, 0], "frame": "moon", "land": true}') == (None, None, ["land"])
     full = OperatorInput([v, -v, v, w, -w, w], "drone")  # a mapping at its largest scales, sticks full
     parsed = parse_message(json.dumps(full.to_teleop_messages()[0]).encode())
     assert parsed is not None and parsed[0].tolist() == [v, -v, v, w, -w, w]

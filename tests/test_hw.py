@@ -59,6 +59,11 @@ def test_frozen_pose_trips_on_still_time_whatever_the_rc():
     assert not stalled.observe(pose, [0, 0, 0, 0], 10.0)  # a stalled loop's gap counts one tick (0.05 s) only
     with pytest.raises(ValueError, match="pose_frozen_s"):
         SafetyLimits(pose_frozen_s=60.0)  # at most 5 s
+    # a stale pose (its stamp already too old) repeats by nature: the age limits' case, which may be
+    # set longer (pose_land_s up to 5 s) and must not be cut short by this rule (found by a review)
+    stale = FrozenPose(limit_m=0.1, limit_s=1.0)
+    assert not any(stale.observe(pose, [0, 0, 0, 0], t, fresh=False) for t in ticks)
+    assert stale.still_s == 0.0
 
 
 def test_supervisor_fails_safe():

@@ -38,9 +38,11 @@ def test_sim_run_flies_every_twin_and_exits_0_after_landing(tmp_path, capsys, ca
     assert result["arm_refusals"] == {}  # the IK's targets all passed the dry-run arm's gate
     assert result["log_records_dropped"] == 0  # every record went through the non-blocking queue
     with np.load(log) as npz:
-        t, rc, drone, command = (npz[k] for k in ("t", "rc", "drone", "command"))
+        t, rc, drone, command, mode = (npz[k] for k in ("t", "rc", "drone", "command", "mode"))
     assert len(t) > 400 and rc.shape == drone.shape == command.shape == (len(t), 4) and np.all(np.diff(t) > 0)
     assert np.abs(rc).max() <= 100 and np.abs(rc).sum() > 0
+    # the move to the alternate is marked (characterize leaves it out of Delta-p), the tracking too
+    assert mode.shape == t.shape and set(np.unique(mode)) >= {0, 1} and set(np.unique(mode)) <= {0, 1, 2}
     # the recording holds the decoded camera frames of the stand-in's H.264 test pattern
     printed = subprocess.run(
         [sys.executable, "-m", "rerun", "rrd", "print", "--verbose", str(rrd)], capture_output=True, text=True

@@ -155,3 +155,16 @@ def test_a_scene_from_a_scan_gets_an_open_drone_start(panel_scene):
     assert math.hypot(x, y) >= ARM_REACH_M and 0.5 <= z <= 1.5
     assert math.cos(yaw - math.atan2(-y, -x)) == pytest.approx(1.0)  # facing the arm's base
     assert plane_clearance(scene, [scene.drone_start[:3]])[0] < 0.5
+
+
+def test_a_workspace_inside_the_arms_reach_starts_the_drone_farthest_from_the_base(panel_scene):
+    """Such a workspace gave its centre, on the arm's base axis (a review)."""
+    import dataclasses
+
+    from jaxview.scene import open_start
+
+    small = dataclasses.replace(
+        panel_scene, workspace_min=(-0.6, -0.6, 0.2), workspace_max=(0.6, 0.6, 1.5), drone_start=(0.5, 0.5, 0.5, 0.0)
+    )
+    x, y, _, _ = open_start(small)
+    assert math.hypot(x, y) == pytest.approx(math.hypot(0.6, 0.6), abs=1e-9)

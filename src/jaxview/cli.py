@@ -280,12 +280,20 @@ def _with_drone_start(scene, given):
     point `jaxview.scene.open_start` picks (the default start may lie behind a scanned wall)."""
     import dataclasses
 
-    from jaxview.scene import open_start, plane_clearance
+    import numpy as np
+
+    from jaxview.scene import ARM_REACH_M, open_start, plane_clearance
 
     start = tuple(float(v) for v in given) if given else open_start(scene)
     clear = float(plane_clearance(scene, [start[:3]])[0])
+    reach = float(np.hypot(start[0], start[1]))
     how = "given" if given else "picked: 0.5 m or more from every plane, outside the arm's reach"
-    print(f"drone start {[round(v, 2) for v in start]} ({how}; {clear:.2f} m from the nearest plane)")
+    print(
+        f"drone start {[round(v, 2) for v in start]} ({how}; {clear:.2f} m from the nearest plane, "
+        f"{reach:.2f} m from the arm's base axis)"
+    )
+    if clear < 0.3 or reach < ARM_REACH_M:
+        print(f"warning: the drone start is within 0.3 m of a plane or {ARM_REACH_M} m of the arm's base axis")
     return dataclasses.replace(scene, drone_start=start)
 
 

@@ -693,6 +693,10 @@ def extract_planes(
     o3d.utility.random.seed(seed)
     params = params or MappingParams()
     points = validate_points(points)
+    sensor_arr = np.asarray(sensor, float)
+    if sensor_arr.shape != (3,) or not np.isfinite(sensor_arr).all():
+        # a NaN sensor orients no normal: every plane would face a random side
+        raise CloudError(f"cloud: the sensor position must be 3 finite numbers (m), got {sensor!r}")
     if len(points) < max(3, params.min_plane_points):
         raise CloudError(f"cloud: {len(points)} points are fewer than the {params.min_plane_points} a plane needs")
     cells = float(np.max(np.ptp(points, axis=0))) / params.voxel

@@ -143,7 +143,9 @@ class Scene:
         Path(path).write_text(yaml.safe_dump(_flow_lists(self.to_dict()), sort_keys=False, width=120))
 
 
-ARM_REACH_M = 0.9  # a start this far from the arm's base axis stays clear of a Panda's reach (855 mm)
+# a start this far (m) from the arm's base axis clears a Panda anywhere in its reach: 0.94 m with the
+# hand (sampled over its joint ranges), plus the drone's half size (0.09), Delta-p (0.05) and 0.1 m
+ARM_REACH_M = 1.2
 
 
 def plane_clearance(scene: Scene, points) -> np.ndarray:
@@ -165,16 +167,17 @@ def open_start(
     the point of a ``spacing`` grid over the workspace, at ``heights`` (m, clipped to it) and
     outside the arm's reach from its base axis (`ARM_REACH_M`): the one nearest the arm among
     those ``clearance`` (m) or more from every plane (else the one farthest from the planes),
-    facing the arm's base. The workspace's centre if no point is outside the reach."""
+    facing the arm's base. A workspace inside the reach gives its point farthest from the base axis."""
     lo, hi = np.asarray(scene.workspace_min, float), np.asarray(scene.workspace_max, float)
     z_lo, z_hi = max(lo[2], heights[0]), min(hi[2], heights[1])
     axes = [np.arange(lo[0], hi[0] + 1e-9, spacing), np.arange(lo[1], hi[1] + 1e-9, spacing)]
     axes.append(np.arange(z_lo, z_hi + 1e-9, spacing) if z_hi >= z_lo else np.array([(lo[2] + hi[2]) / 2]))
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-    grid = grid[np.hypot(grid[:, 0], grid[:, 1]) >= ARM_REACH_M]
-    if len(grid) == 0:
-        p = (lo + hi) / 2
+    radius = np.hypot(grid[:, 0], grid[:, 1])
+    if not (radius >= ARM_REACH_M).any():
+        p = grid[int(np.argmax(radius))]
     else:
+        grid = grid[radius >= ARM_REACH_M]
         d = plane_clearance(scene, grid)
         clear = d >= clearance
         if clear.any():

@@ -140,10 +140,12 @@ def load_npz_arrays(path, keys, error: type[ValueError] = ValueError, max_elemen
                         if version == (1, 0)
                         else np.lib.format.read_array_header_2_0
                     )
-                    shape, _, _ = header(fh)
+                    shape, _, dtype = header(fh)
                 n = int(np.prod(shape, dtype=object)) if shape else 1
                 if n > max_elements:
                     raise error(f"{path}: array {key!r} holds {n} numbers, more than the {max_elements} allowed")
+                if n * dtype.itemsize > 8 * max_elements:  # a wide dtype ('V20000000') is GBs in few elements
+                    raise error(f"{path}: array {key!r} holds {n * dtype.itemsize} bytes, more than {8 * max_elements}")
                 out[key] = np.asarray(npz[key])
     except error:
         raise

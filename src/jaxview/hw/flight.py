@@ -229,10 +229,12 @@ class HardwareRun:
             return False
         command, moving = cmd.value, cmd.moving
         rc = np.zeros(4)
+        # a repeated pose counts as frozen only while its stamps are fresh: a stale one is the age limits' case
+        fresh = h.pose_age is not None and h.pose_age <= self.limits.pose_hover_s
         if action is Action.HOVER:
             self.pd.reset()
             self.tello.hover()
-            if self.frozen_pose.observe(h.pose, rc, self.clock()):  # a hover commands no travel, but ages
+            if self.frozen_pose.observe(h.pose, rc, self.clock(), fresh):  # a hover commands no travel, but ages
                 return self._frozen_pose_fault(h.pose)
             self.ticks["hover"] += 1
         else:
@@ -241,11 +243,12 @@ class HardwareRun:
                 self.tello.hover()
                 self.fault(f"the PD gave a non-finite rc {rc!r} (command {command!r}, pose {h.pose!r})")
                 return False
-            if self.frozen_pose.observe(h.pose, rc, self.clock()):
+            if self.frozen_pose.observe(h.pose, rc, self.clock(), fresh):
                 return self._frozen_pose_fault(h.pose)
             self.tello.send(rc)
         if self.flight_log is not None and h.pose is not None:
-            self.flight_log.append((self.clock(), rc, h.pose, h.pose if command is None else command))
+            mode = 2 if action is Action.HOVER else 1 if moving else 0  # as a sim trajectory's, + 2: a fault's hover
+            self.flight_log.append((self.clock(), rc, h.pose, h.pose if command is None else command, mode))
         self.ticks["control"] += 1
         return True
 
@@ -257,8 +260,9 @@ class HardwareRun:
 
     def save_flight_log(self, path, force: bool = False) -> None:
         """The control ticks as an npz: ``t`` (s), ``rc`` (sent, body frame), ``drone``
-        (mocap pose) and ``command`` (N, 4): input to ``jaxview characterize`` (Delta-p,
-        and ``--rc`` for the rc calibration)."""
+        (mocap pose) and ``command`` (N, 4), and ``mode`` (N,) (0 tracking, 1 moving to an
+        alternate, 2 hovering for a fault: rc 0 whatever the command): input to ``jaxview
+        characterize`` (Delta-p from the tracking ticks, and ``--rc`` for the rc calibration)."""
         from jaxview.outputs import atomic_file
 
         rows = list(self.flight_log or ())
@@ -268,6 +272,7 @@ class HardwareRun:
                 k: np.array([r[i] for r in rows], float).reshape(-1, 4)
                 for i, k in ((1, "rc"), (2, "drone"), (3, "command"))
             },
+            "mode": np.array([r[4] for r in rows], np.int8),
         }
         with atomic_file(path, force) as tmp, open(tmp, "wb") as fh:
             np.savez(fh, **arrays)

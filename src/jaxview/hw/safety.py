@@ -120,7 +120,9 @@ class FrozenPose:
       holds its view at rc 0 is caught too (a hovering Tello still sways by millimetres).
 
     Each tick counts at most `MAX_FROZEN_TICK_S` toward both, so a stalled loop does not trip
-    them. Call it every control tick while flying, with the rc sent (zeros while hovering).
+    them, and a tick whose pose is not ``fresh`` (its stamp already too old: the age limits'
+    business, which may be set longer than ``limit_s``) counts toward neither. Call it every
+    control tick while flying, with the rc sent (zeros while hovering).
     """
 
     limit_m: float
@@ -131,10 +133,12 @@ class FrozenPose:
     _pose: tuple | None = None
     _last_t: float | None = None
 
-    def observe(self, pose, rc, now: float) -> bool:
+    def observe(self, pose, rc, now: float, fresh: bool = True) -> bool:
         """Record this tick's pose (4,) and the rc (4,) sent with it; True once frozen."""
         dt = 0.0 if self._last_t is None else min(max(now - self._last_t, 0.0), MAX_FROZEN_TICK_S)
         self._last_t = now
+        if not fresh:
+            dt = 0.0
         key = None if pose is None else tuple(np.asarray(pose, float).tolist())
         if key is None or key != self._pose:
             self._pose, self.travel_m, self.still_s = key, 0.0, 0.0

@@ -51,7 +51,11 @@ MAX_ANGULAR_RADPS = MAX_SCALE["w"]  # |wx|, |wy|, |wz| (rad/s) at most: the game
 
 
 def parse_message(data: bytes) -> tuple[np.ndarray | None, str | None, list[str]] | None:
-    """(twist or None, frame or None, actions) of one datagram, or None if it is malformed."""
+    """(twist or None, frame or None, actions) of one datagram, or None if it is malformed.
+
+    A ``"land": true`` is kept even when the rest of its datagram is refused (a twist out of
+    bounds, an unknown frame): ``(None, None, ["land"])``, so a sender that bundles its land
+    with a bad twist still lands the drone."""
     if len(data) > MAX_DATAGRAM:
         return None
     try:
@@ -60,6 +64,13 @@ def parse_message(data: bytes) -> tuple[np.ndarray | None, str | None, list[str]
         return None
     if not isinstance(msg, dict):
         return None
+    parsed = _parse_fields(msg)
+    if parsed is None and msg.get("land") is True:
+        return None, None, ["land"]
+    return parsed
+
+
+def _parse_fields(msg: dict) -> tuple[np.ndarray | None, str | None, list[str]] | None:
     twist = frame = None
     actions: list[str] = []
     try:

@@ -5,8 +5,10 @@ Delta-p is the largest deviation per Cartesian axis (the paper incorporates
 x, y, z; yaw is reported but not used). The log should be a characterisation
 flight (the paper's "series of command-tracking tasks", e.g. prolonged stationary
 pose tracking): in a task run the drone lags behind a command that jumps, and
-that lag is not pose uncertainty. A simulator trajectory's moves to an alternate
-(``mode`` 1, the command a waypoint ahead) are left out.
+that lag is not pose uncertainty. A log's ``mode`` (a simulator trajectory's, or
+the hardware script's ``--flight-log``) keeps the tracking ticks only (0): moves to
+an alternate (1, the command a waypoint ahead) and a fault's hover (2, rc 0 whatever
+the command) are left out.
 """
 
 from __future__ import annotations
@@ -57,7 +59,7 @@ def characterize_log(
         raise ValueError(f"{path}: 't' must be finite and non-decreasing (s)")
     settle = int(np.searchsorted(t, t[0] + settle_s)) if len(t) else 0
     command, drone = data["command"], data["drone"]
-    if "mode" in data:  # a simulator trajectory: tracking ticks only (mode 1 is a move to an alternate)
+    if "mode" in data:  # tracking ticks only (1: a move to an alternate, 2: a fault's hover)
         mode = np.asarray(data["mode"])
         if mode.shape != t.shape:
             raise ValueError(f"{path}: 'mode' must be one value per row of 'command' ({n}), got shape {mode.shape}")

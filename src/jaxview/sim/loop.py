@@ -269,9 +269,9 @@ def run_sim(
                         occluded_for >= policy.occluded_s or high_for >= policy.high_cost_s
                     ) and best < policy.improvement * view_cost
                     if np.isfinite(best) and (unhappy or occluded_for >= policy.give_up_s):
-                        pilot.select(measured, index=0)
-                        selected += 1
-                        occluded_for = high_for = 0.0
+                        if pilot.select(measured, index=0) is not None:  # None: no clear path, it was dropped
+                            selected += 1
+                            occluded_for = high_for = 0.0
 
                 for k, v in (
                     ("t", sim_t),
