@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import faulthandler
 import os
 import sys
 from pathlib import Path
@@ -564,6 +565,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--web", action="store_true", help="open it in the web viewer (a browser) instead of the native one")
     p.set_defaults(fn=cmd_replay)
     args = parser.parse_args(argv)
+    if not faulthandler.is_enabled():  # a crash in native code (XLA, MuJoCo, llvmpipe) prints every thread's stack
+        faulthandler.enable()
     from jaxview import xla_flags
 
     xla_flags.configure(flight=args.command in FLIGHT_COMMANDS)

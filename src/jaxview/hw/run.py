@@ -269,4 +269,7 @@ def save_flight_log(run, path, force: bool) -> bool:
 
 
 if __name__ == "__main__":
+    import faulthandler
+
+    faulthandler.enable()  # a crash in native code prints every thread's stack (the landing cannot run then)
     raise SystemExit(main(restore_logging=False))
