@@ -350,3 +350,71 @@ def test_ascii_data_is_parsed_strictly_and_xyz_must_be_floats(tmp_path, name, co
     with pytest.raises(CloudError, match=match) as err:
         load_cloud(path)
     assert str(path) in str(err.value)
+
+
+def _binary_ply(points, extra=(), order="<", header_extra=b"", tail=b""):
+    """A binary PLY of ``points`` (N, 3) float32 with float properties ``extra`` (names) of zeros."""
+    fmt = b"binary_little_endian" if order == "<" else b"binary_big_endian"
+    names = ["x", "y", "z", *extra]
+    head = b"ply\nformat " + fmt + b" 1.0\n" + header_extra + b"element vertex %d\n" % len(points)
+    head += b"".join(b"property float " + n.encode() + b"\n" for n in names) + b"end_header\n"
+    data = np.zeros((len(points), len(names)), order + "f4")
+    data[:, :3] = points
+    return head + data.tobytes() + tail
+
+
+def test_binary_clouds_are_read_here_exactly(tmp_path):
+    """Found by a review of this release's loader: open3d returned the declared count of points
+    whatever it could read, uninitialised memory for the rest (an incomplete normal triple stops
+    its PLY reader; ASCII rows under a binary header), and a binary PCD with an incomplete normal
+    triple crashed the process. Binary PLY (vertices first) and PCD are now read by numpy."""
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-1, 1, (50, 3)).astype(np.float32)
+    for name, data in (
+        ("partial-normal.ply", _binary_ply(pts, extra=("ny", "nz"))),
+        ("big-endian.ply", _binary_ply(pts, order=">")),
+        ("ply-space.ply", _binary_ply(pts).replace(b"ply\n", b"ply \n", 1)),
+        (
+            "with-faces.ply",
+            _binary_ply(pts).replace(b"end_header", b"element face 0\nproperty list uchar int vi\nend_header"),
+        ),
+    ):
+        (tmp_path / name).write_bytes(data)
+        np.testing.assert_array_equal(load_cloud(tmp_path / name), pts.astype(float), err_msg=name)
+    pcd_head = (
+        b"VERSION .7\nFIELDS x y z normal_x\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 1\nWIDTH 50\nHEIGHT 1\nPOINTS 50\n"
+    )
+    rows = np.zeros((50, 4), "<f4")
+    rows[:, :3] = pts
+    (tmp_path / "partial-normal.pcd").write_bytes(pcd_head + b"DATA binary\n" + rows.tobytes())
+    np.testing.assert_array_equal(load_cloud(tmp_path / "partial-normal.pcd"), pts.astype(float))
+    ascii_rows = b"".join(b"%f %f %f\n" % tuple(p) for p in pts.tolist())
+    bad = {
+        "upper-case-data.pcd": (pcd_head + b"DATA BINARY\n" + rows.tobytes(), "DATA must be"),
+        "ascii-under-binary.pcd": (pcd_head.replace(b"50", b"5") + b"DATA binary\n" + rows.tobytes(), "more than"),
+        "long-line.pcd": (b"# " + b"a" * 1100 + b"\n" + pcd_head + b"DATA binary\n" + rows.tobytes(), "1024 bytes"),
+        "compressed-partial-normal.pcd": (pcd_head + b"DATA binary_compressed\n" + bytes(16), "not all of"),
+        "ascii-under-binary.ply": (_binary_ply(pts[:0]).replace(b"vertex 0", b"vertex 3") + ascii_rows, "more than"),
+        "truncated.ply": (_binary_ply(pts)[:-7], "truncated"),
+    }
+    for name, (data, fragment) in bad.items():
+        (tmp_path / name).write_bytes(data)
+        with pytest.raises(CloudError, match=fragment):
+            load_cloud(tmp_path / name)
+
+
+def test_xyz_header_lines_and_the_formats_open3d_writes(tmp_path):
+    """CloudCompare's '//X Y Z' header was refused as not a number, and .xyzn / .xyzrgb (which
+    open3d writes) as unsupported formats (a review of this release's loader)."""
+    pts = np.random.default_rng(1).uniform(-1, 1, (20, 3))
+    rows = "".join(f"{x:.6f} {y:.6f} {z:.6f} 0.5 0.5 0.5\n" for x, y, z in pts)
+    for name, text in (
+        ("cc.xyz", "//X Y Z R G B\n" + rows),
+        ("hash.xyz", "# x y z r g b\n\n" + rows),
+        ("c.xyzrgb", rows),
+    ):
+        (tmp_path / name).write_text(text)
+        np.testing.assert_allclose(load_cloud(tmp_path / name), pts, atol=1e-6, err_msg=name)
+    (tmp_path / "commas.xyz").write_text("//X,Y,Z\n" + rows.replace(" ", ","))
+    with pytest.raises(CloudError, match="comma-separated"):
+        load_cloud(tmp_path / "commas.xyz")

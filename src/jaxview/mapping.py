@@ -27,7 +27,7 @@ from jaxview.validate import MAX_COORD, number
 MAX_CLOUD_POINTS = 20_000_000  # 480 MB as float64 (N, 3)
 MAX_CLOUD_BYTES = 2 << 30
 TRIM = 0.003  # quantile trimmed at each end of a rectangle's extent (stray points)
-SUFFIXES = (".ply", ".pcd", ".xyz", ".pts", ".npz", ".npy")
+SUFFIXES = (".ply", ".pcd", ".xyz", ".xyzn", ".xyzrgb", ".pts", ".npz", ".npy")
 
 
 class CloudError(ValueError):
@@ -81,12 +81,14 @@ class MappingParams:
 
 # --------------------------------------------------------------------------- input
 def load_cloud(path: str | Path) -> np.ndarray:
-    """Read a cloud as (N, 3) float64. ASCII files (.xyz, .pts, ASCII .ply and .pcd) are parsed
-    here, strictly: every data row holds the columns of numbers its header (or first row)
-    declares and there are as many rows as the header declares; binary .ply and .pcd are read
-    by open3d after their headers are checked against the file size, and must give the declared
-    number of points; .npz/.npy by numpy. Anything else is a `CloudError` naming the file and
-    the problem (open3d alone returns zeros, leftovers or a partial cloud, or aborts)."""
+    """Read a cloud as (N, 3) float64. ASCII files (.xyz, .xyzn, .xyzrgb, .pts, ASCII .ply and
+    .pcd) are parsed here, strictly: every data row holds the columns of numbers its header (or
+    first row) declares and there are as many rows as the header declares; binary .pcd and
+    binary .ply (vertices before any list element) are read here at their exact offsets, after
+    their headers are checked against the file size; compressed .pcd and list-first .ply by
+    open3d, which must give the declared number of points; .npz/.npy by numpy. Anything else is
+    a `CloudError` naming the file and the problem (open3d alone returns zeros, leftovers or a
+    partial cloud, or aborts)."""
     path = Path(path)
     if not path.is_file():
         raise CloudError(f"{path}: file not found")
@@ -257,12 +259,23 @@ def _check_row_count(path: Path, start: int, declared: int, what: str) -> None:
         raise CloudError(f"{path}: {what} holds {held} data lines, more than the {declared} points it declares")
 
 
+XYZ_COMMENTS = (b"#", b"//")  # header lines before the data (CloudCompare writes "//X Y Z")
+
+
 def _load_xyz(path: Path) -> np.ndarray:
-    """An .xyz file: rows of numbers, x y z first (each row as many as the first)."""
-    rows = _count_lines(path, 0)
+    """An .xyz (.xyzn, .xyzrgb) file: rows of numbers, x y z first (each row as many as the
+    first), after any header lines that start with ``#`` or ``//``; numbers separated by commas
+    are refused by name (open3d reads none of them)."""
+    start, line_no = 0, 1
+    with open(path, "rb") as fh:
+        while (line := fh.readline(PLY_MAX_HEADER)).lstrip().startswith(XYZ_COMMENTS) or (line and not line.strip()):
+            start, line_no = start + len(line), line_no + 1
+    if b"," in line:
+        raise CloudError(f"{path}: line {line_no}: comma-separated numbers; an .xyz holds numbers separated by spaces")
+    rows = _count_lines(path, start)
     if rows > MAX_CLOUD_POINTS:
         raise CloudError(f"{path}: {rows} lines, more points than the {MAX_CLOUD_POINTS}-point cap")
-    return _read_rows(path, 0, 1, rows, None, [0, 1, 2])
+    return _read_rows(path, start, line_no, rows, None, [0, 1, 2])
 
 
 def _load_pts(path: Path) -> np.ndarray:
@@ -334,7 +347,7 @@ def _check_ply_header(path: Path, size: int) -> tuple[bytes, int, int, list[_Ply
             break
         lines.append(line)
     data_start, line_no, end_line = pos, len(lines) + 2, line
-    if lines[:1] != [b"ply"] and lines[:1] != [b"ply\r"]:
+    if not lines or lines[0].rstrip() != b"ply":
         raise CloudError(f"{path}: not a PLY file: its first line is {lines[0][:40] if lines else b''!r}, not 'ply'")
     fmt = lines[1].split() if len(lines) > 1 else []
     if len(fmt) != 3 or fmt[0] != b"format" or fmt[1] not in PLY_FORMATS or fmt[2] != b"1.0":
@@ -415,7 +428,7 @@ def _load_ply(path: Path, size: int) -> np.ndarray:
     fmt, start, line_no, elements = _check_ply_header(path, size)
     vertex = next(e for e in elements if e.name == b"vertex")
     if fmt != b"ascii":
-        return _open3d_points(path, vertex.count)
+        return _binary_ply_points(path, size, fmt, start, elements, vertex)
     words, longest = _word_stats(path, start)
     if longest >= PLY_MAX_WORD:
         raise CloudError(f"{path}: an ASCII PLY number of {PLY_MAX_WORD} bytes or more (open3d's reader reads it as 0)")
@@ -446,6 +459,53 @@ def _load_ply(path: Path, size: int) -> np.ndarray:
     return _read_ply_words(path, start, sum(e.count * len(e.properties) for e in before), vertex.count, width, cols)
 
 
+PLY_NUMPY_TYPES = {
+    **dict.fromkeys((b"char", b"int8"), "i1"),
+    **dict.fromkeys((b"uchar", b"uint8"), "u1"),
+    **dict.fromkeys((b"short", b"int16"), "i2"),
+    **dict.fromkeys((b"ushort", b"uint16"), "u2"),
+    **dict.fromkeys((b"int", b"int32"), "i4"),
+    **dict.fromkeys((b"uint", b"uint32"), "u4"),
+    **dict.fromkeys((b"float", b"float32"), "f4"),
+    **dict.fromkeys((b"double", b"float64"), "f8"),
+}
+
+
+def _ply_record(element: _PlyElement, order: str) -> np.dtype:
+    """The numpy record of one item of an element without list properties."""
+    return np.dtype([(f"p{i}", order + PLY_NUMPY_TYPES[kind]) for i, (_, kind, _) in enumerate(element.properties)])
+
+
+def _binary_ply_points(path: Path, size: int, fmt: bytes, start: int, elements: list, vertex) -> np.ndarray:
+    """The vertices of a binary PLY, read here by numpy at their exact offset when no element
+    before them has a list property (the usual layout: vertices first). open3d returns the
+    declared count however little of it it could read (uninitialised memory for the rest,
+    on a truncated mesh or an incomplete normal or colour triple it stops on), so only the
+    rare list-before-vertices layout is left to it. With no list anywhere the file must end
+    with the data (less than one vertex record spare)."""
+    before = elements[: elements.index(vertex)]
+    if any(is_list for e in before for _, _, is_list in e.properties):
+        return _open3d_points(path, vertex.count)
+    order = "<" if fmt == b"binary_little_endian" else ">"
+    offset = start + sum(e.count * _ply_record(e, order).itemsize for e in before)
+    record = _ply_record(vertex, order)
+    end = offset + vertex.count * record.itemsize
+    if end > size:
+        raise CloudError(f"{path}: truncated PLY: its vertices need bytes {offset}..{end}, the file holds {size}")
+    if not any(is_list for e in elements for _, _, is_list in e.properties):
+        rest = sum(e.count * _ply_record(e, order).itemsize for e in elements[elements.index(vertex) + 1 :])
+        if size - end - rest >= record.itemsize:
+            raise CloudError(
+                f"{path}: PLY holds {size - end - rest} bytes more than its header declares (ASCII data under a "
+                "binary header, or a wrong count)"
+            )
+    names = [name for name, _, _ in vertex.properties]
+    with open(path, "rb") as fh:
+        fh.seek(offset)
+        data = np.frombuffer(fh.read(end - offset), record, count=vertex.count)
+    return np.stack([data[f"p{names.index(axis)}"].astype(float) for axis in (b"x", b"y", b"z")], axis=1)
+
+
 def _read_ply_words(path: Path, start: int, skip: int, count: int, width: int, cols: list[int]) -> np.ndarray:
     """Columns ``cols`` of ``count`` vertices of ``width`` numbers, after ``skip`` numbers, from
     the stream of words from byte ``start`` on (the caller has counted the words)."""
@@ -468,6 +528,7 @@ def _read_ply_words(path: Path, start: int, skip: int, count: int, width: int, c
 
 # PCD ---------------------------------------------------------------------------
 PCD_MAX_HEADER = 65536  # bytes (open3d takes any number of comment lines)
+PCD_MAX_LINE = 1024  # bytes: open3d reads a header line with fgets(1024)
 
 
 def _check_pcd_header(path: Path, size: int) -> tuple[int, bytes, int, int, int, list[int]]:
@@ -484,6 +545,8 @@ def _check_pcd_header(path: Path, size: int) -> tuple[int, bytes, int, int, int,
     for line in head.split(b"\n"):
         offset += len(line) + 1
         lines += 1
+        if len(line) >= PCD_MAX_LINE:  # open3d reads a header line in 1024-byte pieces: the rest as another line
+            raise CloudError(f"{path}: a PCD header line of {PCD_MAX_LINE} bytes or more (open3d would misread it)")
         parts = line.split()
         if not parts or parts[0].startswith(b"#"):
             continue
@@ -520,9 +583,9 @@ def _check_pcd_header(path: Path, size: int) -> tuple[int, bytes, int, int, int,
     points = ints(b"POINTS") if b"POINTS" in fields else ints(b"WIDTH") * ints(b"HEIGHT")
     if points > MAX_CLOUD_POINTS:
         raise CloudError(f"{path}: PCD header claims {points} points, more than the {MAX_CLOUD_POINTS}-point cap")
-    data = (fields[b"DATA"] or [b""])[0].lower()
-    if data not in (b"ascii", b"binary", b"binary_compressed"):
-        raise CloudError(f"{path}: PCD DATA must be ascii, binary or binary_compressed, got {data!r}")
+    data = (fields[b"DATA"] or [b""])[0]
+    if data not in (b"ascii", b"binary", b"binary_compressed"):  # open3d matches the word exactly, lower case
+        raise CloudError(f"{path}: PCD DATA must be ascii, binary or binary_compressed, got {data[:40]!r}")
     if not names:
         raise CloudError(f"{path}: PCD header has no FIELDS line")
     counts = per_field(b"COUNT", [1] * len(names))
@@ -539,6 +602,11 @@ def _check_pcd_header(path: Path, size: int) -> tuple[int, bytes, int, int, int,
                 f"got TYPE {types[i].decode(errors='replace')} SIZE {sizes[i]} COUNT {counts[i]}"
             )
         cols.append(sum(counts[:i]))
+    for group in ((b"normal_x", b"normal_y", b"normal_z"),):
+        present = [f for f in group if f in names]
+        if data == b"binary_compressed" and 0 < len(present) < len(group):
+            # open3d sizes its normals only when all three are there, then writes any that are: a segfault
+            raise CloudError(f"{path}: a compressed PCD with {b' '.join(present).decode()} but not all of {group}")
     held = size - offset
     if data == b"ascii":
         return points, data, offset, lines + 1, sum(counts), cols
@@ -548,6 +616,11 @@ def _check_pcd_header(path: Path, size: int) -> tuple[int, bytes, int, int, int,
             raise CloudError(
                 f"{path}: truncated PCD: its header claims {points} points ({points * stride} bytes), "
                 f"the file holds {held}"
+            )
+        if held - points * stride >= max(stride, 1):
+            raise CloudError(
+                f"{path}: PCD holds {held - points * stride} bytes more than its {points} points need (ASCII data "
+                "under a binary header, or a wrong count)"
             )
     else:
         with open(path, "rb") as fh:
@@ -561,12 +634,23 @@ def _check_pcd_header(path: Path, size: int) -> tuple[int, bytes, int, int, int,
                 f"{path}: truncated or inconsistent PCD: its header claims {points} points ({points * stride} "
                 f"bytes), the compressed block {raw} bytes in {compressed}, the file holds {held - 8}"
             )
+    if data == b"binary":  # read here: the byte offset of x, y, z in a point (all float32, checked above)
+        cols = [sum(sizes[j] * counts[j] for j in range(names.index(axis))) for axis in (b"x", b"y", b"z")]
+        return points, data, offset, lines + 1, stride, cols
     return points, data, offset, lines + 1, sum(counts), cols
 
 
 def _load_pcd(path: Path, size: int) -> np.ndarray:
-    """A PCD's points: binary by open3d, ASCII parsed here (``POINTS`` rows of its fields' numbers)."""
+    """A PCD's points: ASCII parsed here (``POINTS`` rows of its fields' numbers), binary read here
+    by numpy (``stride`` bytes a point, x y z float32 at their offsets), binary_compressed (LZF)
+    by open3d, which must give the declared count."""
     points, data, offset, line_no, width, cols = _check_pcd_header(path, size)
+    if data == b"binary":
+        record = np.dtype({"names": ["x", "y", "z"], "formats": ["<f4"] * 3, "offsets": cols, "itemsize": width})
+        with open(path, "rb") as fh:
+            fh.seek(offset)
+            raw = np.frombuffer(fh.read(points * width), record, count=points)
+        return np.stack([raw[a].astype(float) for a in ("x", "y", "z")], axis=1)
     if data != b"ascii":
         return _open3d_points(path, points)
     _check_row_count(path, offset, points, "PCD")
@@ -583,7 +667,10 @@ def validate_points(points: np.ndarray, where: str = "cloud") -> np.ndarray:
         raise CloudError(f"{where}: {len(points)} points, more than the {MAX_CLOUD_POINTS} a cloud may have")
     bad = ~np.all(np.isfinite(points), axis=1)
     if bad.any():
-        raise CloudError(f"{where}: {int(bad.sum())} of {len(points)} points are NaN or infinite")
+        raise CloudError(
+            f"{where}: {int(bad.sum())} of {len(points)} points are NaN or infinite (a depth camera's invalid "
+            "pixels?): drop those rows first, e.g. points[np.isfinite(points).all(axis=1)]"
+        )
     far = np.any(np.abs(points) > MAX_COORD, axis=1)
     if far.any():  # a sensor's placeholder (3.4e38), a unit error, or a reader's garbage; not a room
         raise CloudError(
