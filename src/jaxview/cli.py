@@ -69,7 +69,7 @@ def _sim_config(args):
 
     from jaxview.config import PAPER_OVERRIDES, Config
 
-    cfg = Config.load_yaml(args.config) if args.config else Config()
+    cfg = _config(args) or Config()
     if args.objectives == "paper":  # the paper's formulation and Table I w7 over the file's other values
         cfg = cfg.replace(cost=dataclasses.replace(cfg.cost, **PAPER_OVERRIDES))
     elif args.objectives:
@@ -424,6 +424,10 @@ def _arm_options(p) -> None:
         metavar="Q",
         help="arm joint angles, rad (default: the scene's q0)",
     )
+    _config_option(p)
+
+
+def _config_option(p) -> None:
     p.add_argument("--config", help="config YAML (nested sections; default: the built-in constants)")
 
 
@@ -447,7 +451,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--out", default="out/sim", help="output directory")
     p.add_argument("--no-uncertainty", action="store_true", help="Delta-p = 0 in the optimizer (not the drone)")
-    p.add_argument("--config", help="config YAML (nested sections; default: the built-in constants)")
+    _config_option(p)
     p.add_argument(
         "--objectives",
         choices=("jaxview", "paper"),

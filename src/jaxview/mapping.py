@@ -22,7 +22,7 @@ import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
 from jaxview.scene import Plane, Scene
-from jaxview.validate import MAX_COORD, number
+from jaxview.validate import MAX_COORD, npz_member_size, number
 
 MAX_CLOUD_POINTS = 20_000_000  # 480 MB as float64 (N, 3)
 MAX_CLOUD_BYTES = 2 << 30
@@ -136,11 +136,7 @@ def _load_numpy_cloud(path: Path, suffix: str) -> np.ndarray:
 def _check_npz_member_size(path: Path, archive, member: str) -> None:
     """Refuse an .npz array of more than `MAX_CLOUD_POINTS` points from its header, before
     it is decompressed (a file of a few MB can hold an array of GBs)."""
-    with archive.open(member) as fh:
-        version = np.lib.format.read_magic(fh)
-        read_header = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
-        shape, _, _ = read_header(fh)
-    n = int(np.prod(shape, dtype=object)) if shape else 1
+    n, _ = npz_member_size(archive, member)
     if n > 3 * MAX_CLOUD_POINTS:
         raise CloudError(f"{path}: {n // 3} points, more than the {MAX_CLOUD_POINTS} a cloud may have")
 
@@ -299,12 +295,17 @@ PLY_MAX_HEADER = 65536  # bytes
 PLY_FORMATS = (b"ascii", b"binary_little_endian", b"binary_big_endian")
 
 
-PLY_TYPE_BYTES = {
-    **dict.fromkeys((b"char", b"uchar", b"int8", b"uint8"), 1),
-    **dict.fromkeys((b"short", b"ushort", b"int16", b"uint16"), 2),
-    **dict.fromkeys((b"int", b"uint", b"int32", b"uint32", b"float", b"float32"), 4),
-    **dict.fromkeys((b"double", b"float64"), 8),
+PLY_NUMPY_TYPES = {
+    **dict.fromkeys((b"char", b"int8"), "i1"),
+    **dict.fromkeys((b"uchar", b"uint8"), "u1"),
+    **dict.fromkeys((b"short", b"int16"), "i2"),
+    **dict.fromkeys((b"ushort", b"uint16"), "u2"),
+    **dict.fromkeys((b"int", b"int32"), "i4"),
+    **dict.fromkeys((b"uint", b"uint32"), "u4"),
+    **dict.fromkeys((b"float", b"float32"), "f4"),
+    **dict.fromkeys((b"double", b"float64"), "f8"),
 }
+PLY_TYPE_BYTES = {kind: np.dtype(code).itemsize for kind, code in PLY_NUMPY_TYPES.items()}
 PLY_FLOAT_TYPES = (b"float", b"float32", b"double", b"float64")
 
 
@@ -457,18 +458,6 @@ def _load_ply(path: Path, size: int) -> np.ndarray:
     if _count_lines(path, start) == items:
         return _read_rows(path, start, line_no, vertex.count, width, cols, skip=skip_items)
     return _read_ply_words(path, start, sum(e.count * len(e.properties) for e in before), vertex.count, width, cols)
-
-
-PLY_NUMPY_TYPES = {
-    **dict.fromkeys((b"char", b"int8"), "i1"),
-    **dict.fromkeys((b"uchar", b"uint8"), "u1"),
-    **dict.fromkeys((b"short", b"int16"), "i2"),
-    **dict.fromkeys((b"ushort", b"uint16"), "u2"),
-    **dict.fromkeys((b"int", b"int32"), "i4"),
-    **dict.fromkeys((b"uint", b"uint32"), "u4"),
-    **dict.fromkeys((b"float", b"float32"), "f4"),
-    **dict.fromkeys((b"double", b"float64"), "f8"),
-}
 
 
 def _ply_record(element: _PlyElement, order: str) -> np.dtype:

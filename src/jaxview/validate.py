@@ -114,6 +114,19 @@ def read_yaml(path: Path, kind: str, error: type[ValueError]) -> Any:
 MAX_NPZ_ELEMENTS = 10_000_000  # per array of a log read back (a 1 h flight at 120 Hz is 1.7 M numbers a (N, 4))
 
 
+def npz_member_size(archive, member: str) -> tuple[int, int]:
+    """(elements, bytes) of an .npz member (``archive``: the ``zipfile.ZipFile``), read from
+    its .npy header without decompressing the data."""
+    import numpy as np
+
+    with archive.open(member) as fh:
+        version = np.lib.format.read_magic(fh)
+        read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+        shape, _, dtype = read(fh)
+    n = int(np.prod(shape, dtype=object)) if shape else 1
+    return n, n * dtype.itemsize
+
+
 def load_npz_arrays(path, keys, error: type[ValueError] = ValueError, max_elements: int = MAX_NPZ_ELEMENTS) -> dict:
     """The arrays ``keys`` of an .npz that has them (a missing one is left out), no pickles.
     Each array's size is read from its header before it is decompressed (a file of a few MB
@@ -133,19 +146,11 @@ def load_npz_arrays(path, keys, error: type[ValueError] = ValueError, max_elemen
             for key in keys:
                 if key not in npz.files:
                     continue
-                with npz.zip.open(f"{key}.npy") as fh:
-                    version = np.lib.format.read_magic(fh)
-                    header = (
-                        np.lib.format.read_array_header_1_0
-                        if version == (1, 0)
-                        else np.lib.format.read_array_header_2_0
-                    )
-                    shape, _, dtype = header(fh)
-                n = int(np.prod(shape, dtype=object)) if shape else 1
+                n, nbytes = npz_member_size(npz.zip, f"{key}.npy")
                 if n > max_elements:
                     raise error(f"{path}: array {key!r} holds {n} numbers, more than the {max_elements} allowed")
-                if n * dtype.itemsize > 8 * max_elements:  # a wide dtype ('V20000000') is GBs in few elements
-                    raise error(f"{path}: array {key!r} holds {n * dtype.itemsize} bytes, more than {8 * max_elements}")
+                if nbytes > 8 * max_elements:  # a wide dtype ('V20000000') is GBs in few elements
+                    raise error(f"{path}: array {key!r} holds {nbytes} bytes, more than {8 * max_elements}")
                 out[key] = np.asarray(npz[key])
     except error:
         raise
