@@ -149,15 +149,18 @@ def test_warm_starts_are_optimised_and_empty_ones_change_nothing(planner, panel_
     seeds, seed_costs = other_p[missed[:3]], other_c[missed[:3]]
     seeded_p, seeded_c = (np.asarray(a) for a in planner.search_candidates(key, drone, q, n=128, seeds=seeds))
     assert seeded_p.shape == plain_p.shape  # the seeds take slots of the optimised batch
-    slots = []
-    for seed, seed_cost in zip(seeds, seed_costs, strict=True):
-        near = np.linalg.norm(seeded_p[:, :3] - seed[:3], axis=1)
-        slots.append(i := int(np.argmin(near)))
-        # found again where it was (a local optimum moves little), re-optimised: never costlier
-        assert near[i] < 0.15 and seeded_c[i] <= seed_cost * (1 + 1e-5), (seed, seeded_p[i], seed_cost)
-    # the other slots hold results of the unseeded search (its best-screened starts)
-    rest = np.delete(seeded_c, slots)
-    assert np.isin(np.round(rest, 4), np.round(np.asarray(plain_c), 4)).all()
+    # a warm start always wins its slot, so the seeds take the first slots, in order
+    s = len(seeds)
+    for seed, seed_cost, x, c in zip(seeds, seed_costs, seeded_p[:s], seeded_c[:s], strict=True):
+        # re-optimised from the seed: never costlier, and nearer to it than to any result of the
+        # unseeded search (the seeds lie > 0.3 m from all of them). It may slide along a flat
+        # valley of the cost (one seed here moves 0.36 m down in z, 15.8 -> 14.6), so "near the
+        # seed" is not a fixed radius.
+        to_plain = np.linalg.norm(plain_p[:, :3] - x[:3], axis=1).min()
+        assert c <= seed_cost * (1 + 1e-5) and np.linalg.norm(x[:3] - seed[:3]) < to_plain, (seed, x, seed_cost, c)
+    # the other slots hold the unseeded search's best-screened starts, optimised alike
+    np.testing.assert_allclose(seeded_c[s:], np.asarray(plain_c)[: len(plain_c) - s], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(seeded_p[s:], np.asarray(plain_p)[: len(plain_p) - s], rtol=1e-5, atol=1e-5)
 
 
 @pytest.mark.parametrize(
