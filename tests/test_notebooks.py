@@ -2,11 +2,13 @@
 
 import base64
 import io
+import warnings
 
 import nbformat
 import numpy as np
 import pytest
 from nbclient import NotebookClient
+from nbclient.exceptions import CellTimeoutError
 from PIL import Image
 
 from helpers import ROOT
@@ -20,11 +22,34 @@ NOTEBOOKS = {
 }
 
 
+# A notebook that normally runs in about a minute once took almost six on a busy worker, its kernel
+# nearly idle (14 % CPU) and its cause not found: the kernel dumps its threads' stacks every
+# STACKS_EVERY_S seconds, and a slow run reports them (a warning, or the timeout's message).
+STACKS_EVERY_S = 90
+STACKS_CELL = (
+    "import faulthandler as _fh\n"
+    "_stacks = open({path!r}, 'w')\n"
+    "_fh.dump_traceback_later({every}, repeat=True, file=_stacks)"
+)
+
+
 def run(name: str, tmp_path, monkeypatch) -> list:
     nb = nbformat.read(ROOT / "notebooks" / f"{name}.ipynb", as_version=4)
+    stacks = tmp_path / "kernel-stacks.txt"
+    nb.cells.insert(0, nbformat.v4.new_code_cell(STACKS_CELL.format(path=str(stacks), every=STACKS_EVERY_S)))
     monkeypatch.setenv("JAXVIEW_NOTEBOOK_RES", "60")  # the kernel inherits the environment
-    NotebookClient(nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}).execute()
-    return [o for cell in nb.cells if cell.cell_type == "code" for o in cell.get("outputs", [])]
+    client = NotebookClient(nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}})
+    try:
+        client.execute()
+    except CellTimeoutError as e:
+        raise AssertionError(f"{name}: a cell timed out; the kernel's stacks:\n{_tail(stacks)}") from e
+    if stacks.exists() and stacks.stat().st_size:
+        warnings.warn(f"{name} ran over {STACKS_EVERY_S} s; the kernel's stacks:\n{_tail(stacks)}", stacklevel=1)
+    return [o for cell in nb.cells[1:] if cell.cell_type == "code" for o in cell.get("outputs", [])]
+
+
+def _tail(path, chars: int = 6000) -> str:
+    return path.read_text()[-chars:] if path.exists() else "(none written)"
 
 
 def pngs(outputs) -> list[np.ndarray]:
