@@ -2,7 +2,9 @@
 
 import base64
 import io
+import time
 import warnings
+from queue import Empty
 
 import nbformat
 import numpy as np
@@ -22,9 +24,40 @@ NOTEBOOKS = {
 }
 
 
-# A notebook that normally runs in about a minute once took almost six on a busy worker, its kernel
-# nearly idle (14 % CPU) and its cause not found: the kernel dumps its threads' stacks every
-# STACKS_EVERY_S seconds, and a slow run reports them (a warning, or the timeout's message).
+# pyzmq's asyncio poll can miss the wake-up for a message that has already arrived; it then finds
+# the message only when its timeout fires. Reproduced here beside test_install: the widget cell of
+# cost_maps, done in seconds, waited out nbclient's whole cell timeout (600 s of 600) and then read
+# its reply; a suite run had that notebook take 348 s (a 300 s timeout) with its kernel idle. So
+# the client polls its shell and IOPub channels in POLL_S slices: a missed wake-up costs a slice.
+POLL_S = 0.5
+
+
+def sliced_get_msg(get_msg):
+    """``get_msg(timeout)`` of a jupyter_client async channel, polled POLL_S at a time."""
+
+    async def get(timeout=None):
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            left = None if deadline is None else deadline - time.monotonic()
+            try:
+                return await get_msg(timeout=POLL_S if left is None else max(0.0, min(POLL_S, left)))
+            except Empty:
+                if left is not None and left <= POLL_S:
+                    raise
+
+    return get
+
+
+class SlicedPollClient(NotebookClient):
+    async def async_start_new_kernel_client(self):
+        kc = await super().async_start_new_kernel_client()
+        for channel in (kc.shell_channel, kc.iopub_channel):
+            channel.get_msg = sliced_get_msg(channel.get_msg)
+        return kc
+
+
+# The kernel also dumps its threads' stacks every STACKS_EVERY_S seconds, and a slow run reports
+# them (a warning, or the timeout's message).
 STACKS_EVERY_S = 90
 STACKS_CELL = (
     "import faulthandler as _fh\n"
@@ -38,7 +71,7 @@ def run(name: str, tmp_path, monkeypatch) -> list:
     stacks = tmp_path / "kernel-stacks.txt"
     nb.cells.insert(0, nbformat.v4.new_code_cell(STACKS_CELL.format(path=str(stacks), every=STACKS_EVERY_S)))
     monkeypatch.setenv("JAXVIEW_NOTEBOOK_RES", "60")  # the kernel inherits the environment
-    client = NotebookClient(nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}})
+    client = SlicedPollClient(nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}})
     try:
         client.execute()
     except CellTimeoutError as e:
