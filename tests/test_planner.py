@@ -145,19 +145,24 @@ def test_warm_starts_are_optimised_and_empty_ones_change_nothing(planner, panel_
     missed = [
         i for i, x in enumerate(other_p) if np.linalg.norm(np.asarray(plain_p)[:, :3] - x[:3], axis=1).min() > 0.3
     ]
-    assert len(missed) >= 3
-    seeds, seed_costs = other_p[missed[:3]], other_c[missed[:3]]
+    distinct = []  # and at least 0.3 m from each other, so that each result can be told apart
+    for i in missed:
+        if all(np.linalg.norm(other_p[i, :3] - other_p[j, :3]) > 0.3 for j in distinct):
+            distinct.append(i)
+    assert len(distinct) >= 2
+    seeds, seed_costs = other_p[distinct], other_c[distinct]
     seeded_p, seeded_c = (np.asarray(a) for a in planner.search_candidates(key, drone, q, n=128, seeds=seeds))
     assert seeded_p.shape == plain_p.shape  # the seeds take slots of the optimised batch
     # a warm start always wins its slot, so the seeds take the first slots, in order
     s = len(seeds)
-    for seed, seed_cost, x, c in zip(seeds, seed_costs, seeded_p[:s], seeded_c[:s], strict=True):
-        # re-optimised from the seed: never costlier, and nearer to it than to any result of the
-        # unseeded search (the seeds lie > 0.3 m from all of them). It may slide along a flat
-        # valley of the cost (one seed here moves 0.36 m down in z, 15.8 -> 14.6), so "near the
-        # seed" is not a fixed radius.
+    for k, (seed_cost, x, c) in enumerate(zip(seed_costs, seeded_p[:s], seeded_c[:s], strict=True)):
+        # re-optimised from its seed: never costlier, nearest to that seed of all the seeds, and
+        # nearer to it than to any result of the unseeded search (the seeds lie > 0.3 m from all of
+        # them). A result may slide along a flat valley of the cost (a seed 6 cm from one of these
+        # slid 0.36 m down, 15.8 -> 14.6), so "near its seed" is not a fixed radius.
+        to_seeds = np.linalg.norm(seeds[:, :3] - x[:3], axis=1)
         to_plain = np.linalg.norm(plain_p[:, :3] - x[:3], axis=1).min()
-        assert c <= seed_cost * (1 + 1e-5) and np.linalg.norm(x[:3] - seed[:3]) < to_plain, (seed, x, seed_cost, c)
+        assert c <= seed_cost * (1 + 1e-5) and to_seeds.argmin() == k and to_seeds[k] < to_plain, (k, x, c)
     # the other slots hold the unseeded search's best-screened starts, optimised alike
     np.testing.assert_allclose(seeded_c[s:], np.asarray(plain_c)[: len(plain_c) - s], rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(seeded_p[s:], np.asarray(plain_p)[: len(plain_p) - s], rtol=1e-5, atol=1e-5)
