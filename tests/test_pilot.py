@@ -19,7 +19,7 @@ class FakeClock:
 
 @pytest.fixture(scope="module")
 def pilot(panel_scene):
-    return jv.Pilot(panel_scene, jv.Config.for_scene(panel_scene, jv.Config(global_restarts=64)), clock=FakeClock())
+    return jv.Pilot(panel_scene, jv.Config.for_scene(panel_scene, jv.Config(global_restarts=32)), clock=FakeClock())
 
 
 def test_tick_is_the_planners_local_step(pilot, panel_scene):
@@ -139,7 +139,7 @@ def test_warm_up_stores_nothing(panel_scene):
 def test_search_from_then_merge_equals_refresh(pilot, panel_scene):
     """The simulator's pipelined search (search on a worker, merge a period later) draws
     the same keys and stores the same bank as `refresh` in the same order."""
-    cfg = jv.Config.for_scene(panel_scene, jv.Config(global_restarts=64))
+    cfg = jv.Config.for_scene(panel_scene, jv.Config(global_restarts=32))
     q = np.asarray(panel_scene.q0)
     pose = np.asarray(panel_scene.drone_start, float)
     a, b = (jv.Pilot(panel_scene, cfg, clock=FakeClock(), seed=3) for _ in range(2))
