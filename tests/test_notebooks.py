@@ -27,8 +27,9 @@ NOTEBOOKS = {
 # pyzmq's asyncio poll can miss the wake-up for a message that has already arrived; it then finds
 # the message only when its timeout fires. Reproduced here beside test_install: the widget cell of
 # cost_maps, done in seconds, waited out nbclient's whole cell timeout (600 s of 600) and then read
-# its reply; a suite run had that notebook take 348 s (a 300 s timeout) with its kernel idle. So
-# the client polls its shell and IOPub channels in POLL_S slices: a missed wake-up costs a slice.
+# its reply; a suite run had that notebook take 348 s with its kernel idle, probably one cell
+# waiting out its 300 s timeout the same way. So the client polls its shell and IOPub channels in
+# POLL_S slices: a missed wake-up costs a slice.
 POLL_S = 0.5
 
 
