@@ -221,10 +221,77 @@ def test_grid_costs_match_the_flat_costs_in_any_layout(panel_scene):
         np.testing.assert_allclose(np.asarray(got).ravel(), np.asarray(ref), rtol=1e-6, atol=1e-4)
 
 
-def test_c6_of_the_cost_maps_equals_the_local_steps(panel_scene):
+def _occlusion_chunks(cfg, ctx):
+    """Chunks on which the pruned c6 and c7 run their plane and segment selection: the
+    tiles of a 192^2 map at EE height and 2000 states over the workspace."""
+    return [*_tiles_of_a_map(cfg, ctx, 192, 32), _workspace_states(cfg, 2000, 5)]
+
+
+def test_pruned_c6_and_c7_match_the_per_pose_terms(panel_scene):
+    """c6 and c7 of the cost maps (only the planes and arm segments a chunk may need)
+    against the per-pose terms the local step differentiates: c6 to float32 rounding
+    (its sum over planes runs in another order), c7 equal. The tiles need some but not
+    all of the planes and segments. (The paper's form differs in the rules' side test,
+    which the pose-by-pose test below checks in both forms.)"""
     cfg, ctx = _bundled(panel_scene)
-    states = _workspace_states(cfg, 2000, 5)
-    ref = jax.jit(jax.vmap(lambda x: ob.c6_environment_occlusion(x, ctx, cfg.cost)))(states)
-    got = jax.jit(jax.vmap(lambda x: batched.PER_POSE_FORMS["c6"](x, ctx, cfg.cost)))(states)
-    np.testing.assert_allclose(np.asarray(got), np.asarray(ref), rtol=1e-6, atol=1e-9)
-    assert np.count_nonzero(np.asarray(ref) > 1e-4) > 50
+    cost = cfg.cost
+    objectives = cost.objectives
+    half = jnp.asarray(cost.dp, jnp.float32)
+    pts = ob.occlusion_polyline(ctx, cost)
+
+    def per_chunk(states):
+        cams = batched.camera_positions(states, cost)
+        crossed = batched.planes_the_hull_may_cross(cams, ctx.ee, half, ctx.planes, objectives != "paper")
+        central = jax.vmap(lambda c: geometry.segments_distance(c, ctx.ee, pts[:-1], pts[1:]))(cams)
+        near = jnp.any(central < cost.robot_width + jnp.linalg.norm(half) + batched.PRUNE_MARGIN, axis=0)
+        terms = (ob.c6_environment_occlusion, ob.c7_manipulator_occlusion)
+        refs = [jax.vmap(lambda x, f=f: f(x, ctx, cost))(states) for f in terms]
+        got = [batched.c6_environment_occlusion(states, ctx, cost), batched.c7_manipulator_occlusion(states, ctx, cost)]
+        return *refs, *got, jnp.sum(crossed), jnp.sum(near)
+
+    out = [jax.jit(per_chunk)(chunk) for chunk in _occlusion_chunks(cfg, ctx)]
+    c6_ref, c7_ref, c6, c7 = (np.concatenate([np.ravel(o[i]) for o in out]) for i in range(4))
+    np.testing.assert_allclose(c6, c6_ref, rtol=2e-6, atol=1e-9)
+    np.testing.assert_array_equal(c7, c7_ref)
+    assert np.count_nonzero(c6_ref > 1e-4) > 100 and np.count_nonzero(c7_ref > 1e-4) > 100
+    planes, segments = ([int(o[k]) for o in out[:-1]] for k in (4, 5))
+    assert min(planes) < batched.NEED_GROUP < max(planes) < int(np.sum(np.asarray(ctx.planes.mask))), planes
+    assert min(segments) < max(segments) < len(pts) - 1, segments
+
+
+def _pose_by_pose_pruning(states, ctx, cost):
+    """Per pose (as a chunk of one): the planes and occlusion segments that the pruned c6
+    and c7 would compute, and the per-pose depths and ray distances of all of them."""
+    half = jnp.asarray(cost.dp, states.dtype)
+    pts = ob.occlusion_polyline(ctx, cost)
+    drone_side = cost.objectives != "paper"
+
+    def one(x):
+        cam = ob.camera_position(x, cost.camera.offset)
+        origins = geometry.viewing_ray_origins(cam, half)
+        crossed = batched.planes_the_hull_may_cross(cam[None], ctx.ee, half, ctx.planes, drone_side)
+        depth = geometry.rays_planes_penetration(origins, ctx.ee, ctx.planes, drone_side)
+        central = geometry.segments_distance(cam, ctx.ee, pts[:-1], pts[1:])
+        near = central < cost.robot_width + jnp.linalg.norm(half) + batched.PRUNE_MARGIN
+        q1 = jnp.broadcast_to(ctx.ee, (9, 1, 3))
+        rays = jnp.min(geometry.segments_distance(origins[:, None], q1, pts[None, :-1], pts[None, 1:]), axis=0)
+        return crossed, depth, near, rays
+
+    return jax.jit(jax.vmap(one))(states)
+
+
+@pytest.mark.parametrize("objectives", ["jaxview", "paper"])
+def test_the_pruned_planes_and_segments_cost_nothing_pose_by_pose(random_world, objectives):
+    """The pruning rules alone, against the per-pose geometry: six random slabs (two masked)
+    and an arm, states in, at and around them, the default and a wide Delta-p. A skipped
+    plane is cut by no ray (depth exactly 0); a skipped segment lies further than
+    robot_width from every ray."""
+    ctx, states = random_world
+    mask = np.asarray(ctx.planes.mask)
+    for dp in ((0.05, 0.05, 0.02), (0.3, 0.1, 0.2)):
+        cost = dataclasses.replace(CostParams(), objectives=objectives, dp=dp)
+        crossed, depth, near, rays = (np.asarray(a) for a in _pose_by_pose_pruning(states, ctx, cost))
+        assert (depth[~crossed & mask[None]] == 0.0).all(), dp
+        assert (depth > 0).any() and (~crossed[:, mask]).mean() > 0.3, dp  # real cuts, and most pairs skipped
+        assert (rays[~near] > cost.robot_width).all(), dp
+        assert (rays < cost.robot_width).any() and (~near).mean() > 0.15, dp

@@ -13,13 +13,16 @@ c1 and c2 take exact distances only where they can change the cost (`refine_need
 past g's reach a SAT bound costs 0 as the exact distance would), for the columns some
 pose of a chunk needs, and `grid_costs` evaluates a map tile by tile so that a chunk
 needs few (c1 over a 500^2 map 0.15 -> 0.05 s, c2 0.09 -> 0.01 s). The viewing-ray terms
-gained little or lost in this layout (c6 13 % faster, c7 36 % slower), so `total_costs`
-vmaps them and the pose-only terms (c3, c4, c5, fov) per pose; c6 there takes its
-maximum over the rays ray by ray (`PER_POSE_FORMS`).
+c6 and c7 likewise compute only the planes and the occlusion segments that some ray of a
+chunk may reach (`planes_the_hull_may_cross`, and a bound from the camera's own ray), four
+at a time, with the planes or segments outermost and the poses innermost, (G, N): over a
+500^2 map c6 58 -> 22-25 ms and c7 106 -> 40 ms (jaxlib 0.10.2, 2 cores); vmapped per
+pose, with 4 planes innermost, the same selection had made c6 slower (194 ms). The
+pose-only terms (c3, c4, c5, fov) are vmapped per pose.
 
 Under XLA's fusion emitters (the maps' kernel compiles with them) a reduction over a short
 axis that is then used against the full array is slow, so the code sums and maximises
-column by column where that happens (`column_sum`, `rays_planes_penetration`).
+column by column, or over lists of arrays, where that happens (`column_sum`, `max_of`).
 
 Forward values only: the solvers differentiate the per-pose objectives, and the flight's
 own costs stay on that path so that they compare bit for bit.
@@ -330,22 +333,150 @@ def c2_manipulator_collision(p: Vec, ctx: Context, cfg: CostParams) -> jax.Array
     return ob.collision_cost(jnp.min(d, axis=-1) - cfg.robot_width, cfg)
 
 
-# --------------------------------------------------------------------------- c6: the viewing rays vs the planes
-def rays_planes_penetration(origins: jax.Array, apex: jax.Array, planes: Planes, drone_side: bool = False):
-    """(C,) `geometry.rays_planes_penetration` of one pose, vmapped by `total_costs`: every
-    ray against every plane at once (the local step's 512-byte blocks do not matter in a
-    batch), the maximum over the rays taken ray by ray. Under XLA's fusion emitters a
-    reduction over the rays' middle axis of the vmapped (N, R, C) depths is slow: c6 over a
-    500^2 map 105 -> 70 ms, the same values (a maximum is exact)."""
-    depths = geo.ray_block_depths(origins, apex, planes, drone_side)
-    return max_of([depths[i] for i in range(depths.shape[0])])
+# --------------------------------------------------------------------------- c6, c7: the viewing rays
+PRUNE_MARGIN = 1e-3  # m: slack on the pruning bounds below, far above float32 rounding of the geometry
+
+
+def needed_columns(needed: jax.Array, group: int) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """The indices of the True items of ``needed`` (C,), padded with repeats of the first to
+    whole groups of ``group``: (indices (slots,), whether each slot is a real one (slots,),
+    the number of groups to visit)."""
+    slots = -(-needed.shape[0] // group) * group
+    count = jnp.sum(needed, dtype=jnp.int32)
+    cols = jnp.nonzero(needed, size=slots)[0].astype(jnp.int32)
+    real = jnp.arange(slots) < count
+    return jnp.where(real, cols, cols[0]), real, -(-count // group)
+
+
+def camera_positions(states: jax.Array, cfg: CostParams) -> jax.Array:
+    """(N, 3) camera centres (m) of states (N, 4)."""
+    return jax.vmap(lambda x: ob.camera_position(x, cfg.camera.offset))(states)
+
+
+def planes_the_hull_may_cross(cams: jax.Array, apex: jax.Array, half, planes: Planes, drone_side: bool) -> jax.Array:
+    """(C,) whether some viewing ray of some camera (N, 3) may cross each plane, as
+    `geometry.ray_block_depths` decides a crossing: a ray origin o and the apex on opposite
+    sides of the mid-surface (h_o h_e < 0), or, for a plane the EE touches with
+    ``drone_side``, o behind it (h_o < 0). The origins lie within r = sum_i |n_i| half_i of
+    the camera along the normal, so a camera with s h_cam >= r + `PRUNE_MARGIN` (s: the side a
+    ray must leave) has none that crosses, and the plane's depth is exactly 0 for it. Planes
+    whose h_e lies within the margin of 0 or of the touching bounds count as crossed
+    (their side could round either way)."""
+    n = planes.normal
+    h_e = geo.dot3(apex[None, :] - planes.center, n)
+    side = jnp.sign(h_e)
+    near = jnp.abs(h_e) < PRUNE_MARGIN
+    if drone_side:
+        lo, hi = -planes.half_thickness, planes.half_thickness + geo.EE_CONTACT
+        side = jnp.where((h_e >= lo) & (h_e <= hi), 1.0, side)
+        near = near | (jnp.abs(h_e - lo) < PRUNE_MARGIN) | (jnp.abs(h_e - hi) < PRUNE_MARGIN)
+    reach = jnp.abs(n[:, 0]) * half[0] + jnp.abs(n[:, 1]) * half[1] + jnp.abs(n[:, 2]) * half[2]
+    h_cam = geo.relative_projection(cams, n, planes.center)  # (N, C)
+    crossed = jnp.any(side[None, :] * h_cam < reach[None, :] + PRUNE_MARGIN, axis=0) & (side != 0.0)
+    return planes.mask & (near | crossed)
+
+
+def viewing_ray_origins(cams: jax.Array, half) -> list[Vec]:
+    """`geometry.viewing_ray_origins` of cameras (N, 3) in component form: 9 origins (the
+    Delta-p cuboid's corners, then the camera), each [x, y, z] of (N,) arrays."""
+    cam = components(cams)
+    corners = [[cam[i] + float(sign[i]) * half[i] for i in range(3)] for sign in geo._CORNER_SIGNS]
+    return [*corners, cam]
+
+
+def ray_plane_depths(o: Vec, apex: jax.Array, block: Planes, drone_side: bool) -> jax.Array:
+    """(G, N) `geometry.ray_block_depths` of one ray per pose, origin o ([x, y, z] of (N,)) to
+    the apex, against G planes: the same formula step for step, with the poses innermost."""
+    col = jax.tree_util.tree_map(lambda a: a[:, None] if a.ndim == 1 else a[:, None, :], block)
+    n, u, v = (components(ax) for ax in (col.normal, col.u, col.v))  # [x, y, z] of (G, 1)
+    c = components(col.center)
+
+    def projection(axis):  # `geometry.relative_projection`, in its order of operations
+        return o[0] * axis[0] + o[1] * axis[1] + o[2] * axis[2] - vdot(c, axis)
+
+    e = [apex[i] - c[i] for i in range(3)]
+    h_o, u_o, v_o = projection(n), projection(u), projection(v)  # (G, N)
+    h_e, u_e, v_e = vdot(e, n), vdot(e, u), vdot(e, v)  # (G, 1)
+    crosses = h_o * h_e < 0.0
+    if drone_side:
+        touching = (h_e >= -col.half_thickness) & (h_e <= col.half_thickness + geo.EE_CONTACT)
+        crosses = jnp.where(touching, h_o < 0.0, crosses)
+    nd, ud, vd = h_e - h_o, u_e - u_o, v_e - v_o
+    crosses = crosses & (nd != 0.0)
+    t = h_o / jnp.where(crosses, -nd, 1.0)
+    in_u = col.half_size[..., 0] - jnp.abs(u_o + t * ud)
+    in_v = col.half_size[..., 1] - jnp.abs(v_o + t * vd)
+    exit_u = in_u * jnp.abs(nd) * jax.lax.rsqrt(jnp.maximum(nd * nd + ud * ud, geo.TINY))
+    exit_v = in_v * jnp.abs(nd) * jax.lax.rsqrt(jnp.maximum(nd * nd + vd * vd, geo.TINY))
+    clear = jnp.abs(h_o) if drone_side else jnp.minimum(jnp.abs(h_o), jnp.abs(h_e))
+    pierced = crosses & (in_u > 0.0) & (in_v > 0.0)
+    return jnp.where(pierced, jnp.minimum(jnp.minimum(exit_u, exit_v), clear), 0.0)
+
+
+def c6_environment_occlusion(states: jax.Array, ctx: Context, cfg: CostParams) -> jax.Array:
+    """(N,) `objectives.c6_environment_occlusion` of states (N, 4): the depths of only the
+    planes that some ray of the chunk may cross (`planes_the_hull_may_cross`; every other
+    plane's depth is exactly 0), `NEED_GROUP` planes at a time with the poses innermost. The
+    same depths; the sum over the planes adds them in another order (float32 rounding where
+    several planes cut the hull). A 63 x 63 tile of the bundled scene's 500^2 map needs 4.4
+    of its 16 planes on average."""
+    planes, drone_side = ctx.planes, cfg.objectives != "paper"
+    half = jnp.asarray(cfg.dp, states.dtype)
+    cams = camera_positions(states, cfg)
+    origins = viewing_ray_origins(cams, half)
+    group = min(NEED_GROUP, planes.center.shape[0])
+    cols, real, groups = needed_columns(planes_the_hull_may_cross(cams, ctx.ee, half, planes, drone_side), group)
+
+    def add_group(i, total):
+        at = jax.lax.dynamic_slice(cols, (i * group,), (group,))
+        use = jax.lax.dynamic_slice(real, (i * group,), (group,))
+        block = jax.tree_util.tree_map(lambda a: a[at], planes)
+        depth = max_of([ray_plane_depths(o, ctx.ee, block, drone_side) for o in origins])  # (G, N)
+        return total + jnp.sum(jnp.where(use[:, None], depth * depth, 0.0), axis=0)
+
+    return jax.lax.fori_loop(0, groups, add_group, jnp.zeros(states.shape[0], states.dtype))
+
+
+def c7_manipulator_occlusion(states: jax.Array, ctx: Context, cfg: CostParams) -> jax.Array:
+    """(N,) `objectives.c7_manipulator_occlusion` of states (N, 4), the ray model: the
+    distances of only the occlusion polyline's segments that some ray of the chunk may come
+    within ``robot_width`` of, `NEED_GROUP` segments at a time with the poses innermost; the
+    per-pose term's values (a minimum is exact).
+
+    A viewing ray from o = cam + offset to the apex stays within |offset| <= |Delta-p| of the
+    camera's own ray at each parameter, so a segment whose distance from every camera's ray
+    is at least robot_width + |Delta-p| + `PRUNE_MARGIN` is further than robot_width from
+    every ray. Dropping it changes the minimum only where that minimum is at least
+    robot_width, where c7 = min(d - robot_width, 0)^2 is 0 either way. The cone model
+    (``occlusion_model: cone``) is vmapped per pose."""
+    if cfg.occlusion_model == "cone" and cfg.objectives != "paper":
+        return jax.vmap(lambda x: ob.c7_manipulator_occlusion(x, ctx, cfg))(states)
+    pts = ob.occlusion_polyline(ctx, cfg)
+    half = jnp.asarray(cfg.dp, states.dtype)
+    cams = camera_positions(states, cfg)
+    origins = viewing_ray_origins(cams, half)
+    apex = components(ctx.ee)
+    seg_p, seg_q = components(pts[:-1, None, :]), components(pts[1:, None, :])  # [x, y, z] of (S, 1)
+    central = geo.segments_closest_components(origins[-1], apex, seg_p, seg_q)[2]  # (S, N)
+    slack = cfg.robot_width + geo.safe_norm(half) + PRUNE_MARGIN
+    group = min(NEED_GROUP, pts.shape[0] - 1)
+    cols, _, groups = needed_columns(jnp.any(central < slack, axis=1), group)
+
+    def nearer(i, d):
+        at = jax.lax.dynamic_slice(cols, (i * group,), (group,))
+        starts, ends = [x[at] for x in seg_p], [x[at] for x in seg_q]
+        dist = [geo.segments_closest_components(o, apex, starts, ends)[2] for o in origins]  # (G, N) each
+        return jnp.minimum(d, jnp.min(min_of(dist), axis=0))
+
+    d = jax.lax.fori_loop(0, groups, nearer, jnp.full(states.shape[0], jnp.inf, states.dtype))
+    return jnp.minimum(d - cfg.robot_width, 0.0) ** 2
 
 
 # --------------------------------------------------------------------------- the weighted sum
 VECTORISED_TERMS = {"c1": c1_environment_collision, "c2": c2_manipulator_collision}
-PER_POSE_FORMS = {"c6": functools.partial(ob.c6_environment_occlusion, penetration=rays_planes_penetration)}
-"""Per-pose terms that `total_costs` vmaps in a form of their own (the same values)."""
-PER_POSE_FUNCTIONS = {**ob.TERM_FUNCTIONS, **PER_POSE_FORMS}
+PRUNED_TERMS = {"c6": c6_environment_occlusion, "c7": c7_manipulator_occlusion}
+"""Terms of states (N, 4) that `total_costs` computes for only the planes or arm segments a
+chunk of poses may need (the same values)."""
 CHUNK = 4096  # poses per chunk at 16 planes; fewer with more planes (`chunk_size`)
 
 
@@ -363,9 +494,11 @@ def _chunk_costs(states: jax.Array, ctx: Context, cfg: CostParams, terms: tuple[
     for name in terms:
         if name in VECTORISED_TERMS:
             total = total + weights[name] * VECTORISED_TERMS[name](p, ctx, cfg)
-    rest = tuple(name for name in terms if name not in VECTORISED_TERMS)
+        elif name in PRUNED_TERMS:
+            total = total + weights[name] * PRUNED_TERMS[name](states, ctx, cfg)
+    rest = tuple(name for name in terms if name not in VECTORISED_TERMS and name not in PRUNED_TERMS)
     if rest:
-        total = total + jax.vmap(lambda x: ob.total_cost(x, ctx, cfg, rest, PER_POSE_FUNCTIONS))(states)
+        total = total + jax.vmap(lambda x: ob.total_cost(x, ctx, cfg, rest))(states)
     return total
 
 
