@@ -233,12 +233,13 @@ def test_set_planes_does_not_recompile(planner, panel_scene):
 def test_slice_and_volume_match_pointwise_cost(planner, panel_scene):
     q = np.asarray(panel_scene.q0)
     ee = planner.keypoints(q)[-1]
-    sl = planner.cost_slice(q, resolution=11)
+    sl = planner.cost_slice(q, resolution=21)  # the map's shape in the test above: its compiled kernel
     vol = planner.cost_volume(q, resolution=5)
-    assert sl.shape == (11, 11) and vol.shape == (5, 5, 5)
-    xs, zs = np.linspace(-2, 2, 11), np.linspace(0.2, 2.0, 11)
-    pose = [xs[3], ee[1], zs[7], np.arctan2(0.0, ee[0] - xs[3])]
-    np.testing.assert_allclose(sl[7, 3], planner.cost(pose, q)[0], rtol=1e-4, atol=1e-4)
+    assert sl.shape == (21, 21) and vol.shape == (5, 5, 5)
+    xs, zs = np.linspace(-2, 2, 21), np.linspace(0.2, 2.0, 21)
+    for iz, ix in ((14, 6), (3, 18)):
+        pose = [xs[ix], ee[1], zs[iz], np.arctan2(0.0, ee[0] - xs[ix])]
+        np.testing.assert_allclose(sl[iz, ix], planner.cost(pose, q)[0], rtol=1e-4, atol=1e-4)
     g = np.linspace(-2, 2, 5)
     pose = [g[1], g[4], 2.0, np.arctan2(ee[1] - g[4], ee[0] - g[1])]
     np.testing.assert_allclose(vol[1, 4, 4], planner.cost(pose, q)[0], rtol=1e-4, atol=1e-4)
