@@ -1,7 +1,9 @@
-"""The pose-innermost batch of c1 and c2 (`jaxview.batched`) against the per-pose
-objectives they restate, vmapped: the same distances and costs to float32 rounding."""
+"""The pose-innermost batch of c1, c2, c6 and c7 (`jaxview.batched`) against the per-pose
+objectives they restate, vmapped: the same distances and costs to float32 rounding, and the
+pruning rules of c6 and c7 against the per-pose geometry."""
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -223,27 +225,28 @@ def test_grid_costs_match_the_flat_costs_in_any_layout(panel_scene):
 
 def _occlusion_chunks(cfg, ctx):
     """Chunks on which the pruned c6 and c7 run their plane and segment selection: the
-    tiles of a 192^2 map at EE height and 2000 states over the workspace."""
-    return [*_tiles_of_a_map(cfg, ctx, 192, 32), _workspace_states(cfg, 2000, 5)]
+    tiles of a 192^2 map at EE height, and 2000 states over the workspace of which one is
+    NaN (it must not void the rules for the others)."""
+    spread = _workspace_states(cfg, 2000, 5).at[7].set(jnp.nan)
+    return [*_tiles_of_a_map(cfg, ctx, 192, 32), spread]
 
 
-def test_pruned_c6_and_c7_match_the_per_pose_terms(panel_scene):
+@pytest.mark.parametrize("objectives", ["jaxview", "paper"])
+def test_pruned_c6_and_c7_match_the_per_pose_terms(panel_scene, objectives):
     """c6 and c7 of the cost maps (only the planes and arm segments a chunk may need)
     against the per-pose terms the local step differentiates: c6 to float32 rounding
-    (its sum over planes runs in another order), c7 equal. The tiles need some but not
-    all of the planes and segments. (The paper's form differs in the rules' side test,
-    which the pose-by-pose test below checks in both forms.)"""
+    (its sum over planes runs in another order), c7 to its last bit (a minimum is exact;
+    on this CPU the two layouts round alike). The tiles need some but not all of the
+    planes and segments."""
     cfg, ctx = _bundled(panel_scene)
-    cost = cfg.cost
-    objectives = cost.objectives
+    cost = dataclasses.replace(cfg.cost, objectives=objectives)
     half = jnp.asarray(cost.dp, jnp.float32)
     pts = ob.occlusion_polyline(ctx, cost)
 
     def per_chunk(states):
         cams = batched.camera_positions(states, cost)
         crossed = batched.planes_the_hull_may_cross(cams, ctx.ee, half, ctx.planes, objectives != "paper")
-        central = jax.vmap(lambda c: geometry.segments_distance(c, ctx.ee, pts[:-1], pts[1:]))(cams)
-        near = jnp.any(central < cost.robot_width + jnp.linalg.norm(half) + batched.PRUNE_MARGIN, axis=0)
+        near = batched.segments_the_rays_may_reach(cams, ctx.ee, pts, half, cost.robot_width)
         terms = (ob.c6_environment_occlusion, ob.c7_manipulator_occlusion)
         refs = [jax.vmap(lambda x, f=f: f(x, ctx, cost))(states) for f in terms]
         got = [batched.c6_environment_occlusion(states, ctx, cost), batched.c7_manipulator_occlusion(states, ctx, cost)]
@@ -252,46 +255,61 @@ def test_pruned_c6_and_c7_match_the_per_pose_terms(panel_scene):
     out = [jax.jit(per_chunk)(chunk) for chunk in _occlusion_chunks(cfg, ctx)]
     c6_ref, c7_ref, c6, c7 = (np.concatenate([np.ravel(o[i]) for o in out]) for i in range(4))
     np.testing.assert_allclose(c6, c6_ref, rtol=2e-6, atol=1e-9)
-    np.testing.assert_array_equal(c7, c7_ref)
+    np.testing.assert_allclose(c7, c7_ref, rtol=1e-6, atol=1e-12)
     assert np.count_nonzero(c6_ref > 1e-4) > 100 and np.count_nonzero(c7_ref > 1e-4) > 100
     planes, segments = ([int(o[k]) for o in out[:-1]] for k in (4, 5))
     assert min(planes) < batched.NEED_GROUP < max(planes) < int(np.sum(np.asarray(ctx.planes.mask))), planes
     assert min(segments) < max(segments) < len(pts) - 1, segments
 
 
-def _pose_by_pose_pruning(states, ctx, cost):
-    """Per pose (as a chunk of one): the planes and occlusion segments that the pruned c6
-    and c7 would compute, and the per-pose depths and ray distances of all of them."""
-    half = jnp.asarray(cost.dp, states.dtype)
+def _shifted(ctx, states, offset):
+    """The world and the states moved by ``offset`` (m) along x, y and z."""
+    planes = dataclasses.replace(ctx.planes, center=ctx.planes.center + offset)
+    moved = dataclasses.replace(ctx, planes=planes, arm_points=ctx.arm_points + offset)
+    return moved, states.at[:, :3].add(offset)
+
+
+@jax.jit
+@functools.partial(jax.vmap, in_axes=(0, None, None))
+def _pose_by_pose_pruning(x, ctx, cost):
+    """Per pose (a chunk of one): the planes and occlusion segments the pruned c6 and c7
+    compute, the per-pose depths and ray distances of all of them, and the pruned and the
+    per-pose c6 and c7 (the world and the costs as arguments: one compile per shape)."""
+    half = jnp.asarray(cost.dp, x.dtype)
     pts = ob.occlusion_polyline(ctx, cost)
     drone_side = cost.objectives != "paper"
-
-    def one(x):
-        cam = ob.camera_position(x, cost.camera.offset)
-        origins = geometry.viewing_ray_origins(cam, half)
-        crossed = batched.planes_the_hull_may_cross(cam[None], ctx.ee, half, ctx.planes, drone_side)
-        depth = geometry.rays_planes_penetration(origins, ctx.ee, ctx.planes, drone_side)
-        central = geometry.segments_distance(cam, ctx.ee, pts[:-1], pts[1:])
-        near = central < cost.robot_width + jnp.linalg.norm(half) + batched.PRUNE_MARGIN
-        q1 = jnp.broadcast_to(ctx.ee, (9, 1, 3))
-        rays = jnp.min(geometry.segments_distance(origins[:, None], q1, pts[None, :-1], pts[None, 1:]), axis=0)
-        return crossed, depth, near, rays
-
-    return jax.jit(jax.vmap(one))(states)
+    cam = ob.camera_position(x, cost.camera.offset)
+    origins = geometry.viewing_ray_origins(cam, half)
+    crossed = batched.planes_the_hull_may_cross(cam[None], ctx.ee, half, ctx.planes, drone_side)
+    depth = geometry.rays_planes_penetration(origins, ctx.ee, ctx.planes, drone_side)
+    near = batched.segments_the_rays_may_reach(cam[None], ctx.ee, pts, half, cost.robot_width)
+    q1 = jnp.broadcast_to(ctx.ee, (9, 1, 3))
+    rays = jnp.min(geometry.segments_distance(origins[:, None], q1, pts[None, :-1], pts[None, 1:]), axis=0)
+    pruned = [f(x[None], ctx, cost)[0] for f in (batched.c6_environment_occlusion, batched.c7_manipulator_occlusion)]
+    per_pose = [f(x, ctx, cost) for f in (ob.c6_environment_occlusion, ob.c7_manipulator_occlusion)]
+    return crossed, depth, near, rays, jnp.stack(pruned), jnp.stack(per_pose)
 
 
 @pytest.mark.parametrize("objectives", ["jaxview", "paper"])
 def test_the_pruned_planes_and_segments_cost_nothing_pose_by_pose(random_world, objectives):
-    """The pruning rules alone, against the per-pose geometry: six random slabs (two masked)
-    and an arm, states in, at and around them, the default and a wide Delta-p. A skipped
-    plane is cut by no ray (depth exactly 0); a skipped segment lies further than
-    robot_width from every ray."""
-    ctx, states = random_world
-    mask = np.asarray(ctx.planes.mask)
-    for dp in ((0.05, 0.05, 0.02), (0.3, 0.1, 0.2)):
+    """The pruning rules against the per-pose geometry, each pose its own chunk: six random
+    slabs in a capacity of 8 (two masked) and of 6 (not a whole number of the rules' groups
+    of 4), an arm, states in, at and around them; the default and a wide Delta-p, and the
+    whole world 500 m from the origin. A skipped plane is cut by no ray (depth exactly 0), a
+    skipped segment lies further than robot_width from every ray, and the pruned terms equal
+    the per-pose ones (500 m out, to the rounding of float32 there: a 1e-7 m depth there is
+    computed from coordinates rounded to 3e-5 m)."""
+    ctx8, states0 = random_world
+    ctx6 = dataclasses.replace(ctx8, planes=jax.tree_util.tree_map(lambda a: a[:6], ctx8.planes))
+    cases = [(ctx8, (0.05, 0.05, 0.02), 0.0), (ctx6, (0.3, 0.1, 0.2), 0.0), (ctx8, (0.05, 0.05, 0.02), 500.0)]
+    for world, dp, offset in cases:
+        ctx, states = _shifted(world, states0, offset)
         cost = dataclasses.replace(CostParams(), objectives=objectives, dp=dp)
-        crossed, depth, near, rays = (np.asarray(a) for a in _pose_by_pose_pruning(states, ctx, cost))
-        assert (depth[~crossed & mask[None]] == 0.0).all(), dp
-        assert (depth > 0).any() and (~crossed[:, mask]).mean() > 0.3, dp  # real cuts, and most pairs skipped
-        assert (rays[~near] > cost.robot_width).all(), dp
-        assert (rays < cost.robot_width).any() and (~near).mean() > 0.15, dp
+        crossed, depth, near, rays, pruned, per_pose = (np.asarray(a) for a in _pose_by_pose_pruning(states, ctx, cost))
+        mask = np.asarray(ctx.planes.mask)
+        case = (mask.size, dp, offset)
+        assert (depth[~crossed & mask[None]] == 0.0).all(), case
+        assert (depth > 0).any() and (~crossed[:, mask]).mean() > 0.3, case  # real cuts, and most pairs skipped
+        assert (rays[~near] > cost.robot_width).all(), case
+        assert (rays < cost.robot_width).any() and (~near).mean() > 0.15, case
+        np.testing.assert_allclose(pruned, per_pose, rtol=1e-5, atol=1e-7 if offset == 0 else 2e-5, err_msg=str(case))

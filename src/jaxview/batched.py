@@ -334,7 +334,17 @@ def c2_manipulator_collision(p: Vec, ctx: Context, cfg: CostParams) -> jax.Array
 
 
 # --------------------------------------------------------------------------- c6, c7: the viewing rays
-PRUNE_MARGIN = 1e-3  # m: slack on the pruning bounds below, far above float32 rounding of the geometry
+PRUNE_MARGIN = 1e-3  # m: slack on the pruning bounds below, far above float32 rounding in a room-sized scene
+PRUNE_RELATIVE = 1e-5  # and per metre of the largest coordinate involved (float32 rounds 6e-8 of it per step)
+
+
+def prune_margin(*arrays) -> jax.Array:
+    """The pruning rules' slack (m): `PRUNE_MARGIN` plus `PRUNE_RELATIVE` of the largest
+    finite coordinate in ``arrays``, so that the rules stay sound far from the origin (a pose
+    of NaN in a chunk must not void the rules for the others)."""
+    return PRUNE_MARGIN + PRUNE_RELATIVE * max_of(
+        [jnp.max(jnp.where(jnp.isfinite(a), jnp.abs(a), 0.0)) for a in arrays]
+    )
 
 
 def needed_columns(needed: jax.Array, group: int) -> tuple[jax.Array, jax.Array, jax.Array]:
@@ -358,22 +368,36 @@ def planes_the_hull_may_cross(cams: jax.Array, apex: jax.Array, half, planes: Pl
     `geometry.ray_block_depths` decides a crossing: a ray origin o and the apex on opposite
     sides of the mid-surface (h_o h_e < 0), or, for a plane the EE touches with
     ``drone_side``, o behind it (h_o < 0). The origins lie within r = sum_i |n_i| half_i of
-    the camera along the normal, so a camera with s h_cam >= r + `PRUNE_MARGIN` (s: the side a
-    ray must leave) has none that crosses, and the plane's depth is exactly 0 for it. Planes
-    whose h_e lies within the margin of 0 or of the touching bounds count as crossed
-    (their side could round either way)."""
+    the camera along the normal, so a camera with s h_cam >= r + margin (s: the side a ray
+    must leave; `prune_margin`) has none that crosses, and the plane's depth is exactly 0 for
+    it. Planes whose h_e lies within the margin of 0 or of the touching bounds count as
+    crossed (their side could round either way)."""
     n = planes.normal
+    margin = prune_margin(cams, apex, jnp.where(planes.mask[:, None], planes.center, 0.0))
     h_e = geo.dot3(apex[None, :] - planes.center, n)
     side = jnp.sign(h_e)
-    near = jnp.abs(h_e) < PRUNE_MARGIN
+    near = jnp.abs(h_e) < margin
     if drone_side:
         lo, hi = -planes.half_thickness, planes.half_thickness + geo.EE_CONTACT
         side = jnp.where((h_e >= lo) & (h_e <= hi), 1.0, side)
-        near = near | (jnp.abs(h_e - lo) < PRUNE_MARGIN) | (jnp.abs(h_e - hi) < PRUNE_MARGIN)
+        near = near | (jnp.abs(h_e - lo) < margin) | (jnp.abs(h_e - hi) < margin)
+    half = jnp.abs(half)
     reach = jnp.abs(n[:, 0]) * half[0] + jnp.abs(n[:, 1]) * half[1] + jnp.abs(n[:, 2]) * half[2]
     h_cam = geo.relative_projection(cams, n, planes.center)  # (N, C)
-    crossed = jnp.any(side[None, :] * h_cam < reach[None, :] + PRUNE_MARGIN, axis=0) & (side != 0.0)
+    crossed = jnp.any(side[None, :] * h_cam < reach[None, :] + margin, axis=0) & (side != 0.0)
     return planes.mask & (near | crossed)
+
+
+def segments_the_rays_may_reach(cams: jax.Array, apex: jax.Array, points: jax.Array, half, width) -> jax.Array:
+    """(S,) whether some viewing ray of some camera (N, 3) may come within ``width`` (m) of
+    each segment of the polyline ``points`` (S + 1, 3). A ray from cam + offset to the apex
+    stays within |offset| <= |Delta-p| of the camera's own ray at each parameter, so a
+    segment at least width + |Delta-p| + margin (`prune_margin`) from every camera's ray is
+    further than width from every ray."""
+    seg_p, seg_q = components(points[:-1, None, :]), components(points[1:, None, :])  # [x, y, z] of (S, 1)
+    central = geo.segments_closest_components(components(cams), components(apex), seg_p, seg_q)[2]  # (S, N)
+    slack = width + geo.safe_norm(jnp.asarray(half)) + prune_margin(cams, apex, points)
+    return jnp.any(central < slack, axis=1)
 
 
 def viewing_ray_origins(cams: jax.Array, half) -> list[Vec]:
@@ -421,6 +445,8 @@ def c6_environment_occlusion(states: jax.Array, ctx: Context, cfg: CostParams) -
     several planes cut the hull). A 63 x 63 tile of the bundled scene's 500^2 map needs 4.4
     of its 16 planes on average."""
     planes, drone_side = ctx.planes, cfg.objectives != "paper"
+    if planes.center.shape[0] == 0:
+        return jnp.zeros(states.shape[0], states.dtype)
     half = jnp.asarray(cfg.dp, states.dtype)
     cams = camera_positions(states, cfg)
     origins = viewing_ray_origins(cams, half)
@@ -443,10 +469,8 @@ def c7_manipulator_occlusion(states: jax.Array, ctx: Context, cfg: CostParams) -
     within ``robot_width`` of, `NEED_GROUP` segments at a time with the poses innermost; the
     per-pose term's values (a minimum is exact).
 
-    A viewing ray from o = cam + offset to the apex stays within |offset| <= |Delta-p| of the
-    camera's own ray at each parameter, so a segment whose distance from every camera's ray
-    is at least robot_width + |Delta-p| + `PRUNE_MARGIN` is further than robot_width from
-    every ray. Dropping it changes the minimum only where that minimum is at least
+    A segment that `segments_the_rays_may_reach` rules out is further than robot_width from
+    every ray: dropping it changes the minimum only where that minimum is at least
     robot_width, where c7 = min(d - robot_width, 0)^2 is 0 either way. The cone model
     (``occlusion_model: cone``) is vmapped per pose."""
     if cfg.occlusion_model == "cone" and cfg.objectives != "paper":
@@ -457,10 +481,9 @@ def c7_manipulator_occlusion(states: jax.Array, ctx: Context, cfg: CostParams) -
     origins = viewing_ray_origins(cams, half)
     apex = components(ctx.ee)
     seg_p, seg_q = components(pts[:-1, None, :]), components(pts[1:, None, :])  # [x, y, z] of (S, 1)
-    central = geo.segments_closest_components(origins[-1], apex, seg_p, seg_q)[2]  # (S, N)
-    slack = cfg.robot_width + geo.safe_norm(half) + PRUNE_MARGIN
     group = min(NEED_GROUP, pts.shape[0] - 1)
-    cols, _, groups = needed_columns(jnp.any(central < slack, axis=1), group)
+    needed = segments_the_rays_may_reach(cams, ctx.ee, pts, half, cfg.robot_width)
+    cols, _, groups = needed_columns(needed, group)
 
     def nearer(i, d):
         at = jax.lax.dynamic_slice(cols, (i * group,), (group,))
@@ -505,11 +528,11 @@ def _chunk_costs(states: jax.Array, ctx: Context, cfg: CostParams, terms: tuple[
 def total_costs(
     states: jax.Array, ctx: Context, cfg: CostParams, terms: tuple[str, ...], size: int | None = None
 ) -> jax.Array:
-    """(N,) `objectives.total_cost` of each state (N, 4) over ``terms``: c1 and c2 in the
-    pose-innermost layout, the other terms vmapped per pose, in chunks of ``size`` poses
+    """(N,) `objectives.total_cost` of each state (N, 4) over ``terms``: c1, c2, c6 and c7 in
+    the pose-innermost layout, the other terms vmapped per pose, in chunks of ``size`` poses
     (default `chunk_size`; the last padded with copies of the final state); (0,) for no
-    states. Forward values only (c1 and c2 loop a traced number of times, which reverse-mode
-    differentiation does not go through)."""
+    states. Forward values only (c1, c2, c6 and c7 loop a traced number of times, which
+    reverse-mode differentiation does not go through)."""
     n = states.shape[0]
     if n == 0:
         return jnp.zeros(0, states.dtype)

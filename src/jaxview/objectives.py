@@ -99,8 +99,8 @@ def d_vh_pl(x, ctx: Context, cfg: CostParams, penetration=geo.rays_planes_penetr
 
     Only its negative part enters c6, so this is the penetration side of the
     signed distance, from the hull's spanning rays (``penetration``: by default
-    `geometry.rays_planes_penetration`; the cost maps pass `batched.rays_planes_penetration`,
-    the same values)."""
+    `geometry.rays_planes_penetration`; the cost maps compute the same depths in
+    `batched.c6_environment_occlusion`)."""
     cam, half, apex = viewing_hull(x, ctx, cfg)
     origins = geo.viewing_ray_origins(cam, half)
     return -penetration(origins, apex, ctx.planes, drone_side=cfg.objectives != "paper")
