@@ -234,7 +234,7 @@ def view_cost_points(arm_state: ArmState, planes: Planes, cost: CostParams, posi
     c2 in its pose-innermost layout with exact distances only where they can change the
     cost, c6 and c7 over only the planes and arm segments a tile's rays may reach, a grid
     tile by tile (`batched.grid_costs`), the same values to float32 rounding
-    (the cost map 500^2 1.12 s vmapped per pose, 0.14-0.19 s now, with XLA's fusion
+    (the cost map 500^2 1.12 s vmapped per pose, 0.11-0.19 s now, with XLA's fusion
     emitters, which `compiled_kernels` turns on for this kernel alone with the analytic
     Panda; MJX's kinematics are slow under them). Forward values only: reverse-mode
     gradients do not go through the batched c1, c2, c6 and c7 (`view_cost_poses` has them). The
