@@ -234,12 +234,13 @@ def test_slice_and_volume_match_pointwise_cost(planner, panel_scene):
     q = np.asarray(panel_scene.q0)
     ee = planner.keypoints(q)[-1]
     sl = planner.cost_slice(q, resolution=21)  # the map's shape in the test above: its compiled kernel
-    vol = planner.cost_volume(q, resolution=5)
-    assert sl.shape == (21, 21) and vol.shape == (5, 5, 5)
+    vol = planner.cost_volume(q, resolution=10)  # the shape of test_bench's dense reference: one compile
+    assert sl.shape == (21, 21) and vol.shape == (10, 10, 10)
     xs, zs = np.linspace(-2, 2, 21), np.linspace(0.2, 2.0, 21)
     for iz, ix in ((14, 6), (3, 18)):
         pose = [xs[ix], ee[1], zs[iz], np.arctan2(0.0, ee[0] - xs[ix])]
         np.testing.assert_allclose(sl[iz, ix], planner.cost(pose, q)[0], rtol=1e-4, atol=1e-4)
-    g = np.linspace(-2, 2, 5)
-    pose = [g[1], g[4], 2.0, np.arctan2(ee[1] - g[4], ee[0] - g[1])]
-    np.testing.assert_allclose(vol[1, 4, 4], planner.cost(pose, q)[0], rtol=1e-4, atol=1e-4)
+    gx, gy, gz = np.linspace(-2, 2, 10), np.linspace(-2, 2, 10), np.linspace(0.2, 2.0, 10)
+    for ix, iy, iz in ((1, 8, 9), (6, 2, 3)):
+        pose = [gx[ix], gy[iy], gz[iz], np.arctan2(ee[1] - gy[iy], ee[0] - gx[ix])]
+        np.testing.assert_allclose(vol[ix, iy, iz], planner.cost(pose, q)[0], rtol=1e-4, atol=1e-4)
