@@ -194,6 +194,17 @@ def refine_nearest(bound: jax.Array, exact: jax.Array, k: int, valid=None) -> ja
 NEED_GROUP = 4  # items (columns) whose exact distances `refine_needed` computes at a time
 
 
+def needed_columns(needed: jax.Array, group: int) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """The indices of the True items of ``needed`` (C,), padded with repeats of the first to
+    whole groups of ``group``: (indices (slots,), whether each slot is a real one (slots,),
+    the number of groups to visit)."""
+    slots = -(-needed.shape[0] // group) * group
+    count = jnp.sum(needed, dtype=jnp.int32)
+    cols = jnp.nonzero(needed, size=slots)[0].astype(jnp.int32)
+    real = jnp.arange(slots) < count
+    return jnp.where(real, cols, cols[0]), real, -(-count // group)
+
+
 def refine_needed(bound: jax.Array, exact_of, k: int, matters: jax.Array, valid=None) -> jax.Array:
     """(N, C) `refine_nearest` (bound, exact, k, valid) wherever it can change a collision
     cost, and ``bound`` elsewhere, computing exact distances only for the items (columns)
@@ -225,11 +236,7 @@ def refine_needed(bound: jax.Array, exact_of, k: int, matters: jax.Array, valid=
         crowded = jnp.any(jnp.sum(matters, axis=-1) > k)
         nearest, cap = jax.lax.cond(crowded, lambda: nearest_and_cap(bound, k, valid), uncrowded)
 
-    needed = jnp.any(nearest & matters & (bound > 0.0), axis=0)
-    count = jnp.sum(needed, dtype=jnp.int32)
-    slots = -(-n_items // group) * group
-    cols = jnp.nonzero(needed, size=slots)[0].astype(jnp.int32)
-    cols = jnp.where(jnp.arange(slots) < count, cols, cols[0])
+    cols, _, groups = needed_columns(jnp.any(nearest & matters & (bound > 0.0), axis=0), group)
 
     def refine_group(i, d):
         at = jax.lax.dynamic_slice(cols, (i * group,), (group,))
@@ -237,7 +244,7 @@ def refine_needed(bound: jax.Array, exact_of, k: int, matters: jax.Array, valid=
         e = jnp.where(b > 0.0, exact_of(at), b)
         return d.at[:, at].set(e if cap is None else refined(b, e, nearest[:, at], cap))
 
-    return jax.lax.fori_loop(0, -(-count // group), refine_group, bound)
+    return jax.lax.fori_loop(0, groups, refine_group, bound)
 
 
 def d_dr_pl(p: Vec, half, planes: Planes, cfg: CostParams) -> jax.Array:
@@ -345,17 +352,6 @@ def prune_margin(*arrays) -> jax.Array:
     return PRUNE_MARGIN + PRUNE_RELATIVE * max_of(
         [jnp.max(jnp.where(jnp.isfinite(a), jnp.abs(a), 0.0)) for a in arrays]
     )
-
-
-def needed_columns(needed: jax.Array, group: int) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """The indices of the True items of ``needed`` (C,), padded with repeats of the first to
-    whole groups of ``group``: (indices (slots,), whether each slot is a real one (slots,),
-    the number of groups to visit)."""
-    slots = -(-needed.shape[0] // group) * group
-    count = jnp.sum(needed, dtype=jnp.int32)
-    cols = jnp.nonzero(needed, size=slots)[0].astype(jnp.int32)
-    real = jnp.arange(slots) < count
-    return jnp.where(real, cols, cols[0]), real, -(-count // group)
 
 
 def camera_positions(states: jax.Array, cfg: CostParams) -> jax.Array:
