@@ -326,12 +326,37 @@ def test_silent_drone_is_landed(panel_scene, pilot):
 
 def test_unacknowledged_takeoff_still_lands(panel_scene, pilot, monkeypatch):
     """Fault: take-off not acknowledged."""
-    from djitellopy import Tello
+    from jaxview.hw import tello
 
-    monkeypatch.setattr(Tello, "TAKEOFF_TIMEOUT", 1)
+    monkeypatch.setattr(tello, "TAKEOFF_TIMEOUT_S", 1.0)
     f = fly(panel_scene, pilot, stand_in={"ignore": ("takeoff",)})
     assert f.error is not None  # the take-off raised ...
     assert "takeoff" in f.cmds and f.cmds[-1] == "land"  # ... and the land was sent anyway
+
+
+def test_a_land_pressed_during_a_slow_takeoff_lands_at_once(panel_scene, pilot):
+    """Fault: the operator presses land while the drone climbs. A real Tello acknowledges the
+    take-off after its climb (about 5 s; djitellopy waits up to 20 s) and nothing supervised
+    that wait: a land pressed 0.5 s in went out when it ended (a fault hunt: 20 s later)."""
+    op = Operator()
+    op.script = [(0.5, "land")]
+    f = fly(panel_scene, pilot, duration=3.0, operator=op, stand_in={"takeoff_reply_s": 5.0})
+    assert f.error is None and "operator asked to land (during the take-off)" == f.summary["reason"]
+    t_land = f.first("land")
+    assert t_land is not None and t_land - f.first("takeoff") < 0.5 + LAND_S and f.cmds[-1] == "land"
+    assert f.summary["landed"] and not f.rcs()[1:]  # the hover before the land, no tracking rc
+
+
+def test_a_mocap_pose_that_goes_stale_during_the_takeoff_lands(panel_scene, pilot):
+    """Fault: the motion capture stops while the drone climbs (the supervisor's land rules
+    apply to the climb too)."""
+
+    def stop_mocap(run, twins):
+        twins.stand_in.mocap_to = None
+
+    f = fly(panel_scene, pilot, duration=3.0, fault_at=0.3, inject=stop_mocap, stand_in={"takeoff_reply_s": 5.0})
+    assert f.error is None and "mocap pose" in f.summary["reason"] and "take-off" in f.summary["reason"]
+    assert f.first("land") - f.t_fault < LIMITS.pose_land_s + LAND_S and f.cmds[-1] == "land"
 
 
 def test_no_takeoff_run_still_lands(panel_scene, pilot):
@@ -763,54 +788,107 @@ def test_land_attempts_are_spaced_when_sending_fails_at_once():
     assert time.monotonic() - t0 >= 3 * 0.2 - 0.05 and d.landing and not d.send([10, 0, 0, 0])
 
 
+class SdkFake:
+    """The part of djitellopy the driver's commands use: each command sent is recorded, and
+    ``reply(cmd)`` (None: no reply) is queued as the drone's answer."""
+
+    def __init__(self, reply=lambda cmd: "ok", responses=None):
+        self.sent, self.reply = [], reply
+        self.responses = [] if responses is None else responses
+
+    def get_current_state(self):
+        return {}
+
+    def get_own_udp_object(self):
+        return {"responses": self.responses}
+
+    def send_command_without_return(self, cmd):
+        self.sent.append(cmd)
+        if (r := self.reply(cmd)) is not None:
+            self.responses.append(r.encode())
+
+
 def test_an_ok_after_an_interrupted_takeoff_is_not_taken_for_the_landing():
     """Fault: Ctrl-C during the take-off. Its "ok" may arrive late, while the land waits for its
     own reply (found by a fault hunt: the land's retries stopped on it with the drone still in
     the air). The first "ok" after an unanswered take-off is not trusted: land is sent again."""
     from jaxview.hw.tello import TelloDriver
 
-    sent = []
-
-    def takeoff():
+    def interrupt():
         raise KeyboardInterrupt
 
-    def control(cmd, timeout=None):
-        sent.append(cmd)
-        return True
-
-    fake = types.SimpleNamespace(
-        get_current_state=dict, send_command_without_return=sent.append, send_control_command=control, takeoff=takeoff
-    )
+    fake = SdkFake(reply=lambda cmd: None if cmd == "takeoff" else "ok")
     d = TelloDriver(tello=fake, response_timeout_s=0.05)
     with pytest.raises(KeyboardInterrupt):
-        d.takeoff()
-    assert d.land(attempts=3) is True and sent.count("land") == 2
-    answered = TelloDriver(tello=types.SimpleNamespace(**{**vars(fake), "takeoff": lambda: None}))
-    sent.clear()
+        d.takeoff(abort=interrupt)
+    assert d.land(attempts=3) is True and fake.sent.count("land") == 2
+    answered = TelloDriver(tello=SdkFake())
     answered.takeoff()
-    assert answered.land(attempts=3) is True and sent.count("land") == 1  # an answered take-off: one land
+    assert answered.land(attempts=3) is True and answered.tello.sent.count("land") == 1  # answered: one land
 
 
 def test_a_stale_reply_is_not_taken_for_the_land_acknowledgement():
     """Fault: a late "ok" of an earlier command waits in djitellopy's reply queue."""
     from jaxview.hw.tello import TelloDriver
 
-    queue = [b"ok"]  # e.g. the take-off's, after a Ctrl-C cut its wait short
-
-    def control(cmd, timeout):
-        if not queue:
-            raise TimeoutError(f"no reply to {cmd}")
-        return queue.pop(0) == b"ok"
-
-    fake = types.SimpleNamespace(
-        get_current_state=dict,
-        send_command_without_return=lambda c: None,
-        send_control_command=control,
-        get_own_udp_object=lambda: {"responses": queue},
-        last_received_command_timestamp=0.0,
-    )
+    fake = SdkFake(reply=lambda cmd: None, responses=[b"ok"])  # e.g. the take-off's, after a Ctrl-C cut its wait
     d = TelloDriver(tello=fake, response_timeout_s=0.1)
-    assert d.land(attempts=2) is False and not d.landed
+    assert d.land(attempts=2) is False and not d.landed and fake.sent.count("land") == 2
+
+
+def test_a_wall_clock_stepped_back_does_not_stretch_the_landing(monkeypatch):
+    """Fault: the wall clock steps back an hour while land waits for its reply. djitellopy's
+    wait runs on time.time(), so land(attempts=2, timeout 1 s) took 32 s for a 30 s step (a
+    fault hunt), an hour for an hour, with signals ignored; the driver waits on its own
+    monotonic clock. The real djitellopy client, against a drone that answers nothing."""
+    from djitellopy import Tello
+    from djitellopy import tello as djt
+
+    from jaxview.hw.tello import TelloDriver
+
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sink.bind(("127.0.0.1", 0))  # the "drone": receives, never answers
+    try:
+        client = Tello(host="127.0.0.1", retry_count=1)
+        client.address = sink.getsockname()
+        wall = [time.time()]
+
+        def stepped_back():  # each reading an hour before the last
+            wall[0] -= 3600.0
+            return wall[0]
+
+        monkeypatch.setattr(djt.time, "time", stepped_back)
+        d = TelloDriver(tello=client, response_timeout_s=0.2)
+        t0 = time.monotonic()
+        assert d.land(attempts=2) is False
+        assert time.monotonic() - t0 < 2.0  # two attempts of 0.2 s, not an hour each
+        sink.settimeout(1.0)
+        assert sink.recvfrom(64)[0] == b"rc 0 0 0 0" and sink.recvfrom(64)[0] == b"land"
+    finally:
+        sink.close()
+
+
+def test_a_battery_reading_that_goes_missing_lands():
+    """Fault: the state packets stop carrying a usable battery reading (djitellopy drops a
+    field it cannot parse, so `battery()` was None, which the supervisor took for fine: a
+    fault hunt flew a drone at 3 % that way). The last reading holds for BATTERY_HOLD_S,
+    then the supervisor lands; the preflight refuses a drone with no reading at all."""
+    from jaxview.hw.safety import Health, Supervisor, land_reason
+    from jaxview.hw.tello import BATTERY_HOLD_S, TelloDriver
+
+    now = [0.0]
+    packets = [{"bat": 50}]
+    fake = types.SimpleNamespace(get_current_state=lambda: packets[-1], send_command_without_return=lambda c: None)
+    d = TelloDriver(tello=fake, clock=lambda: now[0])
+    assert d.battery() == 50.0
+    packets.append({"bat_garbled": "abc"})  # a new packet (a new dict), without the field
+    now[0] = BATTERY_HOLD_S / 2
+    assert d.battery() == 50.0  # held
+    now[0] = BATTERY_HOLD_S * 1.5
+    assert d.battery() is None
+    fresh = dict(command_age=0.01, command_ok=True, pose=np.array([0, 0, 1.0, 0]), pose_age=0.01, drone_state_age=0.05)
+    assert land_reason(Health(**fresh, battery_pct=None), LIMITS) == "no battery reading in the drone's state packets"
+    assert Supervisor(LIMITS).decide(Health(**fresh, battery_pct=60.0)).value == "track"
 
 
 # --------------------------------------------------------------------------- faults found by a fault hunt
@@ -820,8 +898,12 @@ def test_rc_that_stops_reaching_the_drone_lands(panel_scene, pilot):
     left without an error for drone_silent_s."""
 
     def refuse_rc(run, twins):
-        def boom(cmd):
-            raise OSError(105, "No buffer space available")
+        send = run.tello.tello.send_command_without_return
+
+        def boom(cmd):  # the rc writes (the land, too, leaves through this call since it waits on our clock)
+            if cmd.startswith("rc "):
+                raise OSError(105, "No buffer space available")
+            send(cmd)
 
         run.tello.tello.send_command_without_return = boom
 

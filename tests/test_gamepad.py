@@ -121,8 +121,10 @@ def test_actions_are_edge_triggered():
 def test_frame_cycle():
     m = mapper()
     assert m.update(REST).frame == "drone"
-    frames = [m.update(REST, [down(3), up(3)]).frame for _ in range(4)]
-    assert frames == ["ee", "base", "viewer", "drone"]
+    frames = [m.update(REST, [down(3), up(3)]).frame for _ in range(3)]
+    assert frames == ["ee", "base", "drone"]  # not "viewer": a flight has no viewer rotation (a fault hunt)
+    with pytest.raises(GamepadMappingError, match="frames"):
+        mapper(frames=["base", "viewer"])
     m = mapper(frames=["base", "ee"], frame="ee")
     assert m.update(REST).frame == "ee" and m.update(REST, [down(3)]).frame == "base"
 

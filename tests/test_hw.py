@@ -69,6 +69,7 @@ def test_frozen_pose_trips_on_still_time_whatever_the_rc():
 def test_supervisor_fails_safe():
     lim = SafetyLimits()
     fresh = dict(command_age=0.01, command_ok=True, pose=np.array([0, 0, 1.0, 0]), pose_age=0.01, drone_state_age=0.05)
+    fresh["battery_pct"] = 80.0
     s = Supervisor(lim, geofence=((-1, -1, 0), (1, 1, 2)))
     assert s.decide(Health(**fresh)) is Action.TRACK
     assert s.decide(Health(**{**fresh, "command_ok": False})) is Action.HOVER  # a held / NaN command
@@ -87,6 +88,7 @@ def test_supervisor_fails_safe():
         "fault: plan thread": {"faults": ("plan thread: ValueError()",)},
         "geofence": {"pose": np.array([1.5, 0, 1.0, 0])},
         "battery": {"battery_pct": 14.0},
+        "no battery reading": {"battery_pct": None},
         "no usable planner command": {"command_ok": False, "usable_command_age": 1.5},
         "not reaching the drone": {"rc_age": 0.6},
         "unusable health reading pose_age": {"pose_age": float("nan")},

@@ -78,6 +78,24 @@ def test_bad_hardware_yaml_is_refused_with_the_field(tmp_path):
     assert load_hardware_config(tmp_path / "franka").restarts == 64
 
 
+def test_a_run_an_error_stopped_prints_its_summary_and_exits_5(monkeypatch, capsys):
+    """A driver error after take-off (here the take-off never acknowledged) lands, and the
+    script still prints the summary, with the error, and exits 5; it had let the exception
+    out after the landing, with Python's exit status 1, "landing not acknowledged" (a fault hunt)."""
+    from jaxview.hw import fake_tello, tello
+    from jaxview.hw.run import main
+
+    answer = fake_tello.StandInTello.answer
+    monkeypatch.setattr(
+        fake_tello.StandInTello, "answer", lambda self, cmd: None if cmd == "takeoff" else answer(self, cmd)
+    )
+    monkeypatch.setattr(tello, "TAKEOFF_TIMEOUT_S", 0.5)
+    code = main(["--sim", "--duration", "3", "--restarts", "32"])
+    out, err = capsys.readouterr()
+    result = json.loads(out.strip().splitlines()[-1])
+    assert code == 5 and result["landed"] and "TakeoffFailed" in result["error"] and "no acknowledgement" in err
+
+
 @pytest.mark.parametrize(
     ("argv", "field"),
     [

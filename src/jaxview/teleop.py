@@ -15,6 +15,9 @@ import numpy as np
 from jaxview.frames import exp_so3, rot_z
 
 FRAMES = ("drone", "ee", "base", "viewer")
+# the frames a flight resolves from its own state (`jaxview.hw`): "viewer" needs a viewer rotation that no
+# input device gives yet, and a twist in it would fault the plan thread, so the operators offer only these
+FLIGHT_FRAMES = ("drone", "ee", "base")
 
 
 def frame_rotation(

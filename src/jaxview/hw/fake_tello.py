@@ -28,6 +28,7 @@ As a process, where the drone's address lives (a network namespace in the tests)
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import socket
 import threading
@@ -74,6 +75,7 @@ class StandInTello:
         land_errors: int = 0,
         lifetime: float | None = None,
         flying: bool = False,
+        takeoff_reply_s: float = 0.0,
     ):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind((host, port))
@@ -86,6 +88,7 @@ class StandInTello:
         self.lifetime = lifetime
         self.wind = np.asarray(wind, float)  # m/s, world frame: a steady push the PD must fight
         self.land_errors = land_errors  # answer this many ``land`` commands with "error" first
+        self.takeoff_reply_s = float(takeoff_reply_s)  # s: "ok" to a take-off this late (a real Tello: after the climb)
         self.out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.out.bind((host, 0))  # state and mocap leave from a known address (the mocap's configured peer)
         self.out_address = self.out.getsockname()
@@ -167,9 +170,19 @@ class StandInTello:
             if silent:
                 continue
             reply = self.answer(cmd)
-            if reply is not None:
+            if reply is not None and cmd == "takeoff" and self.takeoff_reply_s > 0:
+                self._reply_later(reply, addr, self.takeoff_reply_s)
+            elif reply is not None:
                 self.sock.sendto(reply.encode(), addr)
         self._stop.set()
+
+    def _reply_later(self, reply: str, addr, delay_s: float) -> None:
+        def send():
+            if not self._stop.wait(delay_s) and not self.silent():
+                with contextlib.suppress(OSError):
+                    self.sock.sendto(reply.encode(), addr)
+
+        threading.Thread(target=send, daemon=True).start()
 
     def _send_state(self) -> None:
         while not self._stop.wait(0.1):

@@ -35,7 +35,9 @@ from collections.abc import Callable
 import numpy as np
 
 from jaxview.control import TelloPD, safe_rc
-from jaxview.hw.safety import Action, FrozenPose, Health, SafetyLimits, Supervisor, outside_geofence
+from jaxview.hw.safety import Action, FrozenPose, Health, SafetyLimits, Supervisor, land_reason, outside_geofence
+from jaxview.hw.tello import TakeoffAborted
+from jaxview.teleop import FLIGHT_FRAMES
 
 log = logging.getLogger("jaxview.hw")
 
@@ -175,6 +177,8 @@ class HardwareRun:
         self._arm_fresh_t = clock()  # the arm's last fresh joint state (the preflight waits for the first)
         self._operator_lost_t: float | None = None  # since when the operator's device reports disconnected
         self._operator_seen = False  # the device reported connected at least once
+        self._ignored_frame = None  # the last operator frame ignored (logged once per change)
+        self._operator_failing = False  # the operator's poll raised last time (logged once per run of failures)
         self._shut_down = False  # `shutdown` ran to its end (landed or gave up trying)
         self._signals_raise = True  # a first stop signal raises KeyboardInterrupt (cleared as the landing begins)
 
@@ -285,19 +289,19 @@ class HardwareRun:
         try:
             inp = self.operator.poll()
         except Exception as exc:  # an input device is not worth a crash: the twist expires, the arm stops
-            log.error("operator input failed: %r", exc)
+            if not self._operator_failing:
+                log.error("operator input failed: %r", exc)
+            self._operator_failing = True
+            self._operator_disconnected()  # its land button is gone as surely as an unplugged one's (a fault hunt)
             return
+        self._operator_failing = False
         if inp is None:
             return
         connected = getattr(inp, "connected", True) is not False
         if connected:
             self._operator_seen, self._operator_lost_t = True, None
-        elif self._operator_seen:  # unplugged in flight: its land button is gone too (never plugged: allowed)
-            now = self.clock()
-            self._operator_lost_t = now if self._operator_lost_t is None else self._operator_lost_t
-            if now - self._operator_lost_t > self.limits.operator_lost_s:
-                self.fault(f"the operator's input device disconnected {now - self._operator_lost_t:.1f} s ago")
-                self._operator_seen = False  # one fault
+        else:
+            self._operator_disconnected()
         try:
             actions = [a for a in (getattr(inp, "actions", ()) or ()) if a in ACTIONS]
             twist = np.asarray(getattr(inp, "twist", np.zeros(6)), float)
@@ -313,13 +317,29 @@ class HardwareRun:
                 self.twist_frame = frame
             self.pending.extend(a for a in actions if a != "land")
 
+    def _operator_disconnected(self) -> None:
+        """The operator's device is unplugged or its poll raised: once that has lasted
+        ``operator_lost_s``, a fault (hover, then land). A device never seen connected is
+        allowed (a flight without an operator)."""
+        if not self._operator_seen:
+            return
+        now = self.clock()
+        self._operator_lost_t = now if self._operator_lost_t is None else self._operator_lost_t
+        if now - self._operator_lost_t > self.limits.operator_lost_s:
+            self.fault(f"the operator's input device disconnected {now - self._operator_lost_t:.1f} s ago")
+            self._operator_seen = False  # one fault
+
     # ------------------------------------------------------------------ plan (100 Hz)
     def apply_operator(self, pose: np.ndarray) -> None:
         with self.lock:
             actions, self.pending = self.pending, []
             twist, frame = self.twist, self.twist_frame
         fresh = twist.t is not None and self.clock() - twist.t < TWIST_HOLD_S
-        if fresh and not self.pilot.moving and np.any(twist.value):
+        if fresh and frame not in FLIGHT_FRAMES:  # e.g. "viewer": no rotation for it here; ignored, not a fault
+            if frame != self._ignored_frame:
+                log.error("operator twist in frame %r ignored: a flight resolves only %s", frame, FLIGHT_FRAMES)
+            self._ignored_frame = frame
+        elif fresh and not self.pilot.moving and np.any(twist.value):
             extra = {"drone_yaw": pose[3]} if frame == "drone" else {}
             if frame == "ee":
                 extra = {"ee_rotation": self.teleop.rotation}
@@ -363,6 +383,8 @@ class HardwareRun:
             return
         self._arm_fresh_t = self.clock()
         self.q = np.asarray(q, float)
+        if self.stop_rc.is_set():  # landing: the arm holds, no target follows the operator (a fault hunt)
+            return
         if not self.pilot.moving and not self.franka.command(
             self.pilot.follow(self.q, self.teleop.position, self.teleop.rotation)
         ):
@@ -426,7 +448,9 @@ class HardwareRun:
             if not fresh_arm_state(q, q_age):
                 raise PreflightError("no fresh joint state from the arm: not taking off")
         battery = self.tello.battery()
-        if battery is not None and battery <= self.limits.min_battery_pct:
+        if battery is None:  # state packets arrive (connect waited for one) but say nothing usable of it
+            raise PreflightError("the drone's state packets carry no battery reading: not taking off")
+        if battery <= self.limits.min_battery_pct:
             raise PreflightError(f"battery {battery:.0f} %: not taking off")
         if outside_geofence(pose, *self.supervisor.geofence, self.limits.geofence_margin_m):
             raise PreflightError(f"the drone is outside the geofence at {np.round(pose[:3], 2).tolist()}")
@@ -435,6 +459,18 @@ class HardwareRun:
         self.pilot.warm_up(start, self.q)
         self.pilot.refresh(start, self.q)
         return start
+
+    def takeoff_abort_reason(self) -> str | None:
+        """Why a take-off under way must stop and land, or None: asked every 20 ms while the
+        drone climbs and its acknowledgement is awaited (up to 20 s, before the supervisor's
+        threads start). The operator is polled (its land button, a lost device), and the
+        supervisor's land rules apply to the mocap pose (fresh, finite, inside the geofence),
+        the drone's state packets, the battery and any fault; there is no planner command or
+        rc yet, so their ages are not judged."""
+        self.poll_operator()
+        h, _ = self.health()
+        h = dataclasses.replace(h, command_age=None, usable_command_age=None, rc_age=None)
+        return land_reason(h, self.limits, self.supervisor.geofence)
 
     def start_threads(self) -> None:
         now = self.clock()
@@ -527,13 +563,12 @@ class HardwareRun:
             if self.video is not None:
                 with contextlib.suppress(Exception):
                     self.video.start()
-            if self.takeoff:
-                self.tello.takeoff()
-            restart = getattr(self.operator, "restart", None)
-            if restart is not None:  # a scripted operator's timeline starts at take-off
-                restart()
-            self.start_threads()
-            self.watch(duration_s)
+            if self._take_off():
+                restart = getattr(self.operator, "restart", None)
+                if restart is not None:  # a scripted operator's timeline starts at take-off
+                    restart()
+                self.start_threads()
+                self.watch(duration_s)
         except BaseException as exc:  # Ctrl-C, preflight refusals, driver errors: land before re-raising
             self.shutdown_reason = self.shutdown_reason or f"stopped: {exc!r}"
             log.error("stopping: %r", exc)
@@ -542,6 +577,19 @@ class HardwareRun:
             self._signals_raise = False  # first, before any call: a signal from here on cannot raise
             self.shutdown_despite_signals()
         return self.summary()
+
+    def _take_off(self) -> bool:
+        """Take off (unless ``takeoff=False``), supervised by `takeoff_abort_reason` while
+        the drone climbs; False when that stopped it (the run then lands, with the reason)."""
+        if not self.takeoff:
+            return True
+        try:
+            self.tello.takeoff(abort=self.takeoff_abort_reason)
+        except TakeoffAborted as exc:
+            self.shutdown_reason = self.shutdown_reason or f"{exc} (during the take-off)"
+            log.error("take-off stopped: %s", exc)
+            return False
+        return True
 
     def summary(self) -> dict:
         return {

@@ -57,7 +57,7 @@ from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
-from jaxview.teleop import FRAMES
+from jaxview.teleop import FLIGHT_FRAMES as FRAMES
 from jaxview.validate import number, read_yaml
 
 TWIST_NAMES = ("vx", "vy", "vz", "wx", "wy", "wz")

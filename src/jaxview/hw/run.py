@@ -12,7 +12,10 @@ Any failure, Ctrl-C or the end of ``--duration``: hover, then land. Exit status:
 0 after an acknowledged landing, 1 when the landing was not acknowledged, 2 for
 a bad configuration, 3 when the preflight refused to take off, 4 after an
 acknowledged landing whose ``--flight-log`` could not be written (a full disk:
-the summary is still printed).
+the summary is still printed), 5 after an acknowledged landing that an error
+stopped (a driver's, e.g. a take-off never acknowledged) and 130 after one that
+Ctrl-C, SIGTERM or SIGHUP stopped; the summary (JSON, with ``error``) is printed
+in both.
 """
 
 from __future__ import annotations
@@ -240,12 +243,17 @@ def _main(args, log_queue) -> int:
 
             logger = viz.RunLogger(rec, run.pilot.planner, timeline="time", drop_when_full=True)
             run.logger = logger
-        log_saved = True
+        log_saved, stopped = True, 0
         try:
             result = run.run(hw.duration_s)
         except PreflightError as exc:
             print(f"preflight refused: {exc}", file=sys.stderr)
             return 3
+        except KeyboardInterrupt:  # Ctrl-C, SIGTERM, SIGHUP: the run has landed; its summary still counts
+            stopped, result = 130, {**run.summary(), "error": "stopped by a signal"}
+        except Exception as exc:  # a driver error (e.g. a take-off never acknowledged), after the landing
+            print(f"the flight stopped on an error: {type(exc).__name__}: {exc}", file=sys.stderr)
+            stopped, result = 5, {**run.summary(), "error": f"{type(exc).__name__}: {exc}"}
         finally:
             if args.flight_log:
                 log_saved = save_flight_log(run, args.flight_log, args.force)
@@ -253,7 +261,9 @@ def _main(args, log_queue) -> int:
         drivers.close()
     result["log_records_dropped"] = log_queue.dropped  # lost to a stderr that was not read
     print(json.dumps(result))
-    return (0 if log_saved else 4) if result["landed"] else 1
+    if not result["landed"]:
+        return 1
+    return stopped or (0 if log_saved else 4)
 
 
 def save_flight_log(run, path, force: bool) -> bool:

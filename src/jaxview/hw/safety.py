@@ -202,6 +202,8 @@ def land_reason(h: Health, limits: SafetyLimits, geofence=None) -> str | None:
     if h.drone_state_age is None or h.drone_state_age > limits.drone_silent_s:
         age = "none received" if h.drone_state_age is None else f"{h.drone_state_age:.2f} s old"
         return f"the drone stopped answering (state packets: {age})"
+    if h.battery_pct is None:  # the packets arrive but say nothing usable of the battery (a fault hunt)
+        return "no battery reading in the drone's state packets"
     if h.rc_age is not None and h.rc_age > limits.drone_silent_s:
         return f"rc commands are not reaching the drone (none sent without an error for {h.rc_age:.2f} s)"
     if h.pose_age is None or h.pose_age > limits.pose_land_s:

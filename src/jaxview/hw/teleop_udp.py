@@ -39,7 +39,7 @@ import time
 import numpy as np
 
 from jaxview.hw.gamepad import MAX_SCALE, OperatorInput
-from jaxview.teleop import FRAMES
+from jaxview.teleop import FLIGHT_FRAMES as FRAMES
 
 log = logging.getLogger("jaxview.hw.teleop_udp")
 

@@ -26,18 +26,31 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import math
 import threading
 import time
+from collections.abc import Callable
 
 from jaxview.control import safe_rc
 
 log = logging.getLogger("jaxview.hw.tello")
 
 
-def sdk_timeout(seconds: float) -> int:
-    """djitellopy takes whole seconds (it type-checks an int): at least 1, rounded up."""
-    return max(1, math.ceil(seconds))
+TAKEOFF_TIMEOUT_S = 20.0  # s: djitellopy's own take-off wait (the drone answers once it has climbed)
+BATTERY_HOLD_S = 1.0  # s: a state packet without a usable battery reading keeps the last one this long
+POLL_S = 0.02  # s: how often a wait for a reply looks at the reply queue (and asks its ``abort``)
+
+
+class TakeoffAborted(RuntimeError):
+    """The take-off's wait was ended by its ``abort`` (a land request, a stale pose...): land."""
+
+
+class TakeoffFailed(RuntimeError):
+    """The drone did not acknowledge the take-off (it may still have flown): land."""
+
+
+def is_ok(reply: str | None) -> bool:
+    """Whether an SDK reply acknowledges its command ("ok"; djitellopy's test, case-blind)."""
+    return reply is not None and "ok" in reply.lower()
 
 
 class TelloDriver:
@@ -74,6 +87,7 @@ class TelloDriver:
         self._lock = threading.RLock()
         self._state_obj = self._current_state()
         self._state_seen: float | None = None
+        self._battery: tuple[float, float] | None = None  # the last usable reading (%) and when (s)
 
     # ------------------------------------------------------------------ state
     def _current_state(self):
@@ -91,33 +105,78 @@ class TelloDriver:
         return None if self._state_seen is None else now - self._state_seen
 
     def battery(self) -> float | None:
-        """Battery (%) from the newest state packet, or None."""
+        """Battery (%) from the newest state packet; when that packet has no usable reading
+        (djitellopy drops a field it cannot parse), the last one for up to `BATTERY_HOLD_S`,
+        then None (the supervisor lands: a flight must not go on blind to its battery)."""
         self.state_age()  # take the newest packet
         try:
-            return float(self._state_obj["bat"]) if self._state_obj else None
+            value = float(self._state_obj["bat"]) if self._state_obj else None
         except (KeyError, TypeError, ValueError):
-            return None
+            value = None
+        now = self.clock()
+        if value is not None:
+            self._battery = (value, now)
+            return value
+        if self._battery is not None and now - self._battery[1] <= BATTERY_HOLD_S:
+            return self._battery[0]
+        return None
 
     # ------------------------------------------------------------------ commands
     def connect(self, state_wait_s: float = 1.0) -> None:
         """Enter SDK mode and wait for the first state packet (raises if the drone does not
         answer: nothing is flying yet). djitellopy's own ``connect`` waits its fixed 7 s."""
-        self.tello.send_control_command("command", timeout=sdk_timeout(self.timeout))
+        reply = self.ask("command", self.timeout)
+        if not is_ok(reply):
+            raise ConnectionError(f"the Tello did not enter SDK mode: {'no reply' if reply is None else repr(reply)}")
         deadline = self.clock() + state_wait_s
         while self.state_age() is None and self.clock() < deadline:
             time.sleep(0.02)
         if self.state_age() is None:
             raise ConnectionError("the Tello answered 'command' but sends no state packets")
 
-    def takeoff(self) -> None:
-        """Take off (djitellopy waits for the acknowledgement). ``flying`` is set first:
-        a take-off that raised may still have flown, and landing must not be skipped."""
+    def takeoff(self, timeout_s: float | None = None, abort: Callable[[], str | None] | None = None) -> None:
+        """Take off and wait for the acknowledgement (the drone sends it once it has climbed,
+        about 5 s), at most ``timeout_s`` (s; default `TAKEOFF_TIMEOUT_S`). Nothing else supervises a climbing drone, so
+        ``abort()`` is asked every `POLL_S` meanwhile: a reason it returns ends the wait with
+        `TakeoffAborted` (the caller lands). A missing or refused acknowledgement raises
+        `TakeoffFailed`. ``flying`` is set first: a take-off that raised may still have flown,
+        and landing must not be skipped. Not under the lock: a land from another thread must
+        not wait for the climb."""
         if self.landing:
             raise RuntimeError("take-off refused: landing already started")
         self.flying = True
         self._takeoff_unanswered = True
-        self.tello.takeoff()  # not under the lock: a land from another thread must not wait 20 s
+        timeout_s = TAKEOFF_TIMEOUT_S if timeout_s is None else float(timeout_s)
+        reply = self.ask("takeoff", timeout_s, abort)
+        if not is_ok(reply):
+            why = f"no acknowledgement in {timeout_s:.1f} s" if reply is None else f"the drone replied {reply!r}"
+            raise TakeoffFailed(f"take-off: {why}")
         self._takeoff_unanswered = False
+        with contextlib.suppress(Exception):
+            self.tello.is_flying = True
+
+    def ask(self, command: str, timeout_s: float, abort: Callable[[], str | None] | None = None) -> str | None:
+        """Send an SDK ``command`` and wait for its reply, at most ``timeout_s`` (s) on
+        ``clock`` (monotonic): the reply text, or None when none came. djitellopy's own wait
+        runs on ``time.time()``, so a wall clock stepped back an hour waited an hour, with no
+        re-send and signals ignored (a fault hunt). Its reply queue is emptied first, so a
+        late reply to an earlier command is not taken for this one. ``abort()`` (see
+        `takeoff`) is asked every `POLL_S`; a reason ends the wait with `TakeoffAborted`."""
+        responses = self.tello.get_own_udp_object()["responses"]
+        responses.clear()
+        self.tello.send_command_without_return(command)
+        deadline = self.clock() + float(timeout_s)
+        while not responses:
+            if abort is not None and (why := abort()) is not None:
+                raise TakeoffAborted(why)
+            if self.clock() >= deadline:
+                return None
+            time.sleep(POLL_S)
+        raw = responses.pop(0)
+        try:
+            return raw.decode("utf-8", errors="replace").strip() if isinstance(raw, bytes) else str(raw).strip()
+        except Exception:
+            return ""
 
     def send(self, rc) -> bool:
         """Send body-frame rc integers [forward, left, up, yaw]; False if refused or failed."""
@@ -187,12 +246,8 @@ class TelloDriver:
 
     def _land_once(self, timeout_s: float, attempt: int, attempts: int) -> bool:
         try:
-            with contextlib.suppress(Exception):  # djitellopy: stale replies; a negative sleep after a clock step
-                self.tello.get_own_udp_object()["responses"].clear()
-                t_last = self.tello.last_received_command_timestamp
-                self.tello.last_received_command_timestamp = min(t_last, time.time())
-            # djitellopy's land() waits its 7 s default and raises; ask directly
-            if self.tello.send_control_command("land", timeout=sdk_timeout(timeout_s)):
+            reply = self.ask("land", timeout_s)  # djitellopy's land() waits its 7 s default, on the wall clock
+            if is_ok(reply):
                 if self._takeoff_unanswered:
                     # the take-off's own late "ok" may be what arrived (a drone still climbing ignores a
                     # land): not proof of landing. Once, then the next attempt's reply counts
@@ -204,7 +259,7 @@ class TelloDriver:
                     self.tello.is_flying = False
                 log.info("land acknowledged (attempt %d)", attempt)
                 return True
-            log.error("land not acknowledged (attempt %d of %d)", attempt, attempts)
+            log.error("land not acknowledged (attempt %d of %d): %s", attempt, attempts, reply or "no reply")
         except Exception as exc:
             log.error("land attempt %d of %d failed: %s", attempt, attempts, exc)
         return False
