@@ -925,6 +925,43 @@ def test_an_arm_that_falls_silent_lands(panel_scene, pilot):
     assert_fail_safe(f, hover=False, land_s=LIMITS.arm_silent_s + LAND_S)
 
 
+def test_an_operator_device_whose_poll_keeps_failing_lands(panel_scene, pilot):
+    """Fault: the input device raises on every poll after working for a second. Its land
+    button is gone as surely as an unplugged one's, but the failure was only logged, so the
+    flight went on to its duration (a fault hunt: up to 600 s)."""
+
+    class Failing(Operator):
+        def poll(self):
+            inp = super().poll()
+            if time.monotonic() - self.t0 > 1.0:
+                raise OSError(19, "No such device")
+            return inp
+
+    f = fly(panel_scene, pilot, duration=8.0, operator=Failing())
+    assert "disconnected" in f.summary["reason"] and f.cmds[-1] == "land"
+    t_land = f.first("land")
+    assert t_land is not None and t_land - f.first("takeoff") < 1.0 + LIMITS.operator_lost_s + LAND_S
+
+
+def test_the_arm_holds_while_the_drone_lands(panel_scene, pilot):
+    """Fault: Ctrl-C mid-flight with a land that goes unacknowledged. The plan thread kept
+    sending the arm the operator's targets through every land attempt, with no planner
+    keeping the descending drone clear of it (a fault hunt: 1503 targets in 15 s)."""
+    sent = []
+
+    def interrupt(run, twins):
+        command = run.franka.command
+        run.franka.command = lambda q: sent.append(twins.stand_in.elapsed()) or command(q)
+        time.sleep(0.5)
+        os.kill(os.getpid(), signal.SIGINT)
+
+    f = fly(panel_scene, pilot, duration=10.0, inject=interrupt, stand_in={"ignore": ("land",)})
+    assert isinstance(f.error, KeyboardInterrupt) and f.cmds.count("land") == LIMITS.land_attempts
+    t_land = f.first("land")
+    assert len(sent) > 10 and t_land is not None  # it followed before the landing ...
+    assert [t for t in sent if t > t_land] == []  # ... and not once the land was sent
+
+
 def test_a_disconnected_operator_device_lands(panel_scene, pilot):
     """Fault: the gamepad is unplugged (its land button with it)."""
 
