@@ -90,6 +90,17 @@ SCENES = [
     ("binary-garbage", "\x00\x01\x02\xff", "not valid YAML"),
     ("integer-and-null-keys", PANEL_SCENE.read_text() + "1: a\nnull: b\n", "unknown field"),
     ("set-as-key", PANEL_SCENE.read_text() + "? !!set {a: null}\n: 1\n", "unhashable key"),
+    # found by a fault hunt: an empty numeric tag crashed PyYAML's constructor (IndexError); falsy
+    # sections of the wrong type meant "none" or "the defaults"; names went through str()
+    ("empty-float-tag", "name: !!float ''\n", "tagged value"),
+    ("planes-zero", scene_with(planes=0), "planes must be a list"),
+    ("planes-empty-mapping", scene_with(planes={}), "planes must be a list"),
+    ("arm-false", scene_with(arm=False), "arm must be a mapping"),
+    ("workspace-empty-list", scene_with(workspace=[]), "workspace must be a mapping"),
+    ("name-null", scene_with(name=None), "'name'"),
+    ("arm-model-null", scene_with(**{"arm.model": None}), "'model'"),
+    ("plane-name-list", scene_with(**{"planes.0.name": [1, 2]}), "'name'"),
+    ("target-name-null", scene_with(**{"targets.0.name": None}), "'name'"),
 ]
 
 
@@ -212,6 +223,8 @@ CONFIGS = [
     ("top-level-false", "false\n", "must be a mapping"),
     ("top-level-empty-list", "[]\n", "must be a mapping"),
     ("flat-and-nested-w1", "w1: 5\ncost: {w1: 7}\n", "given twice"),
+    ("flat-and-nested-fx", "fx: 100\ncost: {camera: {fx: 200}}\n", "given twice"),  # the flat one had won
+    ("sign-only-int-tag", "cost: {w1: !!int '-'}\n", "tagged value"),
 ]
 
 
@@ -246,6 +259,17 @@ def _npy(tmp_path, array, name="cloud.npy", **kw):
     return path
 
 
+def _binary_ply_with_a_list() -> bytes:
+    """Three vertices with a list property: read as records without it, they came out as
+    wrong points (a fault hunt), where open3d reads (1, 2, 3), (4, 5, 6), (7, 8, 9)."""
+    import struct
+
+    head = b"ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+    head += b"property float z\nproperty list uchar float extra\nend_header\n"
+    rows = (struct.pack("<3fB2f", 1 + 3 * i, 2 + 3 * i, 3 + 3 * i, 2, 0.5, 0.25) for i in range(3))
+    return head + b"".join(rows)
+
+
 CLOUDS = [
     ("empty-npy", lambda t: _npy(t, np.zeros((0, 3))), "empty"),
     ("nan-points", lambda t: _npy(t, np.array([[0, 0, 0], [np.nan, 0, 0.0]] * 10)), "NaN or infinite"),
@@ -277,6 +301,9 @@ CLOUDS = [
     ("ply-no-end-header", lambda t: _write(t, "cloud.ply", b"ply\nformat ascii 1.0\nelement vertex 1\n"), "end_header"),
     ("points-beyond-1000-m", lambda t: _npy(t, np.array([[0, 0, 0.0]] * 10 + [[1e8, 0, 0]])), "beyond 1000 m"),
     ("float32-max-placeholder", lambda t: _npy(t, np.array([[3.4e38, 0, 0]] * 10)), "beyond 1000 m"),
+    ("complex-npy", lambda t: _npy(t, np.ones((10, 3), complex)), "real numbers"),  # its imaginary part dropped
+    ("bool-npy", lambda t: _npy(t, np.ones((10, 3), bool)), "real numbers"),
+    ("binary-ply-list-in-vertex", lambda t: _write(t, "cloud.ply", _binary_ply_with_a_list()), "list property"),
 ]
 
 
@@ -421,6 +448,11 @@ CLI = [
     ("planes-voxel-0", ["planes", "c.npy", "--voxel", "0"], "--voxel"),
     ("planes-threshold-inf", ["planes", "c.npy", "--threshold", "inf"], "--threshold"),
     ("characterize-settle-negative", ["characterize", "log.npz", "--settle", "-1"], "--settle"),
+    ("cost-q-outside-limits", ["cost", "--q", "0", "-0.8", "0", "-2.4", "0", "1.6", "9"], "--q"),
+    ("costmap-out-without-suffix", ["costmap", "--out", "mymap", "--resolution", "4"], "suffix"),
+    ("sim-out-dot", ["sim", "--out", "."], "'.'"),
+    ("cost-scene-empty-string", ["cost", "--scene", ""], "not found"),  # had meant the bundled scene
+    ("cost-config-empty-string", ["cost", "--config", ""], "not found"),
 ]
 
 
@@ -555,3 +587,68 @@ def test_a_non_finite_sensor_position_is_refused():
     for sensor in ((np.nan,) * 3, (0.0, 0.0), (0.0, np.inf, 1.0)):
         with pytest.raises(CloudError, match="sensor position"):
             extract_planes(pts, sensor=sensor)
+
+
+def test_unreadable_npz_members_are_named_with_their_file(tmp_path):
+    """numpy's own ValueErrors (a pickled member, truncated data) passed through unnamed."""
+    from jaxview.sim.characterize import characterize_log, characterize_rc
+
+    pickled = tmp_path / "pickled.npz"
+    np.savez(pickled, command=np.array([{"a": 1}] * 4, dtype=object), drone=np.zeros((4, 4)), t=np.arange(4.0))
+    with pytest.raises(ValueError, match="pickled.npz.*'command'"):
+        characterize_log(pickled)
+    complex_rc = tmp_path / "rc.npz"
+    np.savez(complex_rc, t=np.arange(4.0), rc=np.ones((4, 4), complex), drone=np.zeros((4, 4)))
+    with pytest.raises(ValueError, match="rc.npz: array 'rc' must hold real numbers"):
+        characterize_rc(complex_rc)
+
+
+def test_an_arm_model_with_too_few_joints_is_named(tmp_path):
+    from jaxview.arm import KEYPOINT_SITES, Arm
+
+    sites = "".join(f'<site name="{n}" pos="0 0 {0.1 * i}"/>' for i, n in enumerate(KEYPOINT_SITES))
+    xml = (
+        '<mujoco><worldbody><body name="a"><joint name="j1" type="hinge" range="-1 1"/><geom size="0.05"/>'
+        f'<body name="b" pos="0 0 0.3"><joint name="j2" type="hinge" range="-1 1"/><geom size="0.05"/>{sites}'
+        "</body></body></worldbody></mujoco>"
+    )
+    (tmp_path / "arm2.xml").write_text(xml)
+    with pytest.raises(ValueError, match="arm2.xml: the model has 2 joints"):
+        Arm(tmp_path / "arm2.xml", backend="mjx")
+
+
+def test_a_drone_start_outside_the_workspace_is_refused_before_the_scene_is_written(tmp_path, capsys):
+    """`jaxview planes --drone-start` on the floor wrote a scene that load_scene refused."""
+    from jaxview.scan import box_faces, synthetic_scan
+
+    points, _ = synthetic_scan(box_faces("box", [1.0, 0.0, 0.6], [0.3, 0.3, 0.3]), [[0.0, 0.0, 1.0]], density=800)
+    np.save(tmp_path / "c.npy", points)
+    out = tmp_path / "s.yaml"
+    rc, err = _cli(["planes", str(tmp_path / "c.npy"), "-o", str(out), "--drone-start", "1.5", "0", "0", "3.1"], capsys)
+    assert rc == 2 and "--drone-start" in err and not out.exists()
+
+
+def test_synthetic_scan_refuses_bad_arguments():
+    from jaxview.scan import box_faces, synthetic_scan
+
+    faces = box_faces("box", [1.0, 0.0, 0.6], [0.3, 0.3, 0.3])
+    for kwargs, fragment in (
+        ({"origins": [[np.nan, 0.0, 1.0]]}, "origins"),  # had turned occlusion off
+        ({"origins": []}, "origins"),
+        ({"origins": [[0.0, 0.0, 1.0]], "density": -5.0}, "density"),  # had given one point per rectangle
+        ({"origins": [[0.0, 0.0, 1.0]], "dropout": 1.0}, "dropout"),
+    ):
+        with pytest.raises(ValueError, match=fragment):
+            synthetic_scan(faces, **kwargs)
+    with pytest.raises(ValueError, match="no planes"):
+        synthetic_scan([], [[0.0, 0.0, 1.0]])
+
+
+@pytest.mark.parametrize("name", [".", "", "x/.."])
+def test_an_output_named_dot_is_refused_before_the_run(tmp_path, monkeypatch, name):
+    """``sim --out . --force`` failed at the end, throwing the run away (renaming "." is refused)."""
+    from jaxview.outputs import OutputError, atomic_dir
+
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(OutputError, match="not '.' or '..'"), atomic_dir(name, True):
+        pass

@@ -62,6 +62,11 @@ class Arm:
         if missing:
             raise ValueError(f"{self.path}: keypoint sites {missing} not in the model (has {names})")
         self.site_ids = np.array([names.index(s) for s in keypoint_sites])
+        if self.mj_model.njnt < n_joints or self.mj_model.nq < n_joints:  # else a broadcast error later
+            raise ValueError(
+                f"{self.path}: the model has {self.mj_model.njnt} joints ({self.mj_model.nq} qpos), "
+                f"fewer than the arm's {n_joints}"
+            )
         self.n_joints = n_joints
         self.q_min = self.mj_model.jnt_range[:n_joints, 0].copy()
         self.q_max = self.mj_model.jnt_range[:n_joints, 1].copy()

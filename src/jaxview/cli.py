@@ -34,7 +34,7 @@ def _enable_cache() -> None:
 def _scene(path: str | None):
     import jaxview as jv
 
-    return jv.load_scene(path or DEFAULT_SCENE)
+    return jv.load_scene(DEFAULT_SCENE if path is None else path)  # "" is a path (refused), not the default
 
 
 def _metrics_table(title: str, metrics: dict):
@@ -60,7 +60,7 @@ def _config(args):
     """The `Config` of ``--config`` (None: the defaults), for the scene's workspace."""
     from jaxview.config import Config
 
-    return Config.load_yaml(args.config) if args.config else None
+    return None if args.config is None else Config.load_yaml(args.config)
 
 
 def _sim_config(args):
@@ -87,8 +87,8 @@ def cmd_sim(args) -> int:
     check_new(args.out, args.force)
     if args.save:
         check_new(args.save, args.force)
-    scene = _scene(args.scene) if args.scene else None
-    task = load_task(args.task or DEFAULT_TASK, scene=scene)
+    scene = None if args.scene is None else _scene(args.scene)
+    task = load_task(DEFAULT_TASK if args.task is None else args.task, scene=scene)
     with atomic_dir(args.out, args.force) as tmp, _saved(args.save, args.force) as save:
         metrics = run_sim(
             task,
@@ -176,7 +176,7 @@ def cmd_cost(args) -> int:
     scene = _scene(args.scene)
     planner = ViewpointPlanner(scene, _config(args))
     drone = np.asarray(args.drone if args.drone else scene.drone_start, float)
-    q = np.asarray(args.q if args.q else scene.q0, float)
+    q = _arm_q(args, scene, planner)
     # c8 and c9 measure a pose against the drone's current one: only with --current (against
     # itself c9 would add 1/(eps + 0) = 10 to every pose)
     current = None if args.current is None else np.asarray(args.current, float)
@@ -191,6 +191,17 @@ def cmd_cost(args) -> int:
     return 0
 
 
+def _arm_q(args, scene, planner):
+    """The arm's joints (rad): ``--q``, checked against the arm's joint count and limits as
+    a scene's q0 is, or the scene's q0."""
+    import numpy as np
+
+    if not args.q:
+        return np.asarray(scene.q0, float)
+    planner.arm.check_joints(args.q, "--q", "q")
+    return np.asarray(args.q, float)
+
+
 def cmd_costmap(args) -> int:
     import matplotlib
 
@@ -203,9 +214,14 @@ def cmd_costmap(args) -> int:
     from jaxview.planner import ViewpointPlanner
 
     check_new(args.out, args.force)
+    fmt = Path(args.out).suffix[1:].lower()
+    formats = plt.figure().canvas.get_supported_filetypes()
+    plt.close("all")
+    if fmt not in formats:  # checked before the map is computed (the temporary file's name has no say)
+        raise ValueError(f"--out {args.out}: the image format comes from its suffix, one of {sorted(formats)}")
     scene = _scene(args.scene)
     planner = ViewpointPlanner(scene, _config(args))
-    q = np.asarray(args.q if args.q else scene.q0, float)
+    q = _arm_q(args, scene, planner)
     grid = planner.cost_map(q, resolution=args.resolution)
     lo, hi = planner.config.search.workspace_min, planner.config.search.workspace_max
     ext = [lo[0], hi[0], lo[1], hi[1]]
@@ -220,7 +236,7 @@ def cmd_costmap(args) -> int:
     ax.legend(loc="lower left")
     fig.colorbar(im, ax=ax)
     with atomic_file(args.out, args.force) as tmp:
-        fig.savefig(tmp, dpi=120, bbox_inches="tight")
+        fig.savefig(tmp, dpi=120, bbox_inches="tight", format=fmt)
     print(f"wrote {args.out}")
     return 0
 
@@ -283,9 +299,14 @@ def _with_drone_start(scene, given):
 
     import numpy as np
 
-    from jaxview.scene import ARM_REACH_M, open_start, plane_clearance
+    from jaxview.scene import ARM_REACH_M, SceneError, open_start, plane_clearance
 
     start = tuple(float(v) for v in given) if given else open_start(scene)
+    lo, hi = np.asarray(scene.workspace_min, float), np.asarray(scene.workspace_max, float)
+    if given and not (np.all(np.isfinite(start)) and np.all(lo <= start[:3]) and np.all(start[:3] <= hi)):
+        # the scene file would be written, then refused by load_scene (a fault hunt)
+        where = f"{lo.tolist()}..{hi.tolist()}"
+        raise SceneError(f"--drone-start {list(start)} must be finite and lie in the workspace {where}")
     clear = float(plane_clearance(scene, [start[:3]])[0])
     reach = float(np.hypot(start[0], start[1]))
     how = "given" if given else "picked: 0.5 m or more from every plane, outside the arm's reach"

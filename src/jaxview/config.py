@@ -428,7 +428,12 @@ class Config:
                 changes[name] = _coerce(section, name, value, source)
             else:
                 raise ValueError(f"{source}: unknown config key(s) [{key!r}]")
-        if camera:  # flat camera keys refine a nested camera, if any
+        if camera:  # flat camera keys refine a nested camera, if any, in the fields it does not give
+            cost = data.get("cost")
+            nested = cost.get("camera") if isinstance(cost, dict) else None
+            twice = sorted(k for k in camera if isinstance(nested, dict) and k in nested)
+            if twice:  # as for every other field (a fault hunt: the flat one had silently won)
+                raise ValueError(f"{source}: cost.camera.{twice[0]} is given twice (flat and in 'cost')")
             flat_camera = _coerce("cost", "camera", camera, source)
             base = changes.get("camera", Camera())
             changes["camera"] = dataclasses.replace(base, **{k: getattr(flat_camera, k) for k in camera})

@@ -126,6 +126,8 @@ def _load_numpy_cloud(path: Path, suffix: str) -> np.ndarray:
                 data = data[key]
         if data.size > 3 * MAX_CLOUD_POINTS:
             raise CloudError(f"{path}: {data.size // 3} points, more than the {MAX_CLOUD_POINTS} a cloud may have")
+        if data.dtype.kind not in "iuf":  # complex (its imaginary part dropped), bool, datetime, strings
+            raise CloudError(f"{path}: coordinates must be real numbers, not dtype {data.dtype}")
         return np.asarray(data, float)
     except CloudError:
         raise
@@ -472,6 +474,8 @@ def _binary_ply_points(path: Path, size: int, fmt: bytes, start: int, elements: 
     on a truncated mesh or an incomplete normal or colour triple it stops on), so only the
     rare list-before-vertices layout is left to it. With no list anywhere the file must end
     with the data (less than one vertex record spare)."""
+    if any(is_list for _, _, is_list in vertex.properties):  # `_ply_record` would read only its length field
+        raise CloudError(f"{path}: a binary PLY vertex element with a list property is not supported")
     before = elements[: elements.index(vertex)]
     if any(is_list for e in before for _, _, is_list in e.properties):
         return _open3d_points(path, vertex.count)

@@ -35,6 +35,8 @@ def _partial(path: Path) -> Path:
 def check_new(path: str | Path, force: bool) -> Path:
     """``path`` if writing there loses nothing (or ``force``), else an OutputError."""
     path = Path(path)
+    if path.name in ("", ".", ".."):  # ".", "" or "x/..": the rename at the end would fail (or move the cwd)
+        raise OutputError(f"{str(path)!r}: name the output itself, not '.' or '..'")
     if force or not path.exists():
         return path
     if path.is_dir() and not any(path.iterdir()):

@@ -42,7 +42,19 @@ def occluded(
 def synthetic_scan(
     planes: list[Plane], origins, density: float = 3000.0, noise: float = 0.005, dropout: float = 0.0, seed: int = 0
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Points (N, 3) and the index of the rectangle each came from (N,)."""
+    """Points (N, 3) and the index of the rectangle each came from (N,): ``density`` points
+    per m² of each rectangle, seen from any of ``origins`` (M, 3) (m), with Gaussian ``noise``
+    (m) and a ``dropout`` share lost. Bad arguments raise ValueError (a NaN origin had turned
+    occlusion off, a negative density given one point per rectangle: a fault hunt)."""
+    origins = np.atleast_2d(np.asarray(origins, float))
+    if len(planes) == 0:
+        raise ValueError("synthetic_scan: no planes to scan")
+    if origins.ndim != 2 or origins.shape[1] != 3 or len(origins) == 0 or not np.all(np.isfinite(origins)):
+        raise ValueError(f"synthetic_scan: origins must be one or more finite 3-D points (m), got {origins!r:.80}")
+    if not (np.isfinite(density) and density > 0):
+        raise ValueError(f"synthetic_scan: density must be a positive number of points per m², got {density!r}")
+    if not (np.isfinite(noise) and noise >= 0) or not 0.0 <= dropout < 1.0:
+        raise ValueError(f"synthetic_scan: noise must be >= 0 m and dropout in [0, 1), got {noise!r}, {dropout!r}")
     rng = np.random.default_rng(seed)
     pts, own = [], []
     for k, p in enumerate(planes):
@@ -51,7 +63,7 @@ def synthetic_scan(
         own.append(np.full(len(s), k))
     points, owner = np.concatenate(pts), np.concatenate(own)
     seen = np.zeros(len(points), bool)
-    for o in np.atleast_2d(np.asarray(origins, float)):
+    for o in origins:
         seen |= ~occluded(o, points, planes, owner)
     keep = seen & (rng.uniform(size=len(points)) >= dropout)
     points = points[keep] + rng.normal(0.0, noise, (keep.sum(), 3))

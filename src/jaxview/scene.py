@@ -193,6 +193,27 @@ def _floats(v) -> list[float]:
 
 
 # --------------------------------------------------------------------------- YAML
+def _section(data: dict, key: str, source: str, kind: type):
+    """The scene's ``key`` section: a mapping (``kind`` dict) or a list; absent or null is
+    empty. Any other value is refused (``planes: 0`` or ``arm: false`` had silently meant
+    "none" or "the defaults", while ``arm: 3`` was refused: a fault hunt)."""
+    value = data.get(key)
+    if value is None:
+        return kind()
+    if not isinstance(value, kind):
+        raise SceneError(f"{source}: {key} must be a {'mapping' if kind is dict else 'list'}, got {value!r:.60}")
+    return value
+
+
+def _name(value, where: str, field: str) -> str:
+    """A name (or model path) given as a string, or a whole number (written unquoted in YAML)."""
+    if isinstance(value, str) and value:
+        return value
+    if isinstance(value, int) and not isinstance(value, bool):
+        return str(value)
+    raise SceneError(f"{where}: field {field!r} must be a non-empty string, got {value!r:.60}")
+
+
 _TOP_KEYS = {"name", "workspace", "arm", "drone", "planes", "targets"}
 _PLANE_KEYS = {"name", "center", "normal", "u", "size", "thickness"}
 _TARGET_KEYS = {"name", "position"}
@@ -216,44 +237,39 @@ def scene_from_dict(data: Any, source: str = "<dict>") -> Scene:
     if not isinstance(data, dict):
         raise SceneError(f"{source}: a scene must be a mapping, got {type(data).__name__}")
     _no_unknown(data, _TOP_KEYS, source)
-    name = str(data.get("name", Path(source).stem))
-    ws = data.get("workspace", {}) or {}
+    name = _name(data.get("name", Path(source).stem), source, "name")
+    ws = _section(data, "workspace", source, dict)
     _no_unknown(ws, {"min", "max"}, f"{source}: workspace")
     ws_min = _vec(ws.get("min", list(Scene.workspace_min)), 3, f"{source}: workspace", "min")
     ws_max = _vec(ws.get("max", list(Scene.workspace_max)), 3, f"{source}: workspace", "max")
     if any(a >= b for a, b in zip(ws_min, ws_max, strict=False)):
         raise SceneError(f"{source}: workspace: min {ws_min} must be below max {ws_max}")
-    arm = data.get("arm", {}) or {}
+    arm = _section(data, "arm", source, dict)
     _no_unknown(arm, {"model", "q0"}, f"{source}: arm")
-    model = str(arm.get("model", "panda"))
+    model = _name(arm.get("model", "panda"), f"{source}: arm", "model")
     q0 = _vec(arm.get("q0", Scene.q0), None, f"{source}: arm", "q0", limit=4 * math.pi)
     if not 1 <= len(q0) <= 64:
         raise SceneError(f"{source}: arm: field 'q0' must have 1 to 64 joint angles, got {len(q0)}")
-    drone = data.get("drone", {}) or {}
+    drone = _section(data, "drone", source, dict)
     _no_unknown(drone, {"start"}, f"{source}: drone")
     start = _vec(drone.get("start", Scene.drone_start), 4, f"{source}: drone", "start")
     if any(not lo <= v <= hi for v, lo, hi in zip(start[:3], ws_min, ws_max, strict=True)):
         raise SceneError(
             f"{source}: drone: field 'start' {list(start[:3])} must lie in the workspace {list(ws_min)}..{list(ws_max)}"
         )
-    raw_planes = data.get("planes", []) or []
-    if not isinstance(raw_planes, list):
-        raise SceneError(f"{source}: planes must be a list")
+    raw_planes = _section(data, "planes", source, list)
     planes = tuple(_plane(p, i, source) for i, p in enumerate(raw_planes))
     _unique([p.name for p in planes], f"{source}: planes")
-    raw_targets = data.get("targets", []) or []
-    if not isinstance(raw_targets, list):
-        raise SceneError(f"{source}: targets must be a list")
+    raw_targets = _section(data, "targets", source, list)
     targets = []
     for i, t in enumerate(raw_targets):
         where = f"{source}: target #{i}"
         if not isinstance(t, dict):
             raise SceneError(f"{where}: must be a mapping")
         _no_unknown(t, _TARGET_KEYS, where)
-        tname = _required(t, "name", where)
-        targets.append(
-            Target(str(tname), _vec(_required(t, "position", where), 3, f"{source}: target {tname!r}", "position"))
-        )
+        tname = _name(_required(t, "name", where), where, "name")
+        position = _vec(_required(t, "position", where), 3, f"{source}: target {tname!r}", "position")
+        targets.append(Target(tname, position))
     _unique([t.name for t in targets], f"{source}: targets")
     return Scene(name, planes, tuple(targets), ws_min, ws_max, model, q0, start, source)
 
@@ -261,7 +277,7 @@ def scene_from_dict(data: Any, source: str = "<dict>") -> Scene:
 def _plane(p: Any, index: int, source: str) -> Plane:
     if not isinstance(p, dict):
         raise SceneError(f"{source}: plane #{index}: must be a mapping")
-    pname = str(p.get("name", f"plane-{index}"))
+    pname = _name(p.get("name", f"plane-{index}"), f"{source}: plane #{index}", "name")
     where = f"{source}: plane {pname!r}"
     _no_unknown(p, _PLANE_KEYS, where)
     center = _vec(_required(p, "center", where), 3, where, "center")

@@ -88,9 +88,10 @@ def load_yaml(text: str | bytes, source: str, error: type[ValueError]) -> Any:
         raise error(f"{source}: not valid YAML: {exc}") from exc
     except RecursionError as exc:  # a parser path not covered by the depth limit
         raise error(f"{source}: nested too deeply") from exc
-    except (ValueError, TypeError, KeyError, AttributeError, OverflowError) as exc:
+    except (ValueError, TypeError, KeyError, AttributeError, OverflowError, IndexError) as exc:
         # PyYAML's constructors raise these for explicit tags that do not fit their value
-        # (``!!bool maybe``: KeyError, ``!!timestamp x``: AttributeError, ``!!int abc``: ValueError)
+        # (``!!bool maybe``: KeyError, ``!!timestamp x``: AttributeError, ``!!int abc``: ValueError,
+        # ``!!float ''`` or ``!!int '-'``: IndexError)
         raise error(
             f"{source}: not valid YAML: a tagged value that does not parse ({type(exc).__name__}: {exc})"
         ) from exc
@@ -140,7 +141,7 @@ def load_npz_arrays(path, keys, error: type[ValueError] = ValueError, max_elemen
         raise error(f"{path}: not a readable npz archive: {type(exc).__name__}: {exc}") from exc
     if not isinstance(npz, np.lib.npyio.NpzFile):
         raise error(f"{path}: an .npz archive of named arrays is needed, not a single .npy array")
-    out = {}
+    out, refused = {}, None
     try:
         with npz:
             for key in keys:
@@ -148,14 +149,16 @@ def load_npz_arrays(path, keys, error: type[ValueError] = ValueError, max_elemen
                     continue
                 n, nbytes = npz_member_size(npz.zip, f"{key}.npy")
                 if n > max_elements:
-                    raise error(f"{path}: array {key!r} holds {n} numbers, more than the {max_elements} allowed")
-                if nbytes > 8 * max_elements:  # a wide dtype ('V20000000') is GBs in few elements
-                    raise error(f"{path}: array {key!r} holds {nbytes} bytes, more than {8 * max_elements}")
+                    refused = f"{path}: array {key!r} holds {n} numbers, more than the {max_elements} allowed"
+                elif nbytes > 8 * max_elements:  # a wide dtype ('V20000000') is GBs in few elements
+                    refused = f"{path}: array {key!r} holds {nbytes} bytes, more than {8 * max_elements}"
+                if refused is not None:
+                    break
                 out[key] = np.asarray(npz[key])
-    except error:
-        raise
-    except Exception as exc:
-        raise error(f"{path}: not a readable npz archive: {type(exc).__name__}: {exc}") from exc
+    except Exception as exc:  # numpy's own ValueErrors too (a pickled member, truncated data): named here
+        raise error(f"{path}: array {key!r} is not readable: {type(exc).__name__}: {exc}") from exc
+    if refused is not None:
+        raise error(refused)
     return out
 
 

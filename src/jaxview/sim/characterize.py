@@ -206,4 +206,10 @@ def characterize_rc(path: str | Path) -> dict[str, float]:
     missing = [k for k in ("t", "rc", "drone") if k not in data]
     if missing:
         raise ValueError(f"{path}: missing array(s) {missing} (an rc log holds t, rc and drone)")
-    return fit_rc_scale(data["t"], data["rc"], data["drone"])
+    for k in ("t", "rc", "drone"):  # as characterize_log (complex rc had lost its imaginary part silently)
+        if data[k].dtype.kind not in "iuf":
+            raise ValueError(f"{path}: array {k!r} must hold real numbers, got dtype {data[k].dtype}")
+    try:
+        return fit_rc_scale(data["t"], data["rc"], data["drone"])
+    except ValueError as exc:  # named with the log it is about
+        raise ValueError(f"{path}: {exc}") from exc
