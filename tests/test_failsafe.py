@@ -359,6 +359,21 @@ def test_a_mocap_pose_that_goes_stale_during_the_takeoff_lands(panel_scene, pilo
     assert f.first("land") - f.t_fault < LIMITS.pose_land_s + LAND_S and f.cmds[-1] == "land"
 
 
+def test_a_mocap_that_dies_during_the_preflight_compile_is_caught_before_the_takeoff(panel_scene, pilot, monkeypatch):
+    """Fault: the motion capture stops while the preflight compiles (seconds on a cold cache):
+    its pose check was passed before, so the drone took off, then landed at once (a fault hunt)."""
+    real = HardwareRun.preflight
+
+    def preflight_then_mocap_dies(run):
+        start = real(run)
+        run.mocap.latest = lambda: (start, 5.0)  # its newest pose, 5 s old by the take-off
+        return start
+
+    monkeypatch.setattr(HardwareRun, "preflight", preflight_then_mocap_dies)
+    f = fly(panel_scene, pilot, duration=2.0)
+    assert isinstance(f.error, PreflightError) and "mocap pose" in str(f.error) and "takeoff" not in f.cmds
+
+
 def test_no_takeoff_run_still_lands(panel_scene, pilot):
     """Fault: --no-takeoff (the drone already flying)."""
     f = fly(panel_scene, pilot, duration=1.5, run_options={"takeoff": False}, stand_in={"flying": True})

@@ -583,6 +583,9 @@ class HardwareRun:
         the drone climbs; False when that stopped it (the run then lands, with the reason)."""
         if not self.takeoff:
             return True
+        why = self.takeoff_abort_reason()  # the preflight's checks may be a long compile and a video start old
+        if why is not None:
+            raise PreflightError(f"{why}: not taking off")
         try:
             self.tello.takeoff(abort=self.takeoff_abort_reason)
         except TakeoffAborted as exc:
