@@ -177,6 +177,8 @@ class HardwareRun:
         self._arm_fresh_t = clock()  # the arm's last fresh joint state (the preflight waits for the first)
         self._operator_lost_t: float | None = None  # since when the operator's device reports disconnected
         self._operator_seen = False  # the device reported connected at least once
+        self._arm_lock = threading.Lock()  # one arm command at a time against `hold_arm`
+        self._arm_held = False  # set by the landing: no more arm targets
         self._ignored_frame = None  # the last operator frame ignored (logged once per change)
         self._operator_failing = False  # the operator's poll raised last time (logged once per run of failures)
         self._shut_down = False  # `shutdown` ran to its end (landed or gave up trying)
@@ -383,12 +385,26 @@ class HardwareRun:
             return
         self._arm_fresh_t = self.clock()
         self.q = np.asarray(q, float)
-        if self.stop_rc.is_set():  # landing: the arm holds, no target follows the operator (a fault hunt)
+        if self.pilot.moving or self._arm_held:
             return
-        if not self.pilot.moving and not self.franka.command(
-            self.pilot.follow(self.q, self.teleop.position, self.teleop.rotation)
-        ):
-            self.ticks["arm_refused"] += 1
+        target = self.pilot.follow(self.q, self.teleop.position, self.teleop.rotation)
+        with self._arm_lock:  # `hold_arm` waits for a command under way: none leaves after the landing began
+            if self._arm_held:
+                return
+            if not self.franka.command(target):
+                self.ticks["arm_refused"] += 1
+
+    def hold_arm(self) -> None:
+        """From now on no target goes to the arm (it holds where it is): the landing's first
+        step (a fault hunt: the operator's targets had followed through every land retry, with
+        no planner keeping the descending drone clear of the arm). Waits up to 0.1 s for a
+        command under way; a driver stuck longer must not delay the landing."""
+        locked = self._arm_lock.acquire(timeout=0.1)
+        self._arm_held = True
+        if locked:
+            self._arm_lock.release()
+        else:
+            log.error("the arm driver is stuck in a command: holding the arm without waiting for it")
 
     def plan_tick(self) -> None:
         pose, age = self.mocap.latest()
@@ -516,6 +532,7 @@ class HardwareRun:
         """Hover, land until acknowledged, then stop and join everything (Ctrl-C ignored)."""
         with stop_signals_ignored("landing"):
             self.stop_rc.set()
+            self.hold_arm()
             control = self.threads.get("control")
             if control is not None:
                 control.join(timeout=0.1)

@@ -16,7 +16,12 @@
   None before the first. rc commands expect no reply, so this is the only way
   to notice a drone that stopped answering, and streaming rc defeats the
   Tello's own 15 s no-command auto-land: the supervisor must watch it.
-* ``battery()`` reads the newest state packet, never blocks.
+* ``battery()`` reads the newest state packet, never blocks; a packet without a
+  usable reading keeps the last one for `BATTERY_HOLD_S`, then None (land).
+* ``takeoff(abort=...)`` waits for the climb's acknowledgement while asking
+  ``abort()`` every `POLL_S` whether to stop (the caller's supervision of the
+  climb). Every reply (``command``, ``takeoff``, ``land``) is awaited here, on
+  the injected monotonic clock (`ask`), not by djitellopy on ``time.time()``.
 
 All sends hold one lock, so a land from the watchdog thread is never
 interleaved with an rc from the control thread.
