@@ -82,16 +82,6 @@ HEAVY_FIRST = (
 )
 
 
-def pytest_xdist_auto_num_workers(config):
-    """``-n auto``: one worker more than the cores this process may use. The Tello flights
-    (`test_failsafe`, `test_hw`, `test_hw_run`: about 200 s on one worker) mostly wait on
-    real-time timers (a 100 Hz loop, timeouts, landings), so with one worker per core a
-    core sat idle for that long; the extra worker compiles meanwhile. Measured on 2 cores:
-    the suite in 602 s with 3 workers against 689 and 757 s with 2 the same hour, all
-    CPU-bound at the end (1198 s of CPU)."""
-    return len(os.sched_getaffinity(0)) + 1 if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1) + 1
-
-
 @pytest.hookimpl(tryfirst=True)  # before xdist reads the groups (pytest-xdist#1253)
 def pytest_collection_modifyitems(config, items):
     """Under pytest-xdist (``--dist loadgroup``, the default here), a module's tests run on one
