@@ -359,19 +359,25 @@ def test_a_mocap_pose_that_goes_stale_during_the_takeoff_lands(panel_scene, pilo
     assert f.first("land") - f.t_fault < LIMITS.pose_land_s + LAND_S and f.cmds[-1] == "land"
 
 
-def test_a_mocap_that_dies_during_the_preflight_compile_is_caught_before_the_takeoff(panel_scene, pilot, monkeypatch):
-    """Fault: the motion capture stops while the preflight compiles (seconds on a cold cache):
-    its pose check was passed before, so the drone took off, then landed at once (a fault hunt)."""
+@pytest.mark.parametrize("dies", ["mocap", "arm"])
+def test_a_feed_that_dies_during_the_compile_is_caught_before_the_takeoff(panel_scene, pilot, monkeypatch, dies):
+    """Fault: the motion capture, or the arm's joint state, stops while the preflight compiles
+    (seconds on a cold cache): its check was passed before, so the drone took off, then
+    landed at once (a fault hunt)."""
     real = HardwareRun.preflight
 
-    def preflight_then_mocap_dies(run):
+    def preflight_then_a_feed_dies(run):
         start = real(run)
-        run.mocap.latest = lambda: (start, 5.0)  # its newest pose, 5 s old by the take-off
+        if dies == "mocap":
+            run.mocap.latest = lambda: (start, 0.5)  # its newest pose, 0.5 s old by the take-off
+        else:
+            run.franka.state = lambda: (None, None)
         return start
 
-    monkeypatch.setattr(HardwareRun, "preflight", preflight_then_mocap_dies)
+    monkeypatch.setattr(HardwareRun, "preflight", preflight_then_a_feed_dies)
     f = fly(panel_scene, pilot, duration=2.0)
-    assert isinstance(f.error, PreflightError) and "mocap pose" in str(f.error) and "takeoff" not in f.cmds
+    what = "motion-capture pose" if dies == "mocap" else "arm's joint state"
+    assert isinstance(f.error, PreflightError) and f"{what} went stale" in str(f.error) and "takeoff" not in f.cmds
 
 
 def test_no_takeoff_run_still_lands(panel_scene, pilot):
@@ -796,7 +802,9 @@ def test_land_attempts_are_spaced_when_sending_fails_at_once():
     def down(*a, **k):
         raise OSError("Network is unreachable")
 
-    fake = types.SimpleNamespace(get_current_state=dict, send_command_without_return=down, send_control_command=down)
+    fake = types.SimpleNamespace(
+        get_current_state=dict, send_command_without_return=down, get_own_udp_object=lambda: {"responses": []}
+    )
     d = TelloDriver(tello=fake, response_timeout_s=0.2)
     t0 = time.monotonic()
     assert d.land(attempts=3) is False
@@ -849,6 +857,21 @@ def test_a_stale_reply_is_not_taken_for_the_land_acknowledgement():
     fake = SdkFake(reply=lambda cmd: None, responses=[b"ok"])  # e.g. the take-off's, after a Ctrl-C cut its wait
     d = TelloDriver(tello=fake, response_timeout_s=0.1)
     assert d.land(attempts=2) is False and not d.landed and fake.sent.count("land") == 2
+
+
+def test_the_land_leaves_when_djitellopys_reply_queue_is_gone():
+    """djitellopy drops a host's reply queue when another client of that host ends (its
+    ``__del__``); the land must still be sent (a review: the lookup came first and raised)."""
+    from jaxview.hw.tello import TelloDriver
+
+    fake = SdkFake(reply=lambda cmd: None)
+
+    def gone():
+        raise KeyError("127.0.0.1")
+
+    fake.get_own_udp_object = gone
+    d = TelloDriver(tello=fake, response_timeout_s=0.05)
+    assert d.land(attempts=2) is False and fake.sent == ["rc 0 0 0 0", "land", "land"]
 
 
 def test_a_wall_clock_stepped_back_does_not_stretch_the_landing(monkeypatch):

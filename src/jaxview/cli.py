@@ -149,7 +149,7 @@ def cmd_evaluate(args) -> int:
     from jaxview.sim.evaluate import evaluate, markdown_table
 
     check_new(args.out, args.force)
-    tasks = Path(args.tasks) if args.tasks else bundled.data_dir("tasks")
+    tasks = bundled.data_dir("tasks") if args.tasks is None else Path(args.tasks)  # "": refused, not the default
     with atomic_dir(args.out, args.force) as tmp:
         summary = evaluate(
             tasks,

@@ -486,7 +486,15 @@ class HardwareRun:
         self.poll_operator()
         h, _ = self.health()
         h = dataclasses.replace(h, command_age=None, usable_command_age=None, rc_age=None)
-        return land_reason(h, self.limits, self.supervisor.geofence)
+        why = land_reason(h, self.limits, self.supervisor.geofence)
+        if why is None and self.franka is not None:  # the in-flight rule: stale for arm_silent_s
+            now = self.clock()
+            q, q_age = self.franka.state()
+            if fresh_arm_state(q, q_age):
+                self._arm_fresh_t = now
+            elif now - self._arm_fresh_t > self.limits.arm_silent_s:
+                why = "the arm's joint state is stale"
+        return why
 
     def start_threads(self) -> None:
         now = self.clock()
@@ -600,7 +608,15 @@ class HardwareRun:
         the drone climbs; False when that stopped it (the run then lands, with the reason)."""
         if not self.takeoff:
             return True
-        why = self.takeoff_abort_reason()  # the preflight's checks may be a long compile and a video start old
+        # the preflight's checks may be a long compile and a video start old: repeated, as strict
+        pose, age = self.mocap.latest()
+        if pose is None or age is None or age > self.limits.pose_hover_s:
+            raise PreflightError("the motion-capture pose went stale before the take-off: not taking off")
+        if self.franka is not None:
+            if not fresh_arm_state(*self.franka.state()):
+                raise PreflightError("the arm's joint state went stale before the take-off: not taking off")
+            self._arm_fresh_t = self.clock()
+        why = self.takeoff_abort_reason()
         if why is not None:
             raise PreflightError(f"{why}: not taking off")
         try:
@@ -609,6 +625,8 @@ class HardwareRun:
             self.shutdown_reason = self.shutdown_reason or f"{exc} (during the take-off)"
             log.error("take-off stopped: %s", exc)
             return False
+        with self.lock:  # what the operator did while the drone climbed is not replayed in flight
+            self.pending = []  # (a scripted operator's timeline starts again at the take-off)
         return True
 
     def summary(self) -> dict:

@@ -165,7 +165,7 @@ def config_from_args(args):
     """The hardware config: the YAML (or defaults) with the command line's overrides."""
     from jaxview.hw.config import HardwareConfig, load_hardware_config
 
-    hw = load_hardware_config(args.config) if args.config else HardwareConfig()
+    hw = HardwareConfig() if args.config is None else load_hardware_config(args.config)  # "": refused
     top = {k: v for k, v in (("scene", args.scene), ("duration_s", args.duration), ("restarts", args.restarts))}
     hw = hw.replace(**{k: v for k, v in top.items() if v is not None})
     if args.no_takeoff:

@@ -12,7 +12,7 @@ an `Action` back:
   long; a reading is not a finite non-negative number; the newest planner command is older than
   ``command_land_s``; the mocap pose is missing or older than ``pose_land_s``;
   the drone left the geofence (the scene workspace plus ``geofence_margin_m``);
-  or the battery fell to ``min_battery_pct``;
+  or the battery fell to ``min_battery_pct`` (or its reading went missing);
 * **hover** when the mocap pose is older than ``pose_hover_s``, the newest
   command is older than ``command_hover_s`` or is not usable (held, NaN);
 * **track** otherwise.

@@ -23,8 +23,9 @@
   climb). Every reply (``command``, ``takeoff``, ``land``) is awaited here, on
   the injected monotonic clock (`ask`), not by djitellopy on ``time.time()``.
 
-All sends hold one lock, so a land from the watchdog thread is never
-interleaved with an rc from the control thread.
+The rc sends and the land hold one lock, so a land from the watchdog thread is
+never interleaved with an rc from the control thread (connect and take-off come
+before the flight's threads start).
 """
 
 from __future__ import annotations
@@ -145,8 +146,9 @@ class TelloDriver:
         ``abort()`` is asked every `POLL_S` meanwhile: a reason it returns ends the wait with
         `TakeoffAborted` (the caller lands). A missing or refused acknowledgement raises
         `TakeoffFailed`. ``flying`` is set first: a take-off that raised may still have flown,
-        and landing must not be skipped. Not under the lock: a land from another thread must
-        not wait for the climb."""
+        and landing must not be skipped. The caller lands on the same thread (`HardwareRun`:
+        the take-off comes before its other threads start); two waits for replies at once would
+        share djitellopy's one reply queue."""
         if self.landing:
             raise RuntimeError("take-off refused: landing already started")
         self.flying = True
@@ -167,21 +169,29 @@ class TelloDriver:
         re-send and signals ignored (a fault hunt). Its reply queue is emptied first, so a
         late reply to an earlier command is not taken for this one. ``abort()`` (see
         `takeoff`) is asked every `POLL_S`; a reason ends the wait with `TakeoffAborted`."""
-        responses = self.tello.get_own_udp_object()["responses"]
-        responses.clear()
-        self.tello.send_command_without_return(command)
+        try:  # djitellopy's per-host reply queue; gone if another client of this host ended (its __del__)
+            responses = self.tello.get_own_udp_object()["responses"]
+            responses.clear()
+        except Exception as exc:
+            log.error("no reply queue for the drone (%r): sending %r without reading its reply", exc, command)
+            responses = None
+        self.tello.send_command_without_return(command)  # sent whatever the queue's state: a land must leave
         deadline = self.clock() + float(timeout_s)
-        while not responses:
+        while True:
+            if responses:
+                try:
+                    raw = responses.pop(0)
+                except IndexError:  # emptied meanwhile by another waiter
+                    continue
+                try:
+                    return raw.decode("utf-8", errors="replace").strip() if isinstance(raw, bytes) else str(raw).strip()
+                except Exception:
+                    return ""
             if abort is not None and (why := abort()) is not None:
                 raise TakeoffAborted(why)
             if self.clock() >= deadline:
                 return None
             time.sleep(POLL_S)
-        raw = responses.pop(0)
-        try:
-            return raw.decode("utf-8", errors="replace").strip() if isinstance(raw, bytes) else str(raw).strip()
-        except Exception:
-            return ""
 
     def send(self, rc) -> bool:
         """Send body-frame rc integers [forward, left, up, yaw]; False if refused or failed."""
