@@ -299,14 +299,12 @@ def _with_drone_start(scene, given):
 
     import numpy as np
 
-    from jaxview.scene import ARM_REACH_M, SceneError, open_start, plane_clearance
+    from jaxview.scene import ARM_REACH_M, open_start, plane_clearance, scene_from_dict
 
     start = tuple(float(v) for v in given) if given else open_start(scene)
-    lo, hi = np.asarray(scene.workspace_min, float), np.asarray(scene.workspace_max, float)
-    if given and not (np.all(np.isfinite(start)) and np.all(lo <= start[:3]) and np.all(start[:3] <= hi)):
-        # the scene file would be written, then refused by load_scene (a fault hunt)
-        where = f"{lo.tolist()}..{hi.tolist()}"
-        raise SceneError(f"--drone-start {list(start)} must be finite and lie in the workspace {where}")
+    # the scene to write passes load_scene's own checks first (a start outside the workspace was
+    # written, then refused on loading: a fault hunt)
+    scene_from_dict(dataclasses.replace(scene, drone_start=start).to_dict(), source="--drone-start")
     clear = float(plane_clearance(scene, [start[:3]])[0])
     reach = float(np.hypot(start[0], start[1]))
     how = "given" if given else "picked: 0.5 m or more from every plane, outside the arm's reach"

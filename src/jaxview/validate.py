@@ -141,7 +141,7 @@ def load_npz_arrays(path, keys, error: type[ValueError] = ValueError, max_elemen
         raise error(f"{path}: not a readable npz archive: {type(exc).__name__}: {exc}") from exc
     if not isinstance(npz, np.lib.npyio.NpzFile):
         raise error(f"{path}: an .npz archive of named arrays is needed, not a single .npy array")
-    out, refused = {}, None
+    out, refused, key = {}, None, None
     try:
         with npz:
             for key in keys:
@@ -156,7 +156,8 @@ def load_npz_arrays(path, keys, error: type[ValueError] = ValueError, max_elemen
                     break
                 out[key] = np.asarray(npz[key])
     except Exception as exc:  # numpy's own ValueErrors too (a pickled member, truncated data): named here
-        raise error(f"{path}: array {key!r} is not readable: {type(exc).__name__}: {exc}") from exc
+        what = "not a readable npz archive" if key is None else f"array {key!r} is not readable"
+        raise error(f"{path}: {what}: {type(exc).__name__}: {exc}") from exc
     if refused is not None:
         raise error(refused)
     return out

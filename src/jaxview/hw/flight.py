@@ -379,9 +379,8 @@ class HardwareRun:
         if not fresh_arm_state(q, q_age):
             # no fresh joint state: send nothing, the arm holds; the planner would keep avoiding the arm
             # where it last was, so an arm silent for arm_silent_s is a fault (hover, then land)
-            if self.clock() - self._arm_fresh_t > self.limits.arm_silent_s:
-                age = "none received" if q_age is None else f"{q_age:.2f} s old"
-                raise ArmLinkLost(f"the arm's joint state is stale ({age})")
+            if (why := self.arm_silence(q_age)) is not None:
+                raise ArmLinkLost(why)
             return
         self._arm_fresh_t = self.clock()
         self.q = np.asarray(q, float)
@@ -393,6 +392,14 @@ class HardwareRun:
                 return
             if not self.franka.command(target):
                 self.ticks["arm_refused"] += 1
+
+    def arm_silence(self, q_age) -> str | None:
+        """Why the arm's joint state (not fresh now; its age ``q_age``, s, or None) counts as
+        lost: silent longer than ``arm_silent_s`` since `_arm_fresh_t`; None while it may
+        still come back."""
+        if self.clock() - self._arm_fresh_t <= self.limits.arm_silent_s:
+            return None
+        return f"the arm's joint state is stale ({'none received' if q_age is None else f'{q_age:.2f} s old'})"
 
     def hold_arm(self) -> None:
         """From now on no target goes to the arm (it holds where it is): the landing's first
@@ -454,27 +461,37 @@ class HardwareRun:
         while (pose is None or age > self.limits.pose_hover_s) and self.clock() < deadline:
             time.sleep(0.02)
             pose, age = self.mocap.latest()
-        if pose is None or age > self.limits.pose_hover_s:
-            raise PreflightError("no fresh motion-capture pose of the drone: not taking off")
         if self.franka is not None:
             q, q_age = self.franka.state()
             while not fresh_arm_state(q, q_age) and self.clock() < deadline:
                 time.sleep(0.02)
                 q, q_age = self.franka.state()
-            if not fresh_arm_state(q, q_age):
-                raise PreflightError("no fresh joint state from the arm: not taking off")
-        battery = self.tello.battery()
-        if battery is None:  # state packets arrive (connect waited for one) but say nothing usable of it
-            raise PreflightError("the drone's state packets carry no battery reading: not taking off")
-        if battery <= self.limits.min_battery_pct:
-            raise PreflightError(f"battery {battery:.0f} %: not taking off")
-        if outside_geofence(pose, *self.supervisor.geofence, self.limits.geofence_margin_m):
-            raise PreflightError(f"the drone is outside the geofence at {np.round(pose[:3], 2).tolist()}")
+        if (why := self.not_ready_reason()) is not None:
+            raise PreflightError(f"{why}: not taking off")
         start = np.asarray(pose, float)
-        log.info("battery %s %%; compiling", battery)
+        log.info("battery %s %%; compiling", self.tello.battery())
         self.pilot.warm_up(start, self.q)
         self.pilot.refresh(start, self.q)
         return start
+
+    def not_ready_reason(self) -> str | None:
+        """Why the drone must not take off now, or None: the preflight's checks (a fresh mocap
+        pose, within ``pose_hover_s``; the arm's fresh joint state when an arm is configured; a
+        battery reading above ``min_battery_pct``; inside the geofence), which `_take_off`
+        repeats just before the take-off (the preflight's compile and video start take seconds)."""
+        pose, age = self.mocap.latest()
+        if pose is None or age is None or age > self.limits.pose_hover_s:
+            return "the motion-capture pose went stale or never came"
+        if self.franka is not None and not fresh_arm_state(*self.franka.state()):
+            return "the arm's joint state went stale or never came"
+        battery = self.tello.battery()
+        if battery is None:  # state packets arrive (connect waited for one) but say nothing usable of it
+            return "the drone's state packets carry no battery reading"
+        if battery <= self.limits.min_battery_pct:
+            return f"battery {battery:.0f} %"
+        if outside_geofence(pose, *self.supervisor.geofence, self.limits.geofence_margin_m):
+            return f"the drone is outside the geofence at {np.round(pose[:3], 2).tolist()}"
+        return None
 
     def takeoff_abort_reason(self) -> str | None:
         """Why a take-off under way must stop and land, or None: asked every 20 ms while the
@@ -487,13 +504,12 @@ class HardwareRun:
         h, _ = self.health()
         h = dataclasses.replace(h, command_age=None, usable_command_age=None, rc_age=None)
         why = land_reason(h, self.limits, self.supervisor.geofence)
-        if why is None and self.franka is not None:  # the in-flight rule: stale for arm_silent_s
-            now = self.clock()
+        if why is None and self.franka is not None:  # the plan thread's rule (`arm_silence`)
             q, q_age = self.franka.state()
             if fresh_arm_state(q, q_age):
-                self._arm_fresh_t = now
-            elif now - self._arm_fresh_t > self.limits.arm_silent_s:
-                why = "the arm's joint state is stale"
+                self._arm_fresh_t = self.clock()
+            else:
+                why = self.arm_silence(q_age)
         return why
 
     def start_threads(self) -> None:
@@ -608,17 +624,9 @@ class HardwareRun:
         the drone climbs; False when that stopped it (the run then lands, with the reason)."""
         if not self.takeoff:
             return True
-        # the preflight's checks may be a long compile and a video start old: repeated, as strict
-        pose, age = self.mocap.latest()
-        if pose is None or age is None or age > self.limits.pose_hover_s:
-            raise PreflightError("the motion-capture pose went stale before the take-off: not taking off")
-        if self.franka is not None:
-            if not fresh_arm_state(*self.franka.state()):
-                raise PreflightError("the arm's joint state went stale before the take-off: not taking off")
-            self._arm_fresh_t = self.clock()
-        why = self.takeoff_abort_reason()
-        if why is not None:
-            raise PreflightError(f"{why}: not taking off")
+        self._arm_fresh_t = self.clock()  # the climb's arm silence counts from here (fresh, or refused next)
+        if (why := self.not_ready_reason() or self.takeoff_abort_reason()) is not None:
+            raise PreflightError(f"{why} before the take-off: not taking off")
         try:
             self.tello.takeoff(abort=self.takeoff_abort_reason)
         except TakeoffAborted as exc:

@@ -183,10 +183,7 @@ class TelloDriver:
                     raw = responses.pop(0)
                 except IndexError:  # emptied meanwhile by another waiter
                     continue
-                try:
-                    return raw.decode("utf-8", errors="replace").strip() if isinstance(raw, bytes) else str(raw).strip()
-                except Exception:
-                    return ""
+                return raw.decode("utf-8", errors="replace").strip() if isinstance(raw, bytes) else str(raw).strip()
             if abort is not None and (why := abort()) is not None:
                 raise TakeoffAborted(why)
             if self.clock() >= deadline:
