@@ -10,6 +10,7 @@ non-finite or out-of-range rc ever).
 """
 
 import dataclasses
+import gc
 import json
 import logging
 import os
@@ -163,11 +164,24 @@ def assert_fail_safe(f: Flight, hover=True, land_s=LAND_S):
 
 # --------------------------------------------------------------------------- nominal
 def test_nominal_flight_tracks_and_lands(panel_scene, pilot):
-    f = fly(panel_scene, pilot, duration=2.5)
+    """A flight as planned; in flight the cycle collector walks only the flight's own objects
+    (the heap alive at take-off is frozen: a full collection of it paused a suite flight
+    0.67 s, past the 0.25 s heartbeat) and gets the heap back after the landing."""
+    assert gc.get_freeze_count() == 0
+    alive_before = len(gc.get_objects())  # what a full collection walks (not the frozen ones)
+    in_flight = {}
+    f = fly(
+        panel_scene,
+        pilot,
+        duration=2.5,
+        inject=lambda run, twins: in_flight.update(frozen=gc.get_freeze_count(), walked=len(gc.get_objects())),
+    )
     assert f.error is None and f.summary["reason"] == "duration reached" and f.summary["landed"]
     assert f.cmds[0] == "command" and "takeoff" in f.cmds and f.cmds[-1] == "land"
     assert len(f.rcs()) > 150  # ~120 Hz for 2.5 s
     assert f.summary["plan"] > 100 and f.summary["search"] >= 3 and not f.summary["faults"]
+    assert in_flight["walked"] < alive_before / 10 < in_flight["frozen"], (alive_before, in_flight)
+    assert gc.get_freeze_count() == 0
 
 
 # --------------------------------------------------------------------------- the planner
@@ -441,6 +455,33 @@ def test_ctrl_c_lands_and_a_second_ctrl_c_does_not_skip_it(panel_scene, pilot):
     assert isinstance(f.error, KeyboardInterrupt)
     assert_fail_safe(f, hover=False, land_s=0.3)
     assert f.cmds.count("land") == LIMITS.land_attempts  # the second Ctrl-C did not cut the retries
+
+
+@pytest.mark.parametrize("when", ["in flight", "climbing"])
+def test_a_ctrl_c_whose_interrupt_is_swallowed_still_lands(panel_scene, pilot, when):
+    """Fault: the first Ctrl-C's handler runs where its KeyboardInterrupt is lost (a suite run
+    caught one inside JAX's gc callback; a device library's ``except BaseException`` does the
+    same). Every later signal is ignored until the landing, so the flight flew on to its
+    duration; the run now raises it again from its own loops."""
+    swallowed = []
+
+    class Swallowing(Operator):  # polled by the main thread, where signal handlers run
+        def poll(self):
+            out = super().poll()
+            if not swallowed and time.monotonic() - self.t0 > (0.3 if when == "climbing" else 1.0):
+                try:
+                    signal.raise_signal(signal.SIGINT)
+                    time.sleep(0.01)
+                except KeyboardInterrupt as exc:
+                    swallowed.append(exc)
+            return out
+
+    stand_in = {"takeoff_reply_s": 3.0} if when == "climbing" else None
+    f = fly(panel_scene, pilot, duration=8.0, operator=Swallowing(), stand_in=stand_in)
+    assert len(swallowed) == 1 and isinstance(f.error, KeyboardInterrupt), (swallowed, f.error, f.summary)
+    t_land = f.first("land")
+    assert t_land is not None and f.cmds[-1] == "land"
+    assert t_land < f.first("takeoff") + (2.5 if when == "climbing" else 3.0)  # not the 8 s duration
 
 
 def test_a_stop_signal_as_the_landing_begins_does_not_skip_it(panel_scene, pilot, monkeypatch):

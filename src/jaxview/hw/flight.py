@@ -15,6 +15,10 @@ Four threads around one `jaxview.pilot.Pilot` (the loop core the simulator runs)
   is honoured even when the planner stalls), watches the control thread's
   heartbeat, the run's duration and the faults; then lands.
 
+From the take-off to the end of the landing the objects alive before it are out of the
+cycle collector's reach (`jaxview.hw.heap.frozen_heap`): a full collection of a process
+that compiled the planner stops every thread for longer than the heartbeat limit.
+
 Any exception in any thread is a fault: hover, then land. The landing is done
 in one place (`shutdown`): stop the control thread's rc, hover, ``land`` until
 acknowledged (the driver then sends no rc), with Ctrl-C, SIGTERM and SIGHUP ignored
@@ -35,6 +39,7 @@ from collections.abc import Callable
 import numpy as np
 
 from jaxview.control import TelloPD, safe_rc
+from jaxview.hw.heap import frozen_heap
 from jaxview.hw.safety import Action, FrozenPose, Health, SafetyLimits, Supervisor, land_reason, outside_geofence
 from jaxview.hw.tello import TakeoffAborted
 from jaxview.teleop import FLIGHT_FRAMES
@@ -81,11 +86,18 @@ def stop_signals_ignored(why: str):
     return stop_signals_handled(lambda signum, frame: log.warning("signal %d ignored: %s", signum, why))
 
 
-def first_stop_signal_only(raising: Callable[[], bool] = lambda: True):
+def first_stop_signal_only(
+    raising: Callable[[], bool] = lambda: True, noted: Callable[[int], None] = lambda signum: None
+):
     """The first Ctrl-C, SIGTERM or SIGHUP raises KeyboardInterrupt (so the flight lands);
     later ones are logged and ignored, so a second one before the landing cannot skip it.
     Without it SIGTERM and SIGHUP would end the process without landing. Once ``raising()``
-    is False (the landing has begun) the first one is ignored too."""
+    is False (the landing has begun) the first one is ignored too.
+
+    ``noted(signum)`` is called before the raise: Python runs a handler wherever the main
+    thread is, and an exception raised inside a gc callback, a ``__del__`` or a library's
+    ``except BaseException`` is lost there, so the caller must not rely on the raise alone
+    (`HardwareRun` raises it again from its loops)."""
     pressed = []
 
     def handler(signum, frame):
@@ -93,6 +105,7 @@ def first_stop_signal_only(raising: Callable[[], bool] = lambda: True):
             log.warning("signal %d ignored: landing first", signum)
             return
         pressed.append(signum)
+        noted(signum)
         raise KeyboardInterrupt(f"signal {signum}")
 
     return stop_signals_handled(handler)
@@ -183,6 +196,7 @@ class HardwareRun:
         self._operator_failing = False  # the operator's poll raised last time (logged once per run of failures)
         self._shut_down = False  # `shutdown` ran to its end (landed or gave up trying)
         self._signals_raise = True  # a first stop signal raises KeyboardInterrupt (cleared as the landing begins)
+        self.stop_signal: int | None = None  # the first stop signal received (its interrupt may have been lost)
 
     # ------------------------------------------------------------------ faults
     def fault(self, what: str) -> None:
@@ -499,8 +513,9 @@ class HardwareRun:
         threads start). The operator is polled (its land button, a lost device), and the
         supervisor's land rules apply to the mocap pose (fresh, finite, inside the geofence),
         the drone's state packets, the battery and any fault; there is no planner command or
-        rc yet, so their ages are not judged."""
+        rc yet, so their ages are not judged. A lost stop signal is raised again here."""
         self.poll_operator()
+        self.raise_lost_stop_signal()
         h, _ = self.health()
         h = dataclasses.replace(h, command_age=None, usable_command_age=None, rc_age=None)
         why = land_reason(h, self.limits, self.supervisor.geofence)
@@ -535,6 +550,7 @@ class HardwareRun:
         while True:
             now = self.clock()
             self.poll_operator()
+            self.raise_lost_stop_signal()
             with self.lock:
                 faults = list(self.faults)
             if faults:
@@ -576,6 +592,18 @@ class HardwareRun:
             self.tello.close()
             self._shut_down = True
 
+    def _note_stop_signal(self, signum: int) -> None:
+        self.stop_signal = signum
+
+    def raise_lost_stop_signal(self) -> None:
+        """Raise the first stop signal's KeyboardInterrupt again if it was lost (swallowed where
+        the handler happened to run): called by the main thread's loops (the watchdog, the
+        take-off's wait) and before the take-off. Once raised it has reached `_run`, which lands."""
+        if self.stop_signal is not None:
+            signum, self.stop_signal = self.stop_signal, None
+            log.error("signal %d: its KeyboardInterrupt was lost where it was raised; raising it again", signum)
+            raise KeyboardInterrupt(f"signal {signum}")
+
     def shutdown_despite_signals(self) -> None:
         """`shutdown`, started again if the first stop signal's KeyboardInterrupt arrives
         before it ignores signals (it would skip the landing). `_run` also stops signals from
@@ -594,34 +622,38 @@ class HardwareRun:
         """Preflight, take off (unless ``takeoff=False``), fly until the duration, a land
         request or a failsafe, then land. Returns the run's summary. The first Ctrl-C (or
         SIGTERM, SIGHUP) stops the flight; later ones are ignored until the landing is done."""
-        self._signals_raise, self._shut_down = True, False
-        with first_stop_signal_only(lambda: self._signals_raise):
+        self._signals_raise, self._shut_down, self.stop_signal = True, False, None
+        with first_stop_signal_only(lambda: self._signals_raise, self._note_stop_signal):
             return self._run(duration_s)
 
     def _run(self, duration_s: float) -> dict:
-        try:
-            self.preflight()
-            if self.video is not None:
-                with contextlib.suppress(Exception):
-                    self.video.start()
-            if self._take_off():
-                restart = getattr(self.operator, "restart", None)
-                if restart is not None:  # a scripted operator's timeline starts at take-off
-                    restart()
-                self.start_threads()
-                self.watch(duration_s)
-        except BaseException as exc:  # Ctrl-C, preflight refusals, driver errors: land before re-raising
-            self.shutdown_reason = self.shutdown_reason or f"stopped: {exc!r}"
-            log.error("stopping: %r", exc)
-            raise
-        finally:
-            self._signals_raise = False  # first, before any call: a signal from here on cannot raise
-            self.shutdown_despite_signals()
+        with contextlib.ExitStack() as flight:
+            try:
+                self.preflight()
+                if self.video is not None:
+                    with contextlib.suppress(Exception):
+                        self.video.start()
+                # after the compile, until after the landing: no full collection pauses the threads
+                flight.enter_context(frozen_heap())
+                if self._take_off():
+                    restart = getattr(self.operator, "restart", None)
+                    if restart is not None:  # a scripted operator's timeline starts at take-off
+                        restart()
+                    self.start_threads()
+                    self.watch(duration_s)
+            except BaseException as exc:  # Ctrl-C, preflight refusals, driver errors: land before re-raising
+                self.shutdown_reason = self.shutdown_reason or f"stopped: {exc!r}"
+                log.error("stopping: %r", exc)
+                raise
+            finally:
+                self._signals_raise = False  # first, before any call: a signal from here on cannot raise
+                self.shutdown_despite_signals()
         return self.summary()
 
     def _take_off(self) -> bool:
         """Take off (unless ``takeoff=False``), supervised by `takeoff_abort_reason` while
         the drone climbs; False when that stopped it (the run then lands, with the reason)."""
+        self.raise_lost_stop_signal()  # one that arrived during the compile
         if not self.takeoff:
             return True
         self._arm_fresh_t = self.clock()  # the climb's arm silence counts from here (fresh, or refused next)
