@@ -338,6 +338,27 @@ def test_silent_drone_is_landed(panel_scene, pilot):
     assert not f.summary["landed"]
 
 
+def test_malformed_state_datagrams_are_dropped_and_the_flight_goes_on(panel_scene, pilot):
+    """Fault: datagrams from the drone's address that are not state lines (not ASCII, or
+    ASCII garbage) arrive on the state port. djitellopy's own receiver thread ended for good
+    on the first non-ASCII one, and the drone was landed on its stale state; the driver's
+    receiver (`jaxview.hw.tello_state`) drops them and reads on."""
+    from jaxview.hw import tello_state
+
+    def garble(run, twins):
+        stand_in = twins.stand_in
+        for payload in (b"\xff\xfe\x00pitch:0;", b"bat:\xe9;", b"\x80" * 300, b"pitch:;;:;bat:abc;"):
+            stand_in.out.sendto(payload, (stand_in.client[0], stand_in.state_port))
+            time.sleep(0.05)
+
+    dropped_before = sum(tello_state.dropped.values())
+    f = fly(panel_scene, pilot, duration=2.5, inject=garble)
+    assert f.error is None and f.summary["reason"] == "duration reached" and not f.summary["faults"], f.summary
+    receivers = tello_state._running_receivers()
+    assert receivers["ours"] and not receivers["djitellopy"]  # the process's first Tello was the driver's
+    assert f.summary["state_dropped"] >= 3 and sum(tello_state.dropped.values()) - dropped_before >= 3
+
+
 def test_unacknowledged_takeoff_still_lands(panel_scene, pilot, monkeypatch):
     """Fault: take-off not acknowledged."""
     from jaxview.hw import tello

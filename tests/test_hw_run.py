@@ -188,3 +188,43 @@ def test_a_flight_log_that_cannot_be_written_keeps_the_landings_outcome(capsys):
 
     assert save_flight_log(FullDisk(), "/media/full/flight.npz", False) is False
     assert "flight log was not written to /media/full/flight.npz" in capsys.readouterr().err
+
+
+def test_a_start_up_that_fails_half_way_closes_the_drivers_built_before(monkeypatch, panel_scene):
+    """The arm bridge's port is taken: the Tello driver and the mocap receiver built before it
+    are closed (their sockets freed) before the error reaches the run script (exit 2)."""
+    import socket
+
+    from jaxview.hw import tello
+    from jaxview.hw.run import build_drivers
+
+    closed = []
+
+    class RecordingTello:  # no djitellopy client: its process-wide threads bind the SDK's fixed ports
+        def __init__(self, *args, **kwargs):
+            pass
+
+        def close(self):
+            closed.append("tello")
+
+    monkeypatch.setattr(tello, "TelloDriver", RecordingTello)
+    with (
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken,
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as m,
+    ):
+        taken.bind(("127.0.0.1", 0))
+        m.bind(("127.0.0.1", 0))
+        mocap_port = m.getsockname()[1]
+        m.close()  # free: the receiver binds it
+        hw = HardwareConfig.from_dict(
+            {
+                "mocap": {"kind": "udp", "host": "127.0.0.1", "port": mocap_port},
+                "franka": {"kind": "bridge", "host": "127.0.0.1", "listen_port": taken.getsockname()[1]},
+                "operator": {"kind": "none"},
+            }
+        )
+        with pytest.raises(OSError):
+            build_drivers(hw, panel_scene)
+    assert closed == ["tello"]
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as again:
+        again.bind(("127.0.0.1", mocap_port))  # the mocap receiver's socket was closed

@@ -238,6 +238,8 @@ class StandInTello:
         if self.log_file:
             self.log_file.close()
 
+    close = stop  # a driver's name for it (`jaxview.hw.closing`)
+
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)

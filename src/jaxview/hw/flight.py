@@ -676,6 +676,7 @@ class HardwareRun:
             "faults": list(self.faults),
             "events": [list(e) for e in self.supervisor.events],
             "rc_rejected": self.tello.rejected_rc,
+            "state_dropped": getattr(self.tello, "state_dropped", 0),
             "log_errors": self.log_errors,
             "mocap_rejections": dict(getattr(self.mocap, "rejections", {})),
             "arm_refusals": dict(getattr(self.franka, "refusals", {})),

@@ -27,6 +27,7 @@ import logging
 import os
 import sys
 
+from jaxview.hw.closing import close_parts, closed_on_error
 from jaxview.hw.flight import HardwareRun, PreflightError
 from jaxview.hw.logs import nonblocking_logging
 
@@ -45,26 +46,26 @@ class Drivers:
     parts: tuple = ()
 
     def close(self) -> None:
-        for part in (self.mocap, self.franka, self.operator, *self.parts):
-            close = getattr(part, "close", None)
-            if close is not None:
-                try:
-                    close()
-                except Exception as exc:  # closing must not hide the run's outcome
-                    log.error("closing %s failed: %r", type(part).__name__, exc)
+        close_parts((self.mocap, self.franka, self.operator, *self.parts, self.tello))  # the run closed the Tello
         if self.stand_in is not None:
             self.stand_in.stop()
 
 
 def build_drivers(hw, scene) -> Drivers:
-    """The real drivers the hardware config names."""
+    """The real drivers the hardware config names; if one fails to start, those built before
+    it are closed before the error goes on (`closed_on_error`)."""
+    with closed_on_error() as keep:
+        return _build_drivers(hw, scene, keep)
+
+
+def _build_drivers(hw, scene, keep) -> Drivers:
     from jaxview.arm import Arm
     from jaxview.hw import franka as fr
     from jaxview.hw.gating import scene_gate
     from jaxview.hw.tello import TelloDriver
 
     port = None if hw.tello.port == 8889 else hw.tello.port
-    tello = TelloDriver(hw.tello.host, hw.tello.response_timeout_s, port=port)
+    tello = keep(TelloDriver(hw.tello.host, hw.tello.response_timeout_s, port=port))
     if hw.mocap.kind == "natnet":
         from jaxview.hw.natnet import NatNetPoseReceiver, load_calibration
 
@@ -74,7 +75,7 @@ def build_drivers(hw, scene) -> Drivers:
                 "(mocap.calibration: Motive streams Y-up by default, the planner needs the arm's base frame)"
             )
         calibration = load_calibration(hw.mocap.calibration)
-        mocap = NatNetPoseReceiver(
+        mocap = NatNetPoseReceiver(  # the receiver is kept below, with the UDP one
             hw.mocap.server,
             hw.mocap.rigid_body,
             calibration=calibration,
@@ -85,6 +86,7 @@ def build_drivers(hw, scene) -> Drivers:
         from jaxview.hw.mocap import UdpPoseReceiver
 
         mocap = UdpPoseReceiver(hw.mocap.port, hw.mocap.host, peer=hw.mocap.peer, gate=scene_gate(scene))
+    keep(mocap)
     arm = Arm(scene.arm_model)
     gate = fr.JointTargetGate.for_arm(arm)
     franka = None
@@ -96,6 +98,7 @@ def build_drivers(hw, scene) -> Drivers:
         franka = fr.FrankyArm(hw.franka.host, gate)
     elif hw.franka.kind == "dry_run":
         franka = fr.DryRunArm(scene.q0, arm, gate)
+    keep(franka)
     operator = None
     if hw.operator.kind == "udp":
         from jaxview.hw.teleop_udp import UdpOperator
@@ -106,6 +109,7 @@ def build_drivers(hw, scene) -> Drivers:
 
         mapping = GamepadMapping.from_dict(hw.operator.mapping) if hw.operator.mapping else None
         operator = Gamepad(mapping, require=False)
+    keep(operator)
     return Drivers(tello, mocap, franka, operator)
 
 

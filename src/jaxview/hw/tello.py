@@ -18,6 +18,8 @@
   Tello's own 15 s no-command auto-land: the supervisor must watch it.
 * ``battery()`` reads the newest state packet, never blocks; a packet without a
   usable reading keeps the last one for `BATTERY_HOLD_S`, then None (land).
+  djitellopy's process-wide state receiver is replaced by one that a malformed
+  datagram cannot end (`jaxview.hw.tello_state`; ``state_dropped`` counts them).
 * ``takeoff(abort=...)`` waits for the climb's acknowledgement while asking
   ``abort()`` every `POLL_S` whether to stop (the caller's supervision of the
   climb). Every reply (``command``, ``takeoff``, ``land``) is awaited here, on
@@ -37,6 +39,8 @@ import time
 from collections.abc import Callable
 
 from jaxview.control import safe_rc
+from jaxview.hw import tello_state
+from jaxview.hw.tello_state import ensure_state_receiver
 
 log = logging.getLogger("jaxview.hw.tello")
 
@@ -74,10 +78,15 @@ class TelloDriver:
 
             # djitellopy logs every rc at INFO through its own handler, while our lock is held
             logging.getLogger("djitellopy").setLevel(logging.WARNING)
+            self.state_receiver = ensure_state_receiver()  # one bad datagram must not end it
             tello = Tello(host=host, retry_count=1)
             if port is not None:
                 tello.address = (host, int(port))
+        else:
+            self.state_receiver = "the caller's"
         self.tello = tello
+        self.host = host  # the drone's address (``close`` renames djitellopy's entry for it)
+        self._dropped_before = tello_state.dropped[host]
         self.timeout = response_timeout_s
         self.clock = clock
         self.ok = True
@@ -86,6 +95,7 @@ class TelloDriver:
         self.landed = False  # the drone acknowledged a land
         self._takeoff_unanswered = False  # a take-off was sent and its reply never read (Ctrl-C, a timeout)
         self.rejected_rc = 0
+        self._closed = False
         self.sent_rc = 0
         self.failed_rc = 0  # rc writes that raised (socket or SDK errors)
         self._first_rc_t: float | None = None  # when the first rc was tried
@@ -109,6 +119,12 @@ class TelloDriver:
         if state is not None and state is not self._state_obj and state:
             self._state_obj, self._state_seen = state, now
         return None if self._state_seen is None else now - self._state_seen
+
+    @property
+    def state_dropped(self) -> int:
+        """State datagrams from this drone's address dropped as malformed since this driver
+        was made (`jaxview.hw.tello_state`)."""
+        return tello_state.dropped[self.host] - self._dropped_before
 
     def battery(self) -> float | None:
         """Battery (%) from the newest state packet; when that packet has no usable reading
@@ -277,6 +293,10 @@ class TelloDriver:
         return False
 
     def close(self) -> None:
+        """End the djitellopy client (no command is sent: the landing comes first); once."""
+        if self._closed:
+            return
+        self._closed = True
         try:
             self.tello.is_flying = False  # land() already retried; djitellopy's end() would wait 7 s more
             self.tello.stream_on = False  # the video driver sent its streamoff; end() would wait 7 s more

@@ -38,6 +38,7 @@ class Twins:
 def simulated_twins(scene, cfg, hw, seed: int = 0, stand_in_options: dict | None = None) -> Twins:
     """Start the stand-in drone and build the drivers the run script would build.
     ``stand_in_options`` go to `StandInTello` (faults to inject: ``silent_after``, ...)."""
+    from jaxview.hw.closing import closed_on_error
     from jaxview.hw.fake_tello import StandInTello
     from jaxview.hw.gating import scene_gate
     from jaxview.hw.mocap import UdpPoseReceiver
@@ -51,13 +52,15 @@ def simulated_twins(scene, cfg, hw, seed: int = 0, stand_in_options: dict | None
         **(stand_in_options or {}),
     }
     silent_mocap = "mocap_to" in options and options.pop("mocap_to") is None
-    stand_in = StandInTello("127.0.0.1", 0, dynamics=drone, **options)
-    # only the stand-in's own datagrams are poses: the receiver's configured peer
-    mocap = UdpPoseReceiver(0, "127.0.0.1", peer=stand_in.out_address, gate=scene_gate(scene))
-    stand_in.mocap_to = None if silent_mocap else ("127.0.0.1", mocap.port)
-    stand_in.start()
-    tello = TelloDriver("127.0.0.1", hw.tello.response_timeout_s, port=stand_in.port)
-    return Twins(tello, mocap, _dry_run_arm(scene, hw), _scripted_operator(hw), stand_in)
+    with closed_on_error() as keep:  # a part that fails to start: the ones before it are closed
+        stand_in = keep(StandInTello("127.0.0.1", 0, dynamics=drone, **options))
+        # only the stand-in's own datagrams are poses: the receiver's configured peer
+        mocap = keep(UdpPoseReceiver(0, "127.0.0.1", peer=stand_in.out_address, gate=scene_gate(scene)))
+        stand_in.mocap_to = None if silent_mocap else ("127.0.0.1", mocap.port)
+        stand_in.start()
+        tello = keep(TelloDriver("127.0.0.1", hw.tello.response_timeout_s, port=stand_in.port))
+        franka = keep(_dry_run_arm(scene, hw))
+        return Twins(tello, mocap, franka, _scripted_operator(hw), stand_in)
 
 
 def _pattern_video(hw):
