@@ -356,7 +356,7 @@ def test_malformed_state_datagrams_are_dropped_and_the_flight_goes_on(panel_scen
     assert f.error is None and f.summary["reason"] == "duration reached" and not f.summary["faults"], f.summary
     receivers = tello_state._running_receivers()
     assert receivers["ours"] and not receivers["djitellopy"]  # the process's first Tello was the driver's
-    assert f.summary["state_dropped"] >= 3 and sum(tello_state.dropped.values()) - dropped_before >= 3
+    assert f.summary["state_dropped"] == 4 and sum(tello_state.dropped.values()) - dropped_before == 4
 
 
 def test_unacknowledged_takeoff_still_lands(panel_scene, pilot, monkeypatch):
@@ -503,6 +503,25 @@ def test_a_ctrl_c_whose_interrupt_is_swallowed_still_lands(panel_scene, pilot, w
     t_land = f.first("land")
     assert t_land is not None and f.cmds[-1] == "land"
     assert t_land < f.first("takeoff") + (2.5 if when == "climbing" else 3.0)  # not the 8 s duration
+
+
+def test_a_stop_signal_lost_after_the_watchdogs_last_look_still_ends_the_run_as_stopped(panel_scene, pilot):
+    """The other window: the flight's end (here its duration) and a first Ctrl-C whose
+    interrupt was lost after the watchdog last looked. The drone lands as for the duration;
+    the run then raises the stop (the run script's exit 130), instead of forgetting it."""
+
+    def note_late(run, twins):  # what the handler notes just before its (lost) raise
+        land = run.tello.land
+
+        def noted_then_land(*a, **k):
+            run.stop_signal = signal.SIGINT
+            return land(*a, **k)
+
+        run.tello.land = noted_then_land
+
+    f = fly(panel_scene, pilot, duration=1.5, fault_at=0.2, inject=note_late)
+    assert isinstance(f.error, KeyboardInterrupt) and f.cmds[-1] == "land"
+    assert "takeoff" in f.cmds
 
 
 def test_a_stop_signal_as_the_landing_begins_does_not_skip_it(panel_scene, pilot, monkeypatch):
@@ -945,10 +964,12 @@ def test_a_wall_clock_stepped_back_does_not_stretch_the_landing(monkeypatch):
     from djitellopy import tello as djt
 
     from jaxview.hw.tello import TelloDriver
+    from jaxview.hw.tello_state import ensure_state_receiver
 
     sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sink.bind(("127.0.0.1", 0))  # the "drone": receives, never answers
     try:
+        ensure_state_receiver()  # as `TelloDriver` does: were this the process's first client
         client = Tello(host="127.0.0.1", retry_count=1)
         client.address = sink.getsockname()
         wall = [time.time()]

@@ -17,7 +17,16 @@ def fake_sdk(port: int, initialized: bool):
     """The parts of djitellopy's ``tello`` module the receiver uses, its own parse_state included."""
     from djitellopy import Tello
 
-    cls = type("Tello", (), {"STATE_UDP_PORT": port, "parse_state": Tello.parse_state, "udp_state_receiver": None})
+    cls = type(
+        "Tello",
+        (),
+        {
+            "STATE_UDP_PORT": port,
+            "parse_state": Tello.parse_state,
+            "state_field_converters": Tello.state_field_converters,
+            "udp_state_receiver": None,
+        },
+    )
     return types.SimpleNamespace(threads_initialized=initialized, drones={"127.0.0.1": {"state": {}}}, Tello=cls)
 
 
@@ -52,10 +61,11 @@ def test_an_ended_receiver_is_restarted_and_reads_on_past_malformed_datagrams(mo
     (thread,) = [t for t in threading.enumerate() if t.name == tello_state.THREAD_NAME]
     table = sdk.drones["127.0.0.1"]
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as out:
-        for payload in (b"\xff\xfe bat:10;", b"bat:\xe9;", b"pitch:1;bat:42;"):  # two not ASCII, then a state
+        # two not ASCII, two ASCII lines with no state field in them, then a state
+        for payload in (b"\xff\xfe bat:10;", b"bat:\xe9;", b"hello", b"pitch:;;:;bat:abc;", b"pitch:1;bat:42;"):
             out.sendto(payload, ("127.0.0.1", port))
         assert wait_for(lambda: table["state"].get("bat") == 42), table
-        assert tello_state.dropped["127.0.0.1"] == 2
+        assert tello_state.dropped["127.0.0.1"] == 4
         first = table["state"]
         out.sendto(b"pitch:2;bat:41;", ("127.0.0.1", port))
         assert wait_for(lambda: table["state"] is not first and table["state"]["bat"] == 41)  # a new dict each
@@ -64,7 +74,7 @@ def test_an_ended_receiver_is_restarted_and_reads_on_past_malformed_datagrams(mo
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as out:
         out.sendto(b"\xff", ("127.0.0.1", port))
     time.sleep(0.1)
-    assert tello_state.dropped["127.0.0.1"] == 2
+    assert tello_state.dropped["127.0.0.1"] == 4
     # closing the socket ends it (the thread holds it: find it through the frame's locals)
     sock = next(s for s in _sockets_bound_to(port))
     sock.close()
@@ -114,3 +124,13 @@ def test_receivers_are_told_apart_by_their_thread_names():
     finally:
         release.set()
         t.join()
+
+
+def test_a_state_line_needs_a_field_djitellopy_knows():
+    from djitellopy import Tello
+
+    assert tello_state.parse_state_line(Tello, "pitch:1;roll:0;bat:87;\r\n")["bat"] == 87
+    assert tello_state.parse_state_line(Tello, "ok") == {}  # djitellopy's empty state, kept
+    for junk in ("hello", "a:b;c:d;", "pitch:;;:;bat:abc;"):
+        with pytest.raises(ValueError, match="no state field"):
+            tello_state.parse_state_line(Tello, junk)

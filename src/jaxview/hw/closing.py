@@ -1,8 +1,9 @@
 """Closing the hardware drivers: every one, whatever the others do.
 
-A start-up that failed half way (two drivers given one port, a NatNet server that is not
-there) used to leave the drivers built before it open, their sockets bound and their
-threads running, until the process ended; `closed_on_error` closes them.
+A start-up that failed half way (two drivers given one port, say) used to leave the drivers
+built before it open, their sockets bound and their threads running, until the process
+ended; `closed_on_error` closes them. (djitellopy's process-wide SDK ports and receiver
+threads are not freed by closing its client: djitellopy never frees them.)
 """
 
 from __future__ import annotations

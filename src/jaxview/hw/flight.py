@@ -16,7 +16,7 @@ Four threads around one `jaxview.pilot.Pilot` (the loop core the simulator runs)
   heartbeat, the run's duration and the faults; then lands.
 
 From the take-off to the end of the landing the objects alive before it are out of the
-cycle collector's reach (`jaxview.hw.heap.frozen_heap`): a full collection of a process
+cycle collector's reach (`jaxview.hw.heap.freeze_heap`): a full collection of a process
 that compiled the planner stops every thread for longer than the heartbeat limit.
 
 Any exception in any thread is a fault: hover, then land. The landing is done
@@ -39,7 +39,7 @@ from collections.abc import Callable
 import numpy as np
 
 from jaxview.control import TelloPD, safe_rc
-from jaxview.hw.heap import frozen_heap
+from jaxview.hw.heap import freeze_heap, unfreeze_heap
 from jaxview.hw.safety import Action, FrozenPose, Health, SafetyLimits, Supervisor, land_reason, outside_geofence
 from jaxview.hw.tello import TakeoffAborted
 from jaxview.teleop import FLIGHT_FRAMES
@@ -197,6 +197,7 @@ class HardwareRun:
         self._shut_down = False  # `shutdown` ran to its end (landed or gave up trying)
         self._signals_raise = True  # a first stop signal raises KeyboardInterrupt (cleared as the landing begins)
         self.stop_signal: int | None = None  # the first stop signal received (its interrupt may have been lost)
+        self.froze_heap = False  # `freeze_heap` froze the heap for this flight (`unfreeze_heap` after the landing)
 
     # ------------------------------------------------------------------ faults
     def fault(self, what: str) -> None:
@@ -627,27 +628,27 @@ class HardwareRun:
             return self._run(duration_s)
 
     def _run(self, duration_s: float) -> dict:
-        with contextlib.ExitStack() as flight:
-            try:
-                self.preflight()
-                if self.video is not None:
-                    with contextlib.suppress(Exception):
-                        self.video.start()
-                # after the compile, until after the landing: no full collection pauses the threads
-                flight.enter_context(frozen_heap())
-                if self._take_off():
-                    restart = getattr(self.operator, "restart", None)
-                    if restart is not None:  # a scripted operator's timeline starts at take-off
-                        restart()
-                    self.start_threads()
-                    self.watch(duration_s)
-            except BaseException as exc:  # Ctrl-C, preflight refusals, driver errors: land before re-raising
-                self.shutdown_reason = self.shutdown_reason or f"stopped: {exc!r}"
-                log.error("stopping: %r", exc)
-                raise
-            finally:
-                self._signals_raise = False  # first, before any call: a signal from here on cannot raise
-                self.shutdown_despite_signals()
+        try:
+            self.preflight()
+            if self.video is not None:
+                with contextlib.suppress(Exception):
+                    self.video.start()
+            freeze_heap(self)  # after the compile, until after the landing: no full collection pauses it
+            if self._take_off():
+                restart = getattr(self.operator, "restart", None)
+                if restart is not None:  # a scripted operator's timeline starts at take-off
+                    restart()
+                self.start_threads()
+                self.watch(duration_s)
+        except BaseException as exc:  # Ctrl-C, preflight refusals, driver errors: land before re-raising
+            self.shutdown_reason = self.shutdown_reason or f"stopped: {exc!r}"
+            log.error("stopping: %r", exc)
+            raise
+        finally:
+            self._signals_raise = False  # first, before any call: a signal from here on cannot raise
+            self.shutdown_despite_signals()
+            unfreeze_heap(self)
+        self.raise_lost_stop_signal()  # lost after the watchdog's last look: landed, and still a stop
         return self.summary()
 
     def _take_off(self) -> bool:

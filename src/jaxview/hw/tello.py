@@ -85,7 +85,7 @@ class TelloDriver:
         else:
             self.state_receiver = "the caller's"
         self.tello = tello
-        self.host = host  # the drone's address (``close`` renames djitellopy's entry for it)
+        self.host = host  # the drone's address (``close`` points the client's ``address`` elsewhere)
         self._dropped_before = tello_state.dropped[host]
         self.timeout = response_timeout_s
         self.clock = clock

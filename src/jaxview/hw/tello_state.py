@@ -8,8 +8,9 @@ every drone's state aged. `TelloDriver.state_age` noticed and the run landed, wh
 fail-safe, but the flight was lost and a later ``connect`` in the same process failed.
 
 `robust_state_receiver` is the same loop (same port, same ``drones`` table, the same
-``Tello.parse_state``) except that a datagram which does not decode or parse is dropped and
-counted (`dropped`), and a socket error is logged and retried after `RETRY_S`.
+``Tello.parse_state``) except that a datagram which does not decode, or holds none of the
+fields djitellopy knows (`parse_state_line`), is dropped and counted (`dropped`), and a
+socket error is logged and retried after `RETRY_S`.
 `ensure_state_receiver` puts it in place: before djitellopy starts its threads (the first
 ``Tello(...)`` of the process) it replaces ``Tello.udp_state_receiver``; if djitellopy's own
 receiver already ran and has ended, it starts this one on the freed port; if djitellopy's
@@ -44,7 +45,7 @@ def _sdk():
 def robust_state_receiver(sock: socket.socket | None = None) -> None:
     """Read state datagrams forever (a daemon thread's target): each from a known drone's
     address replaces its ``drones[host]["state"]``; one that is not ASCII, or that
-    ``parse_state`` raises on, is dropped and counted in `dropped`. ``sock``: bound to the
+    `parse_state_line` refuses, is dropped and counted in `dropped`. ``sock``: bound to the
     state port already (None: bind it here, as djitellopy's own receiver does); closing it
     ends the receiver."""
     sdk = _sdk()
@@ -68,13 +69,27 @@ def robust_state_receiver(sock: socket.socket | None = None) -> None:
         if entry is None:
             continue
         try:
-            state = sdk.Tello.parse_state(data.decode("ascii"))
+            state = parse_state_line(sdk.Tello, data.decode("ascii"))
         except Exception as exc:  # noqa: BLE001 (a bad datagram, never the end of the receiver)
             dropped[host] += 1
             if dropped[host] == 1 or dropped[host] % 100 == 0:
                 log.error("Tello %s: malformed state datagram dropped (%d so far): %r", host, dropped[host], exc)
             continue
         entry["state"] = state
+
+
+def parse_state_line(tello_cls, line: str) -> dict:
+    """djitellopy's ``parse_state`` of one state line, which never raises on text: a line
+    in which it finds none of the fields it knows (``state_field_converters``) raises
+    ValueError here, so ASCII junk is not taken for a fresh state packet. Its "ok" (the
+    empty state) is kept, as djitellopy keeps it."""
+    state = tello_cls.parse_state(line)
+    if not state and line.strip() == "ok":
+        return state
+    known = getattr(tello_cls, "state_field_converters", None)
+    if not state or (known is not None and not any(key in known for key in state)):
+        raise ValueError(f"no state field in {line[:60]!r}")
+    return state
 
 
 def _running_receivers() -> dict[str, bool]:
@@ -110,7 +125,14 @@ def ensure_state_receiver() -> str:
             )
             return "djitellopy"
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        sock.bind(("", sdk.Tello.STATE_UDP_PORT))  # freed by the receiver that ended
+        try:
+            sock.bind(("", sdk.Tello.STATE_UDP_PORT))  # freed by the receiver that ended, normally
+        except OSError as exc:
+            sock.close()
+            raise OSError(
+                f"the Tello state receiver had ended and its port {sdk.Tello.STATE_UDP_PORT} is still held "
+                f"({exc}): no drone state can be read in this process"
+            ) from exc
         threading.Thread(target=robust_state_receiver, args=(sock,), name=THREAD_NAME, daemon=True).start()
         log.warning("the Tello state receiver had ended: restarted")
         return "restarted"
