@@ -119,6 +119,12 @@ def test_supervisor_fails_safe():
     for field, value in (("land_timeout_s", 1e9), ("drone_silent_s", 1e6), ("geofence_margin_m", 1e6)):
         with pytest.raises(ValueError, match="at most"):
             SafetyLimits(**{field: value})
+    # each within its own bound, the landing's retries together at most LAND_BUDGET_MAX_S (was 50 min)
+    with pytest.raises(ValueError, match="land_attempts x land_timeout_s must be at most 120 s"):
+        SafetyLimits(land_attempts=100, land_timeout_s=30.0)
+    assert SafetyLimits(land_attempts=40, land_timeout_s=3.0).land_attempts == 40  # 120 s: allowed
+    with pytest.raises(ValueError, match="whole number"):
+        SafetyLimits(land_attempts=2.5)
 
 
 def test_driver_rc_age_counts_from_the_last_rc_that_left():

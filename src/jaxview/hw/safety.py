@@ -63,6 +63,10 @@ LIMIT_MAX = {
     "pose_frozen_m": 1.0,
     "pose_frozen_s": 5.0,
 }
+# s: the most the landing may spend re-sending ``land`` (land_attempts x land_timeout_s; each limit
+# alone allowed up to 50 min). A Tello lands itself 15 s after its last command, so retrying far
+# longer only keeps the process from reporting.
+LAND_BUDGET_MAX_S = 120.0
 MAX_FROZEN_TICK_S = 0.05  # s: one control tick counts at most this long toward a frozen pose's travel
 
 
@@ -101,6 +105,13 @@ class SafetyLimits:
                 raise ValueError(f"safety: {f.name} must be a positive finite number, got {v!r}")
             if v > LIMIT_MAX[f.name]:  # a huge limit would switch its fail-safe off
                 raise ValueError(f"safety: {f.name} must be at most {LIMIT_MAX[f.name]:g}, got {v!r}")
+        if not isinstance(self.land_attempts, int):
+            raise ValueError(f"safety: land_attempts must be a whole number, got {self.land_attempts!r}")
+        if self.land_attempts * self.land_timeout_s > LAND_BUDGET_MAX_S:
+            raise ValueError(
+                f"safety: land_attempts x land_timeout_s must be at most {LAND_BUDGET_MAX_S:g} s, got "
+                f"{self.land_attempts} x {self.land_timeout_s:g} s (a Tello lands itself 15 s after its last command)"
+            )
         if self.command_hover_s >= self.command_land_s or self.pose_hover_s >= self.pose_land_s:
             raise ValueError("safety: each hover threshold must be below its land threshold")
 
