@@ -227,6 +227,34 @@ def test_an_unreachable_viewer_loses_nothing(tmp_path, caplog):
     assert replay.summary(tmp_path / "f.rrd")["entities"]["/metrics/x"]["rows"] == 50
 
 
+def test_summary_reads_each_timeline_kind_in_its_own_unit(tmp_path, capsys):
+    """rerun stores duration and timestamp timelines in nanoseconds and a sequence as its step
+    numbers: the span is seconds for the first two and steps for a sequence (which had been
+    read as nanoseconds, step 10 as 1e-8 s)."""
+    from jaxview.cli import main
+
+    rec = viz.rr.RecordingStream("jaxview-test")
+    rec.save(str(tmp_path / "t.rrd"))
+    for i in range(5):
+        rec.set_time("frame", sequence=10 + i)
+        rec.set_time("sim_time", duration=0.5 * i)
+        rec.set_time("wall", timestamp=1.7e9 + i)
+        rec.log("x", viz.rr.Scalars(float(i)))
+    rec.flush()
+    rec.disconnect()
+    spans = {tl: replay.summary(tmp_path / "t.rrd", tl) for tl in ("frame", "sim_time", "wall", "absent")}
+    assert [(s["t0"], s["t1"], s["timeline_kind"]) for s in spans.values()] == [
+        (10.0, 14.0, "sequence"),
+        (0.0, 2.0, "duration"),
+        (1.7e9, 1.7e9 + 4, "timestamp"),
+        (None, None, None),
+    ]
+    t, v = replay.scalars(tmp_path / "t.rrd", "x", timeline="frame")
+    assert t.tolist() == [10, 11, 12, 13, 14] and v.tolist() == [0, 1, 2, 3, 4]
+    assert main(["replay", str(tmp_path / "t.rrd"), "--summary", "--timeline", "frame"]) == 0
+    assert "frame 10.00..14.00 steps" in capsys.readouterr().out
+
+
 def test_viewer_addresses():
     assert viz.grpc_url(9876) == viz.grpc_url("9876") == "rerun+http://127.0.0.1:9876/proxy"
     assert viz.grpc_url("lab-pc:9877") == "rerun+http://lab-pc:9877/proxy"

@@ -325,8 +325,9 @@ def cmd_replay(args) -> int:
         raise FileNotFoundError(f"{path}: no such recording")
     if not args.summary:
         return replay.open_viewer(path, web=args.web)
-    info = replay.summary(path)
-    span = "" if info["t0"] is None else f", sim_time {info['t0']:.2f}..{info['t1']:.2f} s"
+    info = replay.summary(path, args.timeline)
+    unit = " steps" if info["timeline_kind"] == "sequence" else " s"
+    span = "" if info["t0"] is None else f", {args.timeline} {info['t0']:.2f}..{info['t1']:.2f}{unit}"
     print(f"{path}: {len(info['entities'])} entities{span}")
     width = max(len(name) for name in info["entities"])
     print(f"{'entity':<{width}}  {'rows':>6}  {'static':>6}  archetypes")
@@ -586,6 +587,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("file", help="a .rrd file, e.g. out/sim/run.rrd")
     p.add_argument("--summary", action="store_true", help="print what it holds (entities, archetypes, views) instead")
     p.add_argument("--web", action="store_true", help="open it in the web viewer (a browser) instead of the native one")
+    p.add_argument(
+        "--timeline",
+        default="sim_time",
+        help="the timeline whose span --summary prints (default sim_time; a hardware run's is 'time')",
+    )
     p.set_defaults(fn=cmd_replay)
     args = parser.parse_args(argv)
     if not faulthandler.is_enabled():  # a crash in native code (XLA, MuJoCo, llvmpipe) prints every thread's stack

@@ -41,8 +41,9 @@ def _archetype(field) -> str | None:
 
 def summary(path: str | Path, timeline: str = "sim_time") -> dict:
     """What a .rrd holds: ``entities`` (path -> archetypes, temporal ``rows``, ``static_rows``), the
-    blueprint's ``views`` ((kind, name) pairs, empty without a blueprint) and the span of ``timeline``
-    (``t0``, ``t1`` s, None if absent)."""
+    blueprint's ``views`` ((kind, name) pairs, empty without a blueprint), the span of ``timeline``
+    (``t0``, ``t1``: s for a duration or timestamp timeline, the step numbers for a sequence; None
+    if absent) and its ``timeline_kind`` ("duration", "timestamp", "sequence" or None)."""
     with _readable(path):
         return _summary(path, timeline)
 
@@ -52,14 +53,16 @@ def _summary(path, timeline: str) -> dict:
     if not reader.recordings():
         raise ValueError(f"{path}: no recording in this file")
     entities: dict[str, dict] = {}
-    times = []
+    times, kinds = [], set()
     for chunk in reader.stream():
         batch = chunk.to_record_batch()
         entry = entities.setdefault(chunk.entity_path, {"archetypes": set(), "rows": 0, "static_rows": 0})
         entry["archetypes"].update(a for a in map(_archetype, batch.schema) if a)
         entry["static_rows" if chunk.is_static else "rows"] += chunk.num_rows
         if timeline in batch.schema.names:
-            times.append(np.asarray(batch.column(timeline).cast("int64").to_numpy(zero_copy_only=False)))
+            kind, values = _timeline_values(batch.column(timeline))
+            kinds.add(kind)
+            times.append(values)
     views = []
     for bp in reader.blueprints():
         for chunk in reader.stream(store=bp):
@@ -70,18 +73,35 @@ def _summary(path, timeline: str) -> dict:
                     "ViewBlueprint:display_name" in batch.schema.names
                 ) else [None]  # fmt: skip
                 views.append((kind, names[0] if names else None))
-    t = np.concatenate(times) * 1e-9 if times else None
+    t = np.concatenate(times) if times else None
     return {
         "entities": {k: {**v, "archetypes": sorted(v["archetypes"])} for k, v in sorted(entities.items())},
         "views": sorted(views, key=lambda v: (v[0], v[1] or "")),
-        "t0": None if t is None else float(t.min()),
-        "t1": None if t is None else float(t.max()),
+        "t0": None if t is None or not t.size else float(t.min()),
+        "t1": None if t is None or not t.size else float(t.max()),
+        "timeline_kind": "/".join(sorted(kinds)) or None,
     }
 
 
+def _timeline_values(column) -> tuple[str, np.ndarray]:
+    """A timeline column's kind and values: seconds for a duration or timestamp (rerun stores
+    nanoseconds), the step numbers as they are for a sequence (an integer column)."""
+    import pyarrow as pa
+
+    kind = (
+        "duration"
+        if pa.types.is_duration(column.type)
+        else "timestamp"
+        if pa.types.is_timestamp(column.type)
+        else "sequence"
+    )
+    values = np.asarray(column.cast("int64").to_numpy(zero_copy_only=False), dtype=np.float64)
+    return kind, values if kind == "sequence" else values * 1e-9
+
+
 def rows(path: str | Path, entity: str, component: str, timeline: str = "sim_time") -> tuple[np.ndarray, list]:
-    """One component of one entity, temporal rows sorted by time: (times (N,) s, values: a list of
-    each row's instances, e.g. ``"Scalars:scalars"`` -> [[v], ...])."""
+    """One component of one entity, temporal rows sorted by time: (times (N,) s, or steps on a
+    sequence timeline, values: a list of each row's instances, e.g. ``"Scalars:scalars"`` -> [[v], ...])."""
     with _readable(path):
         return _rows(path, entity, component, timeline)
 
@@ -95,7 +115,7 @@ def _rows(path, entity: str, component: str, timeline: str) -> tuple[np.ndarray,
         batch = chunk.to_record_batch()
         if component not in batch.schema.names or timeline not in batch.schema.names:
             continue
-        times.append(np.asarray(batch.column(timeline).cast("int64").to_numpy(zero_copy_only=False)) * 1e-9)
+        times.append(_timeline_values(batch.column(timeline))[1])
         values += batch.column(component).to_pylist()
     if not times:
         return np.zeros(0), []
