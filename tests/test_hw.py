@@ -120,7 +120,7 @@ def test_supervisor_fails_safe():
         with pytest.raises(ValueError, match="at most"):
             SafetyLimits(**{field: value})
     # each within its own bound, the landing's retries together at most LAND_BUDGET_MAX_S (was 50 min)
-    with pytest.raises(ValueError, match="land_attempts x land_timeout_s must be at most 120 s"):
+    with pytest.raises(ValueError, match=r"land_attempts x land_timeout_s must be at most 120 s, got 100 x 30\.0 s"):
         SafetyLimits(land_attempts=100, land_timeout_s=30.0)
     assert SafetyLimits(land_attempts=40, land_timeout_s=3.0).land_attempts == 40  # 120 s: allowed
     with pytest.raises(ValueError, match="whole number"):

@@ -326,7 +326,7 @@ def cmd_replay(args) -> int:
     if not args.summary:
         return replay.open_viewer(path, web=args.web)
     info = replay.summary(path, args.timeline)
-    unit = " steps" if info["timeline_kind"] == "sequence" else " s"
+    unit = {"sequence": " steps", "duration": " s", "timestamp": " s"}.get(info["timeline_kind"], "")  # "" if mixed
     span = "" if info["t0"] is None else f", {args.timeline} {info['t0']:.2f}..{info['t1']:.2f}{unit}"
     print(f"{path}: {len(info['entities'])} entities{span}")
     width = max(len(name) for name in info["entities"])

@@ -646,8 +646,10 @@ class HardwareRun:
             raise
         finally:
             self._signals_raise = False  # first, before any call: a signal from here on cannot raise
-            self.shutdown_despite_signals()
-            unfreeze_heap(self)
+            try:
+                self.shutdown_despite_signals()
+            finally:
+                unfreeze_heap(self)  # even if the landing raised
         self.raise_lost_stop_signal()  # lost after the watchdog's last look: landed, and still a stop
         return self.summary()
 

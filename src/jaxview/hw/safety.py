@@ -109,8 +109,8 @@ class SafetyLimits:
             raise ValueError(f"safety: land_attempts must be a whole number, got {self.land_attempts!r}")
         if self.land_attempts * self.land_timeout_s > LAND_BUDGET_MAX_S:
             raise ValueError(
-                f"safety: land_attempts x land_timeout_s must be at most {LAND_BUDGET_MAX_S:g} s, got "
-                f"{self.land_attempts} x {self.land_timeout_s:g} s (a Tello lands itself 15 s after its last command)"
+                f"land_attempts x land_timeout_s must be at most {LAND_BUDGET_MAX_S:g} s, got "
+                f"{self.land_attempts} x {self.land_timeout_s!r} s (a Tello lands itself 15 s after its last command)"
             )
         if self.command_hover_s >= self.command_land_s or self.pose_hover_s >= self.pose_land_s:
             raise ValueError("safety: each hover threshold must be below its land threshold")

@@ -125,7 +125,7 @@ def _rows(path, entity: str, component: str, timeline: str) -> tuple[np.ndarray,
 
 
 def scalars(path: str | Path, entity: str, timeline: str = "sim_time") -> tuple[np.ndarray, np.ndarray]:
-    """A time series: (times (N,) s, values (N,))."""
+    """A time series: (times (N,) s, or steps on a sequence timeline, values (N,))."""
     t, v = rows(path, entity, "Scalars:scalars", timeline)
     return t, np.array([r[0] if r else np.nan for r in v], float)
 
