@@ -30,6 +30,6 @@ def freeze_heap(run) -> None:
 
 def unfreeze_heap(run) -> None:
     """Hand back what `freeze_heap` froze on ``run`` (nothing when it froze nothing)."""
-    if getattr(run, "froze_heap", False):
+    if run.froze_heap:
         run.froze_heap = False
         gc.unfreeze()

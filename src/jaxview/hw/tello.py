@@ -78,12 +78,10 @@ class TelloDriver:
 
             # djitellopy logs every rc at INFO through its own handler, while our lock is held
             logging.getLogger("djitellopy").setLevel(logging.WARNING)
-            self.state_receiver = ensure_state_receiver()  # one bad datagram must not end it
+            ensure_state_receiver()  # one bad datagram must not end it
             tello = Tello(host=host, retry_count=1)
             if port is not None:
                 tello.address = (host, int(port))
-        else:
-            self.state_receiver = "the caller's"
         self.tello = tello
         self.host = host  # the drone's address (``close`` points the client's ``address`` elsewhere)
         self._dropped_before = tello_state.dropped[host]

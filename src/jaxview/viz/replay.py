@@ -88,13 +88,11 @@ def _timeline_values(column) -> tuple[str, np.ndarray]:
     nanoseconds), the step numbers as they are for a sequence (an integer column)."""
     import pyarrow as pa
 
-    kind = (
-        "duration"
-        if pa.types.is_duration(column.type)
-        else "timestamp"
-        if pa.types.is_timestamp(column.type)
-        else "sequence"
-    )
+    kind = "sequence"
+    if pa.types.is_duration(column.type):
+        kind = "duration"
+    elif pa.types.is_timestamp(column.type):
+        kind = "timestamp"
     values = np.asarray(column.cast("int64").to_numpy(zero_copy_only=False), dtype=np.float64)
     return kind, values if kind == "sequence" else values * 1e-9
 
