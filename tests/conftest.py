@@ -8,6 +8,11 @@ import tempfile
 
 # Process-wide, before MuJoCo or JAX start: CPU offscreen rendering and fast MJX kinematics.
 os.environ.setdefault("MUJOCO_GL", "osmesa")
+# numpy's OpenBLAS on one thread in the test processes (read when numpy loads; the xdist workers
+# and every child inherit it): its idle threads spin on the other core, the other worker's, after each
+# call (test_geometry alone: 101 s of CPU in 77 s, 78 s in 73 s with one thread). The library's own
+# processes are left alone (`jaxview sim` ran no faster with it).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 # One persistent compile cache for the session and every child it starts (CLI runs, notebook
 # kernels, the regular install's venv), new each session, so a kernel is compiled once and
 # loaded wherever it recurs; compiling is most of the suite's time, and CI starts cold.
