@@ -360,3 +360,34 @@ def test_a_failed_run_closes_its_recording_once():
     assert done.calls == [None]  # not closed twice
     with closed_on_error(None):  # no recording asked for
         pass
+
+
+def test_evaluate_flies_the_config_file_in_every_arm(tmp_path, monkeypatch):
+    """`jaxview evaluate --config`: every arm flies the file's values (here faster moves and another
+    w1), ours with our objectives and the paper's with its formulation over the file's other values;
+    the config is written beside the results. Without a file the arms are the built-in ones."""
+    from jaxview import cli
+    from jaxview.config import Config, CostParams
+    from jaxview.sim import evaluate
+
+    assert evaluate.objectives_config("jaxview") == Config()
+    assert evaluate.objectives_config("paper") == Config(cost=CostParams.paper())
+    path = tmp_path / "fast.yaml"
+    path.write_text("pd: {move_v_h: 0.8, move_v_v: 0.8}\ncost: {w1: 3.0, objectives: paper}\n")
+    flown = []
+    monkeypatch.setattr(evaluate, "run_sim", lambda task, run_dir, **k: flown.append((run_dir.name, k)) or {})
+    monkeypatch.setattr(evaluate, "summarise_rows", lambda rows: [])
+    monkeypatch.setattr(evaluate, "markdown_table", lambda summary: "")
+    monkeypatch.setattr(evaluate, "plot", lambda out, seeds: None)
+    out = tmp_path / "eval"
+    args = ["evaluate", "--config", str(path), "--seeds", "1", "--ablation-seeds", "1", "--out", str(out), "--quiet"]
+    assert cli.main(args) == 0
+    assert len(flown) == 12  # 3 tasks x (ours, the paper's) x (with, without Delta-p) x 1 seed
+    for name, kwargs in flown:
+        cfg = kwargs["config"]
+        assert (cfg.pd.move_v_h, cfg.pd.move_v_v, cfg.cost.w1) == (0.8, 0.8, 3.0), name
+        if "-paper-" in name:
+            assert (cfg.cost.objectives, cfg.cost.w7, cfg.cost.occlusion_reach) == ("paper", 100.0, 0.0), name
+        else:  # the file asked for the paper's objectives; our arm flies ours
+            assert cfg.cost.objectives == "jaxview" and cfg.cost.w7 == Config().cost.w7, name
+    assert Config.load_yaml(out / "config.yaml") == Config.load_yaml(path)

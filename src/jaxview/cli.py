@@ -160,9 +160,10 @@ def cmd_evaluate(args) -> int:
             iters=args.iters,
             progress=not args.quiet,
             ablation_seeds=args.ablation_seeds,
+            config=_config(args),
         )
     Console().print(markdown_table(summary))
-    print(f"wrote {args.out}/results.md, results.json, results.png")
+    print(f"wrote {args.out}/results.md, results.json, results.png, config.yaml")
     return 0
 
 
@@ -525,6 +526,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--optimised", type=restarts, default=SIM_OPTIMISED, help="see jaxview sim --optimised")
     p.add_argument("--iters", type=iterations, default=SIM_ITERS, help="see jaxview sim --iters")
     p.add_argument("--out", default="out/evaluate", help="output directory")
+    p.add_argument(
+        "--config",
+        help="config YAML that every arm flies, its objectives set per arm (default: the built-in constants)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     _force(p)
     p.set_defaults(fn=cmd_evaluate)

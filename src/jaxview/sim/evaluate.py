@@ -6,12 +6,13 @@ above and the view cost over time, like the paper's results figure.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
 import numpy as np
 
-from jaxview.config import SIM_ITERS, SIM_OPTIMISED, SIM_RESTARTS, Config, CostParams
+from jaxview.config import PAPER_OVERRIDES, SIM_ITERS, SIM_OPTIMISED, SIM_RESTARTS, Config
 from jaxview.sim.judge import OCCLUDED_BELOW
 from jaxview.sim.loop import run_sim
 from jaxview.sim.tasks import load_task
@@ -22,9 +23,14 @@ TASKS = ("task1", "task2", "task3")
 OBJECTIVES = ("jaxview", "paper")
 
 
-def objectives_config(objectives: str) -> Config:
-    """The configuration of an ablation arm: our objectives (the defaults) or the paper's."""
-    return Config(cost=CostParams.paper()) if objectives == "paper" else Config()
+def objectives_config(objectives: str, base: Config | None = None) -> Config:
+    """The configuration of an ablation arm: ``base`` (default: the built-in constants) with
+    our objectives, or with the paper's formulation and Table I w7 (`PAPER_OVERRIDES`) over
+    its other values, as `jaxview sim --objectives paper` applies them."""
+    base = Config() if base is None else base
+    if objectives == "paper":
+        return base.replace(cost=dataclasses.replace(base.cost, **PAPER_OVERRIDES))
+    return base.replace(objectives="jaxview")
 
 
 def evaluate(
@@ -36,15 +42,20 @@ def evaluate(
     ablation_seeds: int | None = None,
     optimised: int = SIM_OPTIMISED,
     iters: int = SIM_ITERS,
+    config: Config | None = None,
 ) -> dict:
     """Each task x (our objectives, the paper's) x (with, without Delta-p) x seeds.
 
     ``ablation_seeds`` (default ``seeds``; 0 skips them) is the seed count of the
-    ablation arms: ours without Delta-p and the paper's with and without. Run
+    ablation arms: ours without Delta-p and the paper's with and without. ``config``
+    (default: the built-in constants) is what every arm flies, its objectives set per arm
+    (`objectives_config`); it is written to ``config.yaml`` beside the results. Run
     directories are ``{task}-{dp|nodp}-{seed}`` for ours and
     ``{task}-paper-{dp|nodp}-{seed}`` for the paper's."""
     tasks = {name: load_task(task_dir / f"{name}.yaml") for name in TASKS}  # every file checked before any run
+    arms = {objectives: objectives_config(objectives, config) for objectives in OBJECTIVES}
     out.mkdir(parents=True, exist_ok=True)
+    (Config() if config is None else config).dump_yaml(out / "config.yaml")
     n_ablation = seeds if ablation_seeds is None else ablation_seeds
     rows = []
     for name, task in tasks.items():
@@ -64,7 +75,7 @@ def evaluate(
                         iters=iters,
                         progress=progress,
                         record=(seed == 0),
-                        config=objectives_config(objectives),
+                        config=arms[objectives],
                     )
                     rows.append(m)
     summary = summarise_rows(rows)
