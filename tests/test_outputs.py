@@ -150,8 +150,13 @@ def test_killed_midway_leaves_no_result(tmp_path, command, force):
         *(["--force"] if force else []),
     ]
     proc = subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    # wait until the run has started writing into its partial directory
-    _kill_when(proc, lambda: any(any(d.iterdir()) for d in _partial_dirs(tmp_path, "out")))
+
+    # wait until the run has started writing into its partial directory (evaluate's config.yaml,
+    # written before its first run, does not count: the kill is meant for the runs' own writing)
+    def writing():
+        return any(p.name != "config.yaml" for d in _partial_dirs(tmp_path, "out") for p in d.iterdir())
+
+    _kill_when(proc, writing)
     if force:
         assert json.loads((out / "metrics.json").read_text()) == {"complete": True}
         assert sorted(p.name for p in out.iterdir()) == ["metrics.json"]

@@ -1,7 +1,8 @@
 """`jaxview evaluate`: the three tasks x seeds, with and without uncertainty.
 
-Writes results.json, results.md (a table) and plots: trajectories seen from
-above and the view cost over time, like the paper's results figure.
+Writes results.json, results.md (a table), config.yaml (the config the arms were made
+from) and plots: trajectories seen from above and the view cost over time, like the
+paper's results figure.
 """
 
 from __future__ import annotations
@@ -24,9 +25,11 @@ OBJECTIVES = ("jaxview", "paper")
 
 
 def objectives_config(objectives: str, base: Config | None = None) -> Config:
-    """The configuration of an ablation arm: ``base`` (default: the built-in constants) with
-    our objectives, or with the paper's formulation and Table I w7 (`PAPER_OVERRIDES`) over
-    its other values, as `jaxview sim --objectives paper` applies them."""
+    """The configuration of an ablation arm, made from ``base`` (default: the built-in
+    constants): ours is ``base`` with ``cost.objectives`` "jaxview" (its other values, w7
+    included, as given); the paper's is ``base`` with `PAPER_OVERRIDES` (the paper's
+    formulation, Table I w7, the hull ending at joint 7) over them, as `jaxview sim
+    --objectives paper` applies them."""
     base = Config() if base is None else base
     if objectives == "paper":
         return base.replace(cost=dataclasses.replace(base.cost, **PAPER_OVERRIDES))
