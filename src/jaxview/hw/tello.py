@@ -40,7 +40,6 @@ from collections.abc import Callable
 
 from jaxview.control import safe_rc
 from jaxview.hw import tello_state
-from jaxview.hw.tello_state import ensure_state_receiver
 
 log = logging.getLogger("jaxview.hw.tello")
 
@@ -78,7 +77,7 @@ class TelloDriver:
 
             # djitellopy logs every rc at INFO through its own handler, while our lock is held
             logging.getLogger("djitellopy").setLevel(logging.WARNING)
-            ensure_state_receiver()  # one bad datagram must not end it
+            tello_state.ensure_state_receiver()  # one bad datagram must not end it
             tello = Tello(host=host, retry_count=1)
             if port is not None:
                 tello.address = (host, int(port))

@@ -56,9 +56,10 @@ def evaluate(
     directories are ``{task}-{dp|nodp}-{seed}`` for ours and
     ``{task}-paper-{dp|nodp}-{seed}`` for the paper's."""
     tasks = {name: load_task(task_dir / f"{name}.yaml") for name in TASKS}  # every file checked before any run
+    config = Config() if config is None else config
     arms = {objectives: objectives_config(objectives, config) for objectives in OBJECTIVES}
     out.mkdir(parents=True, exist_ok=True)
-    (Config() if config is None else config).dump_yaml(out / "config.yaml")
+    config.dump_yaml(out / "config.yaml")
     n_ablation = seeds if ablation_seeds is None else ablation_seeds
     rows = []
     for name, task in tasks.items():
